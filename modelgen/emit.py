@@ -1,0 +1,397 @@
+"""C99 emission of the model kernels and `model.json` (DESIGN.md section 3).
+
+`build(spec, outdir)` writes `generated/<name>/` atomically: files are produced in a temporary
+folder next to the target and moved into place only when complete. Output is deterministic:
+no timestamps, sorted keys, and SymPy's canonical CSE ordering.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import sympy as sp
+
+from . import __version__
+from .cprint import CPrinter
+from .derive import Derivation, derive
+from .spec import Spec
+
+
+def cholesky_ops(n: int) -> int:
+    """Flops of pa_cholesky (csrc/pa_linalg.h) for an n x n matrix."""
+    return sum(2 * j + 2 + (n - 1 - j) * (2 * j + 1) for j in range(n))
+
+
+def cholesky_solve_ops(n: int, m: int) -> int:
+    """Flops of pa_cholesky_solve for m right-hand sides."""
+    return 2 * n * n * m
+
+
+class Block:
+    """A CSE'd group of scalar assignments `target = expr`, split into an early part and a late
+    part: temporaries that depend on `late_symbols` (values computed in between, such as the
+    accelerations from a Cholesky solve) are emitted after them."""
+
+    def __init__(self, printer: CPrinter, real: str, early: list, late: list = (),
+                 late_symbols=()):
+        self.printer = printer
+        self.real = real
+        targets = [t for t, _ in early] + [t for t, _ in late]
+        exprs = [e for _, e in early] + [e for _, e in late]
+        tmp = sp.numbered_symbols("t", real=True)
+        replacements, reduced = sp.cse(exprs, symbols=tmp, order="canonical")
+        late_set = set(late_symbols)
+        self.early_lines, self.late_lines = [], []
+        for sym, expr in replacements:
+            deps = expr.free_symbols
+            if deps & late_set:
+                late_set.add(sym)
+                dest = self.late_lines
+            else:
+                dest = self.early_lines
+            printer.symbol_map[sym] = str(sym)
+            dest.append(f"    const {real} {sym} = {printer(expr)};")
+        for k, (target, expr) in enumerate(zip(targets, reduced)):
+            line = f"    {target} = {printer(expr)};"
+            (self.early_lines if k < len(early) else self.late_lines).append(line)
+
+
+def _arg_map(groups: dict) -> dict:
+    """Symbol -> C text for the given {C array name: symbol tuple} inputs."""
+    out = {}
+    for array, (symbols, offset) in groups.items():
+        for i, s in enumerate(symbols):
+            out[s] = f"{array}[{offset + i}]"
+    return out
+
+
+def _unused(used_arrays: set, args: list) -> list:
+    return [f"    (void){a};" for a in args if a not in used_arrays]
+
+
+def _used_arrays(lines: list, args: list) -> set:
+    text = "\n".join(lines)
+    return {a for a in args if f"{a}[" in text}
+
+
+class ModelEmitter:
+    def __init__(self, deriv: Derivation):
+        self.d = deriv
+        self.name = deriv.spec.name
+        self.NAME = self.name.upper()
+        self.real = f"{self.name}_real"
+        self.ops = {}
+
+    # --- helpers -------------------------------------------------------------------------
+    def _printer(self, groups):
+        return CPrinter(self.name, _arg_map(groups))
+
+    def _function(self, kernel, signature, args, body_lines, extra_ops=0, ops=0):
+        used = _used_arrays(body_lines, args)
+        self.ops[kernel] = ops + extra_ops
+        lines = [f"void {self.name}_{kernel}({signature})", "{"]
+        lines += _unused(used, args)
+        lines += body_lines
+        lines.append("}")
+        return "\n".join(lines)
+
+    def _x_printer(self, extra=None):
+        d, n = self.d, self.d.n
+        sm = {}
+        for i, s in enumerate(d.q):
+            sm[s] = f"x[{i}]"
+        for i, s in enumerate(d.qd):
+            sm[s] = f"x[{n + i}]"
+        for i, s in enumerate(d.theta):
+            sm[s] = f"x[{2 * n + i}]"
+        sm.update(extra or {})
+        return CPrinter(self.name, sm)
+
+    def _matrix_assignments(self, array, mat, triangle=None):
+        """Assignments array[i*cols+j] = mat[i, j]; `triangle` = "upper" or "lower" keeps one
+        triangle of a symmetric matrix (pa_cholesky reads the lower one)."""
+        rows, cols = mat.shape
+        out = []
+        for i in range(rows):
+            for j in range(cols):
+                if (triangle == "upper" and j < i) or (triangle == "lower" and j > i):
+                    continue
+                out.append((f"{array}[{i * cols + j}]", mat[i, j]))
+        return out
+
+    def _symmetric_copy(self, array, n):
+        return [f"    {array}[{j * n + i}] = {array}[{i * n + j}];"
+                for i in range(n) for j in range(i + 1, n)]
+
+    # --- kernels -------------------------------------------------------------------------
+    def mass_matrix(self):
+        d, r = self.d, self.real
+        pr = self._printer({"q": (d.q, 0), "theta": (d.theta, 0)})
+        b = Block(pr, r, self._matrix_assignments("M", d.M, triangle="upper"))
+        body = b.early_lines + self._symmetric_copy("M", d.n)
+        return self._function("mass_matrix",
+                              f"const {r} q[], const {r} theta[], {r} M[]",
+                              ["q", "theta"], body, ops=pr.ops)
+
+    def coriolis_matrix(self):
+        d, r = self.d, self.real
+        pr = self._printer({"q": (d.q, 0), "qd": (d.qd, 0), "theta": (d.theta, 0)})
+        b = Block(pr, r, self._matrix_assignments("C", d.C))
+        return self._function("coriolis_matrix",
+                              f"const {r} q[], const {r} qd[], const {r} theta[], {r} C[]",
+                              ["q", "qd", "theta"], b.early_lines, ops=pr.ops)
+
+    def gravity(self):
+        d, r = self.d, self.real
+        pr = self._printer({"q": (d.q, 0), "theta": (d.theta, 0)})
+        b = Block(pr, r, self._matrix_assignments("g", d.G))
+        return self._function("gravity", f"const {r} q[], const {r} theta[], {r} g[]",
+                              ["q", "theta"], b.early_lines, ops=pr.ops)
+
+    def regressor(self):
+        d, r = self.d, self.real
+        pr = self._printer({"q": (d.q, 0), "qd": (d.qd, 0), "v": (d.v, 0), "a": (d.a, 0)})
+        b = Block(pr, r, self._matrix_assignments("Y", d.Y))
+        return self._function(
+            "regressor",
+            f"const {r} q[], const {r} qd[], const {r} v[], const {r} a[], {r} Y[]",
+            ["q", "qd", "v", "a"], b.early_lines, ops=pr.ops)
+
+    def _bias(self):
+        """h = C(q, qd) qd + G(q), the velocity and gravity torques of Eq. (19)."""
+        d = self.d
+        return (d.C * sp.Matrix(d.qd) + d.G).applyfunc(sp.expand)
+
+    def ekf_f(self):
+        d, r, N = self.d, self.real, self.NAME
+        n = d.n
+        pr = self._x_printer()
+        h = self._bias()
+        early = self._matrix_assignments("L", d.M, triangle="lower")
+        early += [(f"qdd[{i}]", sp.Symbol(f"tau_{i}") - h[i]) for i in range(n)]
+        pr.symbol_map.update({sp.Symbol(f"tau_{i}"): f"tau[{i}]" for i in range(n)})
+        b = Block(pr, r, early)
+        body = [f"    {r} L[{N}_N * {N}_N];", f"    {r} qdd[{N}_N];", "    int i;"]
+        body += b.early_lines
+        body += [
+            "    /* Eq. (19): qdd = M^-1 (tau - C qd - G), M factorised numerically */",
+            f"    if (pa_cholesky({N}_N, L) != 0) {{",
+            f"        for (i = 0; i < {N}_NX; ++i) f[i] = (({r})NAN);",
+            "        return;",
+            "    }",
+            f"    pa_cholesky_solve({N}_N, L, 1, qdd);",
+            f"    for (i = 0; i < {N}_N; ++i) {{",
+            f"        f[i] = x[{N}_N + i];            /* Eq. (18) */",
+            f"        f[{N}_N + i] = qdd[i];",
+            "    }",
+            f"    for (i = 2 * {N}_N; i < {N}_NX; ++i) f[i] = {N}_R(0.0);",
+        ]
+        return self._function("ekf_f", f"const {r} x[], const {r} tau[], {r} f[]",
+                              ["x", "tau"], body,
+                              ops=pr.ops, extra_ops=cholesky_ops(n) + cholesky_solve_ops(n, 1))
+
+    def ekf_jacobian(self):
+        d, r, N = self.d, self.real, self.NAME
+        n, p = d.n, d.p
+        nx = 2 * n + p
+        qdd_syms = {a: f"qdd[{i}]" for i, a in enumerate(d.a)}
+        pr = self._x_printer(qdd_syms)
+        pr.symbol_map.update({sp.Symbol(f"tau_{i}"): f"tau[{i}]" for i in range(n)})
+        h = self._bias()
+        early = self._matrix_assignments("L", d.M, triangle="lower")
+        early += [(f"qdd[{i}]", sp.Symbol(f"tau_{i}") - h[i]) for i in range(n)]
+        # J = d r / d[q, qd, theta] at a = qdd; then d qdd / dx = -M^-1 J
+        J = d.dr_dq.row_join(d.dr_dqd).row_join(d.Y_ekf)
+        late = [(f"J[{i * nx + j}]", -J[i, j]) for i in range(n) for j in range(nx)]
+        b = Block(pr, r, early, late, late_symbols=d.a)
+        body = [f"    {r} L[{N}_N * {N}_N];", f"    {r} qdd[{N}_N];",
+                f"    {r} J[{N}_N * {N}_NX];", "    int i, j;"]
+        body += b.early_lines
+        body += [
+            f"    if (pa_cholesky({N}_N, L) != 0) {{",
+            f"        for (i = 0; i < {N}_NX * {N}_NX; ++i) F[i] = (({r})NAN);",
+            "        return;",
+            "    }",
+            f"    pa_cholesky_solve({N}_N, L, 1, qdd);",
+            "    /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */",
+        ]
+        body += b.late_lines
+        body += [
+            f"    pa_cholesky_solve({N}_N, L, {N}_NX, J);",
+            f"    for (i = 0; i < {N}_NX * {N}_NX; ++i) F[i] = {N}_R(0.0);",
+            f"    for (i = 0; i < {N}_N; ++i) {{",
+            f"        F[i * {N}_NX + {N}_N + i] = {N}_R(1.0);   /* d qdot / d qd = I */",
+            f"        for (j = 0; j < {N}_NX; ++j) F[({N}_N + i) * {N}_NX + j] = J[i * {N}_NX + j];",
+            "    }",
+        ]
+        return self._function("ekf_jacobian", f"const {r} x[], const {r} tau[], {r} F[]",
+                              ["x", "tau"], body, ops=pr.ops,
+                              extra_ops=cholesky_ops(n) + cholesky_solve_ops(n, 1 + nx))
+
+    def ekf_noise_input(self):
+        d, r, N = self.d, self.real, self.NAME
+        n = d.n
+        pr = self._x_printer()
+        b = Block(pr, r, self._matrix_assignments("L", d.M, triangle="lower"))
+        body = [f"    {r} L[{N}_N * {N}_N];", f"    {r} Minv[{N}_N * {N}_N];", "    int i, j;"]
+        body += b.early_lines
+        body += [
+            f"    if (pa_cholesky({N}_N, L) != 0) {{",
+            f"        for (i = 0; i < {N}_NX * {N}_NW; ++i) Gw[i] = (({r})NAN);",
+            "        return;",
+            "    }",
+            f"    for (i = 0; i < {N}_N * {N}_N; ++i) Minv[i] = {N}_R(0.0);",
+            f"    for (i = 0; i < {N}_N; ++i) Minv[i * {N}_N + i] = {N}_R(1.0);",
+            f"    pa_cholesky_solve({N}_N, L, {N}_N, Minv);",
+            "    /* Eq. (21): Gw = [[0, 0], [M^-1, 0], [0, I]] */",
+            f"    for (i = 0; i < {N}_NX * {N}_NW; ++i) Gw[i] = {N}_R(0.0);",
+            f"    for (i = 0; i < {N}_N; ++i)",
+            f"        for (j = 0; j < {N}_N; ++j) Gw[({N}_N + i) * {N}_NW + j] = Minv[i * {N}_N + j];",
+            f"    for (i = 0; i < {N}_P; ++i) Gw[(2 * {N}_N + i) * {N}_NW + {N}_N + i] = {N}_R(1.0);",
+        ]
+        return self._function("ekf_noise_input", f"const {r} x[], {r} Gw[]", ["x"], body,
+                              ops=pr.ops,
+                              extra_ops=cholesky_ops(n) + cholesky_solve_ops(n, n))
+
+    # --- files ---------------------------------------------------------------------------
+    def source(self):
+        funcs = [self.mass_matrix(), self.coriolis_matrix(), self.gravity(), self.regressor(),
+                 self.ekf_f(), self.ekf_jacobian(), self.ekf_noise_input()]
+        N = self.NAME
+        pre = [
+            f'#include "{self.name}_model.h"',
+            "#include <float.h>",
+            "#include <math.h>",
+            "",
+            f"typedef {self.real} pa_real;",
+            f"#define PA_SQRT(x) {N}_SQRT(x)",
+            f"#ifdef {N}_REAL_FLOAT",
+            "#define PA_REAL_HUGE FLT_MAX",
+            "#else",
+            "#define PA_REAL_HUGE DBL_MAX",
+            "#endif",
+            '#include "pa_linalg.h"',
+            "",
+        ]
+        return "\n".join(pre) + "\n" + "\n\n".join(funcs) + "\n"
+
+    def header(self):
+        d, N, r, nm = self.d, self.NAME, self.real, self.name
+        s = self.d.spec
+        lines = [
+            f"#ifndef {N}_MODEL_H",
+            f"#define {N}_MODEL_H",
+            "",
+            f"/* {s.description} */" if s.description else "",
+            f"/* joints: {', '.join(s.joints)}; parameters theta: "
+            f"{', '.join(p.name for p in s.parameters)} */",
+            f"#define {N}_N {d.n}              /* joints */",
+            f"#define {N}_P {d.p}              /* estimated parameters */",
+            f"#define {N}_NX (2 * {N}_N + {N}_P)  /* EKF state x = [q, qd, theta] */",
+            f"#define {N}_NW ({N}_N + {N}_P)      /* EKF noise w = [w1, w2] (Eq. 22) */",
+            "",
+            f"#ifdef {N}_REAL_FLOAT",
+            f"typedef float {r};",
+            f"#define {N}_R(x) x##f",
+            f"#define {N}_SIN sinf",
+            f"#define {N}_COS cosf",
+            f"#define {N}_TAN tanf",
+            f"#define {N}_EXP expf",
+            f"#define {N}_LOG logf",
+            f"#define {N}_SQRT sqrtf",
+            f"#define {N}_POW powf",
+            "#else",
+            f"typedef double {r};",
+            f"#define {N}_R(x) x",
+            f"#define {N}_SIN sin",
+            f"#define {N}_COS cos",
+            f"#define {N}_TAN tan",
+            f"#define {N}_EXP exp",
+            f"#define {N}_LOG log",
+            f"#define {N}_SQRT sqrt",
+            f"#define {N}_POW pow",
+            "#endif",
+            "",
+            "/* Matrices are row-major. */",
+            f"void {nm}_mass_matrix(const {r} q[], const {r} theta[], {r} M[]);",
+            "/* Christoffel form: Mdot - 2C is skew-symmetric */",
+            f"void {nm}_coriolis_matrix(const {r} q[], const {r} qd[], const {r} theta[], {r} C[]);",
+            f"void {nm}_gravity(const {r} q[], const {r} theta[], {r} g[]);",
+            "/* Slotine-Li regressor: Y*theta = M(q) a + C(q, qd) v + G(q); Y is N x P */",
+            f"void {nm}_regressor(const {r} q[], const {r} qd[], const {r} v[], const {r} a[], {r} Y[]);",
+            "/* EKF model on x = [q, qd, theta] (Eqs. 18-21): f, F = df/dx (NX x NX) and the noise",
+            " * input matrix Gw (NX x NW). M is factorised by Cholesky; if it is not positive",
+            " * definite at x, every output element is NaN. */",
+            f"void {nm}_ekf_f(const {r} x[], const {r} tau[], {r} f[]);",
+            f"void {nm}_ekf_jacobian(const {r} x[], const {r} tau[], {r} F[]);",
+            f"void {nm}_ekf_noise_input(const {r} x[], {r} Gw[]);",
+            "",
+            f"#endif /* {N}_MODEL_H */",
+        ]
+        return "\n".join(line for line in lines) + "\n"
+
+
+def stamp(spec: Spec, ops: int, what: str) -> str:
+    return (f"/* {what}\n"
+            f" * generated by modelgen {__version__} from {spec.path.name} — do not edit.\n"
+            f" * spec sha256: {spec.sha256}\n"
+            f" * operations: {ops}\n"
+            f" */\n")
+
+
+def model_json(spec: Spec, deriv: Derivation, ops: dict) -> str:
+    data = {
+        "name": spec.name,
+        "description": spec.description,
+        "generator": f"modelgen {__version__}",
+        "spec_sha256": spec.sha256,
+        "n": deriv.n,
+        "p": deriv.p,
+        "joints": list(spec.joints),
+        "parameters": [{"name": p.name, "true": p.true, "initial": p.initial,
+                        "bounds": list(p.bounds)} for p in spec.parameters],
+        "torque_limit": list(spec.torque_limit) if spec.torque_limit else None,
+        "ops": dict(ops),
+    }
+    return json.dumps(data, indent=2, sort_keys=False) + "\n"
+
+
+def render(spec: Spec, deriv: Derivation | None = None) -> dict:
+    """All generated files for a spec, as {filename: text}."""
+    deriv = deriv or derive(spec)
+    em = ModelEmitter(deriv)
+    source = em.source()
+    header = em.header()
+    total = sum(em.ops.values())
+    files = {
+        f"{spec.name}_model.h": stamp(spec, total, f"{spec.name} model kernels (header)") + header,
+        f"{spec.name}_model.c": stamp(spec, total, f"{spec.name} model kernels") + source,
+        "model.json": model_json(spec, deriv, em.ops),
+    }
+    return files
+
+
+def build(spec: Spec, outdir, files: dict | None = None) -> Path:
+    """Write generated/<name>/ under `outdir` atomically; returns the robot's folder."""
+    files = files if files is not None else render(spec)
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    target = outdir / spec.name
+    tmp = Path(tempfile.mkdtemp(prefix=f".{spec.name}.", dir=outdir))
+    try:
+        for fname, text in files.items():
+            (tmp / fname).write_text(text, encoding="utf-8", newline="\n")
+        if target.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{spec.name}.old.", dir=outdir))
+            os.rename(target, old / spec.name)
+            os.rename(tmp, target)
+            shutil.rmtree(old)
+        else:
+            os.rename(tmp, target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return target

@@ -1,0 +1,312 @@
+"""Robot spec loading and validation (DESIGN.md section 2).
+
+A spec is a TOML file. `load_spec` parses it, validates every key and returns a `Spec`.
+Every problem raises `SpecError` naming the file, the key and what is wrong; nothing is
+written anywhere by loading. The model kinds dispatch through `_MODEL_LOADERS`, so the
+`serial` and `urdf` kinds slot in beside `mass-matrix`.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import sympy as sp
+from sympy.core.function import AppliedUndef
+from sympy.parsing.sympy_parser import (
+    convert_xor,
+    parse_expr,
+    standard_transformations,
+)
+
+from .errors import SpecError
+
+NAME_RE = re.compile(r"^[a-z][a-z0-9_]*$")
+SYMBOL_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+
+# Functions and constants an expression may use; everything else must be a joint,
+# parameter or constant of the spec.
+EXPRESSION_FUNCTIONS = {
+    "sin": sp.sin,
+    "cos": sp.cos,
+    "tan": sp.tan,
+    "exp": sp.exp,
+    "sqrt": sp.sqrt,
+    "pi": sp.pi,
+}
+# Names that would collide with C identifiers used by the generated code.
+RESERVED_NAMES = set(EXPRESSION_FUNCTIONS) | {
+    "q", "qd", "v", "a", "x", "f", "tau", "theta", "M", "C", "G", "Y", "F", "Gw",
+    "E", "I", "S", "N", "O", "Q",  # SymPy singletons and C keywords-like names
+    "int", "double", "float", "const", "return", "void", "if", "for", "while",
+}
+
+TOP_LEVEL_KEYS = {"name", "description", "joints", "model", "parameters", "constants", "limits"}
+PARAMETER_KEYS = {"true", "initial", "bounds", "description"}
+LIMIT_KEYS = {"torque"}
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One estimated parameter theta_i with its true value, initial estimate and bounds."""
+
+    name: str
+    true: float
+    initial: float
+    bounds: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class Spec:
+    """A validated robot spec."""
+
+    path: Path
+    name: str
+    description: str
+    joints: tuple[str, ...]
+    kind: str
+    parameters: tuple[Parameter, ...]
+    constants: dict
+    torque_limit: tuple[float, ...] | None
+    sha256: str
+    # kind = "mass-matrix": parsed SymPy expressions in joint, parameter and constant symbols
+    mass_matrix: tuple[tuple[sp.Expr, ...], ...] = field(default=())
+    potential: sp.Expr = sp.Integer(0)
+
+    @property
+    def n(self) -> int:
+        return len(self.joints)
+
+    @property
+    def p(self) -> int:
+        return len(self.parameters)
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _finite_number(path, key, value) -> float:
+    if not _is_number(value):
+        raise SpecError(path, key, f"expected a number, got {type(value).__name__} {value!r}")
+    if not math.isfinite(value):
+        raise SpecError(path, key, f"must be finite, got {value!r}")
+    return float(value)
+
+
+def _unknown_keys(path, prefix, table: dict, allowed: set):
+    extra = sorted(set(table) - allowed)
+    if extra:
+        where = f"{prefix}.{extra[0]}" if prefix else extra[0]
+        raise SpecError(path, where, f"unknown key (allowed: {', '.join(sorted(allowed))})")
+
+
+def _identifier(path, key, value, pattern=SYMBOL_RE) -> str:
+    if not isinstance(value, str):
+        raise SpecError(path, key, f"expected a string, got {type(value).__name__} {value!r}")
+    if not pattern.match(value):
+        raise SpecError(path, key, f"{value!r} is not a valid name (pattern {pattern.pattern})")
+    if value in RESERVED_NAMES:
+        raise SpecError(path, key, f"{value!r} is a reserved name")
+    return value
+
+
+def parse_expression(path, key, text, symbols: dict) -> sp.Expr:
+    """Parse one expression string; every name must be in `symbols` or EXPRESSION_FUNCTIONS."""
+    if _is_number(text):
+        text = repr(text)
+    if not isinstance(text, str):
+        raise SpecError(path, key, f"expected an expression string, got {type(text).__name__}")
+    if not text.strip():
+        raise SpecError(path, key, "empty expression")
+    if "__" in text or any(c in text for c in ";:'\"[]{}\\@=<>!&|~`$#"):
+        raise SpecError(path, key, f"expression {text!r} contains characters that are not allowed")
+    local = dict(EXPRESSION_FUNCTIONS)
+    local.update(symbols)
+    global_dict = {}
+    exec("from sympy import Integer, Float, Rational, Symbol, Function", global_dict)
+    try:
+        expr = parse_expr(
+            text,
+            local_dict=local,
+            global_dict=global_dict,
+            transformations=standard_transformations + (convert_xor,),
+            evaluate=True,
+        )
+    except Exception as exc:  # SymPy raises many types for bad syntax
+        raise SpecError(path, key, f"cannot parse expression {text!r}: {exc}") from None
+    if not isinstance(expr, sp.Expr):
+        raise SpecError(path, key, f"{text!r} is not a scalar expression")
+    undefined = sorted(str(f.func) for f in expr.atoms(AppliedUndef))
+    if undefined:
+        raise SpecError(path, key, f"unknown function {undefined[0]!r} in {text!r}")
+    unknown = sorted(str(s) for s in expr.free_symbols if str(s) not in symbols)
+    if unknown:
+        raise SpecError(path, key, f"unknown symbol {unknown[0]!r} in {text!r}")
+    if expr.has(sp.zoo, sp.oo, -sp.oo, sp.nan):
+        raise SpecError(path, key, f"expression {text!r} is not finite")
+    return expr
+
+
+def _load_mass_matrix_model(path, model: dict, joints, symbols) -> dict:
+    _unknown_keys(path, "model", model, {"kind", "mass_matrix", "potential"})
+    if "mass_matrix" not in model:
+        raise SpecError(path, "model.mass_matrix", "missing required key")
+    rows = model["mass_matrix"]
+    n = len(joints)
+    if not isinstance(rows, list) or not all(isinstance(r, list) for r in rows):
+        raise SpecError(path, "model.mass_matrix", "expected a list of rows (list of lists of strings)")
+    if len(rows) != n:
+        raise SpecError(path, "model.mass_matrix",
+                        f"has {len(rows)} rows but there are {n} joints")
+    matrix = []
+    for i, row in enumerate(rows):
+        if len(row) != n:
+            raise SpecError(path, f"model.mass_matrix[{i}]",
+                            f"has {len(row)} entries but there are {n} joints")
+        matrix.append(tuple(parse_expression(path, f"model.mass_matrix[{i}][{j}]", e, symbols)
+                            for j, e in enumerate(row)))
+    for i in range(n):
+        for j in range(i + 1, n):
+            if sp.simplify(matrix[i][j] - matrix[j][i]) != 0:
+                raise SpecError(path, f"model.mass_matrix[{i}][{j}]",
+                                f"M is not symmetric: M[{i}][{j}] = {matrix[i][j]} but "
+                                f"M[{j}][{i}] = {matrix[j][i]}")
+    potential = parse_expression(path, "model.potential", model.get("potential", "0"), symbols)
+    return {"mass_matrix": tuple(matrix), "potential": potential}
+
+
+def _load_unsupported(kind):
+    def loader(path, model, joints, symbols):
+        raise SpecError(path, "model.kind", f"kind {kind!r} is not supported yet by this version")
+    return loader
+
+
+_MODEL_LOADERS = {
+    "mass-matrix": _load_mass_matrix_model,
+    "serial": _load_unsupported("serial"),
+    "urdf": _load_unsupported("urdf"),
+}
+
+
+def _load_parameters(path, table) -> tuple[Parameter, ...]:
+    if not isinstance(table, dict) or not table:
+        raise SpecError(path, "parameters", "expected at least one [parameters.<name>] table")
+    params = []
+    for name, entry in table.items():
+        key = f"parameters.{name}"
+        _identifier(path, key, name)
+        if not isinstance(entry, dict):
+            raise SpecError(path, key, "expected a table with keys true, initial, bounds")
+        _unknown_keys(path, key, entry, PARAMETER_KEYS)
+        for required in ("true", "initial", "bounds"):
+            if required not in entry:
+                raise SpecError(path, f"{key}.{required}", "missing required key")
+        true = _finite_number(path, f"{key}.true", entry["true"])
+        initial = _finite_number(path, f"{key}.initial", entry["initial"])
+        bounds = entry["bounds"]
+        if not isinstance(bounds, list) or len(bounds) != 2:
+            raise SpecError(path, f"{key}.bounds", "expected a list of two numbers [a, b]")
+        lo = _finite_number(path, f"{key}.bounds[0]", bounds[0])
+        hi = _finite_number(path, f"{key}.bounds[1]", bounds[1])
+        if not lo < hi:
+            raise SpecError(path, f"{key}.bounds", f"lower bound {lo} must be below upper bound {hi}")
+        if not lo <= initial <= hi:
+            raise SpecError(path, f"{key}.initial", f"{initial} lies outside its bounds [{lo}, {hi}]")
+        if not lo <= true <= hi:
+            raise SpecError(path, f"{key}.true", f"{true} lies outside its bounds [{lo}, {hi}]")
+        params.append(Parameter(name, true, initial, (lo, hi)))
+    return tuple(params)
+
+
+def load_spec(path) -> Spec:
+    """Load and validate a robot spec; raises SpecError on any problem."""
+    path = Path(path)
+    try:
+        raw_bytes = path.read_bytes()
+    except FileNotFoundError:
+        raise SpecError(path, None, "file not found") from None
+    except OSError as exc:
+        raise SpecError(path, None, f"cannot read file: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(raw_bytes.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise SpecError(path, None, "not a UTF-8 text file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(path, None, f"not valid TOML: {exc}") from None
+    if not data:
+        raise SpecError(path, None, "empty spec (expected keys name, joints, model, parameters)")
+    _unknown_keys(path, "", data, TOP_LEVEL_KEYS)
+    for required in ("name", "joints", "model", "parameters"):
+        if required not in data:
+            raise SpecError(path, required, "missing required key")
+
+    name = data["name"]
+    if not isinstance(name, str) or not NAME_RE.match(name):
+        raise SpecError(path, "name", f"{name!r} is not a valid C identifier prefix "
+                        f"(pattern {NAME_RE.pattern})")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise SpecError(path, "description", "expected a string")
+
+    joints = data["joints"]
+    if not isinstance(joints, list) or not joints:
+        raise SpecError(path, "joints", "expected a non-empty list of joint names")
+    joints = tuple(_identifier(path, f"joints[{i}]", j) for i, j in enumerate(joints))
+    if len(set(joints)) != len(joints):
+        dup = next(j for j in joints if joints.count(j) > 1)
+        raise SpecError(path, "joints", f"duplicate joint name {dup!r}")
+
+    parameters = _load_parameters(path, data["parameters"])
+    constants_raw = data.get("constants", {})
+    if not isinstance(constants_raw, dict):
+        raise SpecError(path, "constants", "expected a table of name = number")
+    constants = {}
+    for cname, value in constants_raw.items():
+        _identifier(path, f"constants.{cname}", cname)
+        constants[cname] = _finite_number(path, f"constants.{cname}", value)
+
+    names = {}
+    for section, group in (("joints", joints), ("parameters", [p.name for p in parameters]),
+                           ("constants", list(constants))):
+        for item in group:
+            if item in names:
+                raise SpecError(path, f"{section}.{item}",
+                                f"name {item!r} is already used in {names[item]}")
+            names[item] = section
+
+    model = data["model"]
+    if not isinstance(model, dict):
+        raise SpecError(path, "model", "expected a table")
+    if "kind" not in model:
+        raise SpecError(path, "model.kind", "missing required key")
+    kind = model["kind"]
+    if kind not in _MODEL_LOADERS:
+        raise SpecError(path, "model.kind",
+                        f"unknown kind {kind!r} (expected one of {', '.join(_MODEL_LOADERS)})")
+    symbols = {j: sp.Symbol(j, real=True) for j in joints}
+    symbols.update({p.name: sp.Symbol(p.name, real=True) for p in parameters})
+    symbols.update({c: sp.Symbol(c, real=True) for c in constants})
+    model_fields = _MODEL_LOADERS[kind](path, model, joints, symbols)
+
+    torque_limit = None
+    limits = data.get("limits", {})
+    if not isinstance(limits, dict):
+        raise SpecError(path, "limits", "expected a table")
+    _unknown_keys(path, "limits", limits, LIMIT_KEYS)
+    if "torque" in limits:
+        torque = limits["torque"]
+        if not isinstance(torque, list) or len(torque) != len(joints):
+            raise SpecError(path, "limits.torque", f"expected a list of {len(joints)} numbers")
+        torque_limit = tuple(_finite_number(path, f"limits.torque[{i}]", t)
+                             for i, t in enumerate(torque))
+        bad = [t for t in torque_limit if t <= 0]
+        if bad:
+            raise SpecError(path, "limits.torque", f"limits must be positive, got {bad[0]}")
+
+    return Spec(path=path, name=name, description=description, joints=joints, kind=kind,
+                parameters=parameters, constants=constants, torque_limit=torque_limit,
+                sha256=hashlib.sha256(raw_bytes).hexdigest(), **model_fields)

@@ -1,0 +1,1 @@
+"""pyadapt: output-feedback adaptive robot control (reference, simulator, CLI)."""

@@ -1,0 +1,145 @@
+"""Numeric robot model evaluated from the symbolic derivation (the Python reference's model).
+
+`RobotModel` lambdifies the expressions of `modelgen.derive` (M, C, G, Y and the EKF residual
+derivatives) into scalar `math` code. Everything that needs M^-1 uses a numeric solve, exactly
+as the generated C does (DESIGN section 3):
+
+* forward dynamics, Eq. (19): qdd = M^-1 (tau - C(q, qd) qd - G(q));
+* EKF model on x = [q, qd, theta], Eq. (18): f = [qd, qdd, 0];
+* F = df/dx with d qdd/dq = -M^-1 dr/dq, d qdd/dqd = -M^-1 dr/dqd,
+  d qdd/dtheta = -M^-1 Y(q, qd, qd, qdd), where r = M a + C qd + G at a = qdd;
+* Gw = [[0, 0], [M^-1, 0], [0, I]], Eq. (21).
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import sympy as sp
+
+import modelgen
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+ROBOTS_DIR = REPO_ROOT / "robots"
+
+
+def _lambdify(args, matrix: sp.Matrix):
+    rows, cols = matrix.shape
+    fn = sp.lambdify(args, list(matrix), modules="math", cse=True)
+
+    def evaluate(*values):
+        return np.array(fn(*values), dtype=float).reshape(rows, cols)
+    return evaluate
+
+
+class RobotModel:
+    """Numeric M, C, G, Y and EKF pieces of one robot. Arrays in, numpy arrays out."""
+
+    def __init__(self, deriv):
+        self.deriv = deriv
+        spec = deriv.spec
+        self.spec = spec
+        self.name = spec.name
+        self.n, self.p = deriv.n, deriv.p
+        self.joints = list(spec.joints)
+        self.parameter_names = [p.name for p in spec.parameters]
+        self.theta_true = np.array([p.true for p in spec.parameters])
+        self.theta_initial = np.array([p.initial for p in spec.parameters])
+        self.bounds = np.array([p.bounds for p in spec.parameters])
+        self.torque_limit = None if spec.torque_limit is None else np.array(spec.torque_limit)
+        q, qd, v, a, th = deriv.q, deriv.qd, deriv.v, deriv.a, deriv.theta
+        self._M = _lambdify(q + th, deriv.M)
+        self._C = _lambdify(q + qd + th, deriv.C)
+        self._G = _lambdify(q + th, deriv.G)
+        self._Y = _lambdify(q + qd + v + a, deriv.Y)
+        mdot = sum((deriv.M.diff(qi) * qdi for qi, qdi in zip(q, qd)), sp.zeros(self.n, self.n))
+        self._Mdot = _lambdify(q + qd + th, mdot)
+        bias = deriv.C * sp.Matrix(qd) + deriv.G
+        self._bias = _lambdify(q + qd + th, bias)
+        jac = deriv.dr_dq.row_join(deriv.dr_dqd).row_join(deriv.Y_ekf)
+        self._J = _lambdify(q + qd + th + a, jac)
+
+    @classmethod
+    def from_spec(cls, path) -> "RobotModel":
+        spec = modelgen.load_spec(path)
+        return cls(modelgen.derive(spec))
+
+    # --- dynamics terms (Eq. 1) ---------------------------------------------------------
+    def mass_matrix(self, q, theta):
+        return self._M(*q, *theta)
+
+    def coriolis_matrix(self, q, qd, theta):
+        """Christoffel-form C(q, qd): Mdot - 2C is skew-symmetric."""
+        return self._C(*q, *qd, *theta)
+
+    def gravity(self, q, theta):
+        return self._G(*q, *theta)[:, 0]
+
+    def regressor(self, q, qd, v, a):
+        """Slotine-Li regressor: Y theta = M(q) a + C(q, qd) v + G(q)."""
+        return self._Y(*q, *qd, *v, *a)
+
+    def mass_matrix_dot(self, q, qd, theta):
+        """dM/dt along qd."""
+        return self._Mdot(*q, *qd, *theta)
+
+    def bias(self, q, qd, theta):
+        """h = C(q, qd) qd + G(q)."""
+        return self._bias(*q, *qd, *theta)[:, 0]
+
+    def inverse_dynamics(self, q, qd, qdd, theta):
+        """Eq. (1): T = M qdd + C qd + G."""
+        return self.mass_matrix(q, theta) @ qdd + self.bias(q, qd, theta)
+
+    def forward_dynamics(self, q, qd, tau, theta):
+        """Eq. (19): qdd = M^-1 (tau - C qd - G) by a Cholesky solve."""
+        L = np.linalg.cholesky(self.mass_matrix(q, theta))
+        return _chol_solve(L, np.asarray(tau, float) - self.bias(q, qd, theta))
+
+    # --- EKF model on x = [q, qd, theta] (Eqs. 18-21) -----------------------------------
+    def split(self, x):
+        n = self.n
+        return x[:n], x[n:2 * n], x[2 * n:]
+
+    def ekf_f(self, x, tau):
+        """Eq. (18): f(x, T) = [qd, qdd, 0]."""
+        q, qd, th = self.split(np.asarray(x, float))
+        return np.concatenate([qd, self.forward_dynamics(q, qd, tau, th), np.zeros(self.p)])
+
+    def ekf_jacobian(self, x, tau):
+        """F = df/dx (2n+p square), block structure [[0, I, 0], [dqdd/dx], [0, 0, 0]]."""
+        n, p = self.n, self.p
+        q, qd, th = self.split(np.asarray(x, float))
+        L = np.linalg.cholesky(self.mass_matrix(q, th))
+        qdd = _chol_solve(L, np.asarray(tau, float) - self.bias(q, qd, th))
+        dqdd = -_chol_solve(L, self._J(*q, *qd, *th, *qdd))
+        F = np.zeros((2 * n + p, 2 * n + p))
+        F[:n, n:2 * n] = np.eye(n)
+        F[n:2 * n, :] = dqdd
+        return F
+
+    def ekf_noise_input(self, x):
+        """Eq. (21): Gw = [[0, 0], [M^-1, 0], [0, I]], (2n+p) x (n+p)."""
+        n, p = self.n, self.p
+        q, _, th = self.split(np.asarray(x, float))
+        L = np.linalg.cholesky(self.mass_matrix(q, th))
+        Gw = np.zeros((2 * n + p, n + p))
+        Gw[n:2 * n, :n] = _chol_solve(L, np.eye(n))
+        Gw[2 * n:, n:] = np.eye(p)
+        return Gw
+
+
+def _chol_solve(L, b):
+    """Solve L L^T x = b."""
+    y = np.linalg.solve(L, b)
+    return np.linalg.solve(L.T, y)
+
+
+@lru_cache(maxsize=None)
+def load_robot(name_or_path: str) -> RobotModel:
+    """A bundled robot by name (robots/<name>.toml) or any spec path; cached."""
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = ROBOTS_DIR / f"{name_or_path}.toml"
+    return RobotModel.from_spec(path)

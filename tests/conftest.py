@@ -1,0 +1,28 @@
+import numpy as np
+import pytest
+
+BUNDLED = ["planar2", "carleton"]
+
+
+def pytest_addoption(parser):
+    parser.addoption("--update-golden", action="store_true",
+                     help="regenerate generated/ instead of comparing against it")
+
+
+@pytest.fixture
+def update_golden(request):
+    return request.config.getoption("--update-golden")
+
+
+@pytest.fixture(params=BUNDLED)
+def robot(request):
+    from pyadapt.model import load_robot
+    return load_robot(request.param)
+
+
+def random_states(model, count, seed):
+    """Seeded random (q, qd, v, a) tuples."""
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
+        yield (rng.uniform(-np.pi, np.pi, model.n), rng.normal(0, 2, model.n),
+               rng.normal(0, 2, model.n), rng.normal(0, 5, model.n))

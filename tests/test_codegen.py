@@ -1,0 +1,134 @@
+"""Generated C: strict compilation, C == symbolic model, golden files, determinism."""
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import modelgen
+from conftest import BUNDLED
+from pyadapt.model import REPO_ROOT, ROBOTS_DIR, load_robot
+from pyadapt.native import ModelKernels
+
+GENERATED = REPO_ROOT / "generated"
+STRICT = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-Wdouble-promotion",
+          "-Wfloat-equal"]
+KERNELS = ["mass_matrix", "coriolis_matrix", "gravity", "regressor", "ekf_f", "ekf_jacobian",
+           "ekf_noise_input"]
+
+
+@pytest.mark.parametrize("name", BUNDLED)
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_strict_compile(name, real, tmp_path):
+    flags = [f"-D{name.upper()}_REAL_FLOAT"] if real == "float" else []
+    for src in sorted((GENERATED / name).glob("*.c")):
+        subprocess.run(["gcc", *STRICT, "-O2", *flags, f"-I{REPO_ROOT / 'csrc'}", "-c", str(src),
+                        "-o", str(tmp_path / (src.stem + ".o"))], check=True)
+
+
+def _kernel_args(model, rng):
+    q = rng.uniform(-np.pi, np.pi, model.n)
+    qd, v, a = rng.normal(0, 2, (3, model.n))
+    th = model.theta_true * rng.uniform(0.5, 2.0, model.p)
+    x = np.concatenate([q, qd, th])
+    tau = rng.normal(0, 3, model.n)
+    return {"mass_matrix": (q, th), "coriolis_matrix": (q, qd, th), "gravity": (q, th),
+            "regressor": (q, qd, v, a), "ekf_f": (x, tau), "ekf_jacobian": (x, tau),
+            "ekf_noise_input": (x,)}
+
+
+@pytest.mark.parametrize("name", BUNDLED)
+@pytest.mark.parametrize("real,tol", [("double", 1e-12), ("float", 5e-5)])
+def test_c_matches_symbolic_model(name, real, tol):
+    model = load_robot(name)
+    kernels = ModelKernels(name, real)
+    rng = np.random.default_rng(11)
+    worst = {k: 0.0 for k in KERNELS}
+    for _ in range(100):
+        args = _kernel_args(model, rng)
+        if real == "float":  # compare at the float-rounded inputs
+            args = {k: tuple(np.float32(a).astype(float) for a in v) for k, v in args.items()}
+        for k in KERNELS:
+            ref = getattr(model, k)(*args[k])
+            out = getattr(kernels, k)(*args[k])
+            assert out.shape == ref.shape
+            err = np.abs(out - ref).max() / max(1.0, np.abs(ref).max())
+            worst[k] = max(worst[k], err)
+    assert max(worst.values()) <= tol, worst
+
+
+def test_kernels_return_nan_when_mass_matrix_not_positive_definite():
+    kernels = ModelKernels("planar2")
+    x = np.array([0.1, 0.2, 0.0, 0.0, -1.0, -2.0])  # negative inertias
+    assert np.isnan(kernels.ekf_f(x, [0.0, 0.0])).all()
+    assert np.isnan(kernels.ekf_jacobian(x, [0.0, 0.0])).all()
+    assert np.isnan(kernels.ekf_noise_input(x)).all()
+
+
+def test_golden_generated_files_are_current(tmp_path, update_golden):
+    """Regenerate the bundled robots and compare byte for byte (`--update-golden` rewrites)."""
+    out = GENERATED if update_golden else tmp_path
+    for name in BUNDLED:
+        modelgen.build(modelgen.load_spec(ROBOTS_DIR / f"{name}.toml"), out)
+    if update_golden:
+        return
+    for name in BUNDLED:
+        fresh = sorted(p.name for p in (tmp_path / name).iterdir())
+        committed = sorted(p.name for p in (GENERATED / name).iterdir())
+        assert fresh == committed
+        for fname in fresh:
+            assert (tmp_path / name / fname).read_bytes() == (GENERATED / name / fname).read_bytes(), \
+                f"generated/{name}/{fname} is stale: run `modelgen build` (or pytest --update-golden)"
+
+
+def test_build_is_deterministic_across_hash_seeds(tmp_path):
+    outs = []
+    for seed in ("0", "12345"):
+        out = tmp_path / seed
+        env = dict(os.environ, PYTHONHASHSEED=seed)
+        subprocess.run([sys.executable, "-m", "modelgen.cli", "build", "--out", str(out),
+                        str(ROBOTS_DIR / "carleton.toml")], check=True, env=env,
+                       capture_output=True)
+        outs.append({p.name: p.read_bytes() for p in (out / "carleton").iterdir()})
+    assert outs[0] == outs[1]
+
+
+@pytest.mark.parametrize("name", BUNDLED)
+def test_stamp_and_model_json(name):
+    spec = modelgen.load_spec(ROBOTS_DIR / f"{name}.toml")
+    meta = json.loads((GENERATED / name / "model.json").read_text())
+    assert meta["name"] == name and meta["n"] == spec.n and meta["p"] == spec.p
+    assert meta["joints"] == list(spec.joints)
+    assert [p["name"] for p in meta["parameters"]] == [p.name for p in spec.parameters]
+    assert [p["true"] for p in meta["parameters"]] == [p.true for p in spec.parameters]
+    assert [p["initial"] for p in meta["parameters"]] == [p.initial for p in spec.parameters]
+    assert [p["bounds"] for p in meta["parameters"]] == [list(p.bounds) for p in spec.parameters]
+    assert set(meta["ops"]) == set(KERNELS)
+    assert all(isinstance(v, int) and v > 0 for k, v in meta["ops"].items() if k != "gravity")
+    total = sum(meta["ops"].values())
+    for f in (GENERATED / name).glob("*.[ch]"):
+        head = f.read_text().split("*/")[0]
+        assert "do not edit" in head
+        assert f"modelgen {modelgen.__version__}" in head
+        assert spec.sha256 in head
+        assert f"operations: {total}" in head
+
+
+def test_op_counts_follow_the_emitted_code():
+    """Planar2's mass matrix: t0 = 2*th2 (1), cos (1), M0 = t0 + th1 + t0*t1 (3), M1 = th2 + t1*th2 (2)."""
+    meta = json.loads((GENERATED / "planar2" / "model.json").read_text())
+    assert meta["ops"]["mass_matrix"] == 7
+    assert meta["ops"]["gravity"] == 0
+
+
+def test_float_build_uses_float_math_only(tmp_path):
+    """In the float build no double-precision math function is referenced."""
+    obj = tmp_path / "m.o"
+    subprocess.run(["gcc", *STRICT, "-O0", "-DPLANAR2_REAL_FLOAT", f"-I{REPO_ROOT / 'csrc'}", "-c",
+                    str(GENERATED / "planar2" / "planar2_model.c"), "-o", str(obj)], check=True)
+    syms = subprocess.run(["nm", "-u", str(obj)], capture_output=True, text=True).stdout.split()
+    assert "cosf" in syms and "sinf" in syms
+    assert not {"cos", "sin", "sqrt"} & set(syms)
