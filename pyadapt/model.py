@@ -94,46 +94,72 @@ class RobotModel:
 
     def forward_dynamics(self, q, qd, tau, theta):
         """Eq. (19): qdd = M^-1 (tau - C qd - G) by a Cholesky solve."""
-        L = np.linalg.cholesky(self.mass_matrix(q, theta))
-        return _chol_solve(L, np.asarray(tau, float) - self.bias(q, qd, theta))
+        L = cholesky(self.mass_matrix(q, theta))
+        return chol_solve(L, np.asarray(tau, float) - self.bias(q, qd, theta))
+
+    def solve_mass(self, q, theta, b):
+        """M(q, theta)^-1 b by a Cholesky solve."""
+        return chol_solve(cholesky(self.mass_matrix(q, theta)), np.asarray(b, float))
 
     # --- EKF model on x = [q, qd, theta] (Eqs. 18-21) -----------------------------------
     def split(self, x):
         n = self.n
         return x[:n], x[n:2 * n], x[2 * n:]
 
+    def ekf_model(self, x, tau):
+        """(f, F, Gw) of Eqs. (18)-(21) at (x, tau) with one factorisation of M."""
+        n, p = self.n, self.p
+        q, qd, th = self.split(np.asarray(x, float))
+        L = cholesky(self.mass_matrix(q, th))
+        qdd = chol_solve(L, np.asarray(tau, float) - self.bias(q, qd, th))
+        f = np.concatenate([qd, qdd, np.zeros(p)])                       # Eq. (18)
+        F = np.zeros((2 * n + p, 2 * n + p))                             # [[0, I, 0],
+        F[:n, n:2 * n] = np.eye(n)                                       #  [dqdd/dx],
+        F[n:2 * n, :] = -chol_solve(L, self._J(*q, *qd, *th, *qdd))      #  [0, 0, 0]]
+        Gw = np.zeros((2 * n + p, n + p))                                # Eq. (21)
+        Gw[n:2 * n, :n] = chol_solve(L, np.eye(n))
+        Gw[2 * n:, n:] = np.eye(p)
+        return f, F, Gw
+
     def ekf_f(self, x, tau):
-        """Eq. (18): f(x, T) = [qd, qdd, 0]."""
+        """Eq. (18): f(x, T) = [qd, qdd, 0] with qdd from Eq. (19)."""
         q, qd, th = self.split(np.asarray(x, float))
         return np.concatenate([qd, self.forward_dynamics(q, qd, tau, th), np.zeros(self.p)])
 
     def ekf_jacobian(self, x, tau):
         """F = df/dx (2n+p square), block structure [[0, I, 0], [dqdd/dx], [0, 0, 0]]."""
-        n, p = self.n, self.p
-        q, qd, th = self.split(np.asarray(x, float))
-        L = np.linalg.cholesky(self.mass_matrix(q, th))
-        qdd = _chol_solve(L, np.asarray(tau, float) - self.bias(q, qd, th))
-        dqdd = -_chol_solve(L, self._J(*q, *qd, *th, *qdd))
-        F = np.zeros((2 * n + p, 2 * n + p))
-        F[:n, n:2 * n] = np.eye(n)
-        F[n:2 * n, :] = dqdd
-        return F
+        return self.ekf_model(x, tau)[1]
 
     def ekf_noise_input(self, x):
         """Eq. (21): Gw = [[0, 0], [M^-1, 0], [0, I]], (2n+p) x (n+p)."""
-        n, p = self.n, self.p
-        q, _, th = self.split(np.asarray(x, float))
-        L = np.linalg.cholesky(self.mass_matrix(q, th))
-        Gw = np.zeros((2 * n + p, n + p))
-        Gw[n:2 * n, :n] = _chol_solve(L, np.eye(n))
-        Gw[2 * n:, n:] = np.eye(p)
-        return Gw
+        return self.ekf_model(x, np.zeros(self.n))[2]
 
 
-def _chol_solve(L, b):
-    """Solve L L^T x = b."""
-    y = np.linalg.solve(L, b)
-    return np.linalg.solve(L.T, y)
+def cholesky(M):
+    """Lower Cholesky factor of a small SPD matrix (plain loops: for n <= 7 this is several
+    times faster than numpy.linalg's per-call overhead). Raises LinAlgError if not PD."""
+    n = M.shape[0]
+    L = np.zeros_like(M)
+    for j in range(n):
+        s = M[j, j] - L[j, :j] @ L[j, :j]
+        if not s > 0 or not np.isfinite(s):
+            raise np.linalg.LinAlgError("mass matrix is not positive definite")
+        d = np.sqrt(s)
+        L[j, j] = d
+        for i in range(j + 1, n):
+            L[i, j] = (M[i, j] - L[i, :j] @ L[j, :j]) / d
+    return L
+
+
+def chol_solve(L, b):
+    """Solve L L^T x = b for b of shape (n,) or (n, m)."""
+    n = L.shape[0]
+    y = np.array(b, dtype=float)
+    for i in range(n):
+        y[i] = (y[i] - L[i, :i] @ y[:i]) / L[i, i]
+    for i in range(n - 1, -1, -1):
+        y[i] = (y[i] - L[i + 1:, i] @ y[i + 1:]) / L[i, i]
+    return y
 
 
 @lru_cache(maxsize=None)

@@ -1,0 +1,44 @@
+"""Context baseline: computed torque with the true parameters and the true state.
+
+T = M(q) (qdd_d + Kv (qdot_d - qdot) + Kp (q_d - q)) + C(q, qdot) qdot + G(q), theta = true.
+(The other baselines, the adaptive laws fed the true velocity, are the `full_state` options of
+LeeKhalil and Craig.)
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .controller import Controller
+
+
+@dataclass
+class ComputedTorqueConfig:
+    kp: float | list = 4.0
+    kd: float | list = 4.0
+
+
+class ComputedTorque(Controller):
+    name = "computed-torque"
+    needs_velocity = True
+
+    def __init__(self, model, config: ComputedTorqueConfig = ComputedTorqueConfig()):
+        self.cfg = config
+        vec = lambda v: np.broadcast_to(np.asarray(v, float), (model.n,)).copy()  # noqa: E731
+        self.kp, self.kv = vec(config.kp), vec(config.kd)
+        super().__init__(model)
+
+    def initial_state(self):
+        return np.zeros(0)
+
+    def torque(self, z, meas, ref):
+        th = self.model.theta_true
+        v = ref.qdd + self.kv * (ref.qd - meas.qd) + self.kp * (ref.q - meas.q)
+        return self.model.mass_matrix(meas.q, th) @ v + self.model.bias(meas.q, meas.qd, th)
+
+    def derivative(self, z, meas, ref, T):
+        return np.zeros(0)
+
+    def estimates(self, z):
+        return {}

@@ -1,0 +1,102 @@
+"""pyadapt command line: simulate an experiment file, reproduce the paper's simulation study.
+
+Exit codes: 0 success, 2 bad input, 1 internal failure.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+from modelgen.errors import SpecError
+
+from .experiment import ExperimentError
+
+
+def _atomic_dir(target: Path, fill):
+    """Run fill(tmpdir) and move the result to `target` only when it completes."""
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+    try:
+        value = fill(tmp)
+        if target.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old.", dir=target.parent))
+            os.rename(target, old / "x")
+            os.rename(tmp, target)
+            shutil.rmtree(old)
+        else:
+            os.rename(tmp, target)
+        return value
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def cmd_simulate(args) -> int:
+    from .experiment import load_experiment, run_experiment, write_outputs
+
+    exp = load_experiment(args.experiment)
+    out = Path(args.out or Path("out") / Path(args.experiment).stem)
+
+    def fill(tmp):
+        result, metrics = run_experiment(exp, backend=args.backend, progress=not args.no_progress)
+        write_outputs(tmp, exp, result, metrics)
+        return metrics
+
+    metrics = _atomic_dir(out, fill)
+    peak = ", ".join(f"{v:.4f}" for v in metrics["peak_error"])
+    print(f"{exp.label()}: peak error [{peak}] rad, diverged={metrics['diverged']} -> {out}")
+    return 0
+
+
+def cmd_reproduce(args) -> int:
+    from .reproduce import reproduce
+
+    if args.backend != "python":
+        raise ExperimentError("--backend", None, f"backend {args.backend!r} is not available "
+                              "(only 'python' in this version)")
+    out = Path(args.out)
+    results = _atomic_dir(out, lambda tmp: reproduce(tmp, quick=args.quick, workers=args.workers,
+                                                      progress=not args.no_progress))
+    paper = [c for c in results["cases"] if c["group"] == "paper"]
+    print(f"{len(results['cases'])} cases ({len(paper)} paper cases) in "
+          f"{results['wall_seconds']:.0f} s -> {out / 'report.md'}")
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="pyadapt", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("simulate", help="run one experiment TOML file")
+    s.add_argument("experiment", help="experiment file (see experiments/)")
+    s.add_argument("--out", help="output folder (default: out/<experiment name>)")
+    s.add_argument("--backend", default="python", choices=["python"])
+    s.add_argument("--no-progress", action="store_true", help="no progress bar")
+    s.set_defaults(func=cmd_simulate)
+    r = sub.add_parser("reproduce", help="the paper's simulation study -> report.md, results.json")
+    r.add_argument("--out", default="out/reproduce", help="output folder (default: out/reproduce)")
+    r.add_argument("--quick", action="store_true",
+                   help="sampled mode only, short runs (for tests and a first look)")
+    r.add_argument("--workers", type=int, default=None, help="parallel processes (default: 2)")
+    r.add_argument("--backend", default="python", choices=["python"])
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.set_defaults(func=cmd_reproduce)
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (ExperimentError, SpecError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    except Exception as exc:
+        print(f"internal error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

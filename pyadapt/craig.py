@@ -1,0 +1,118 @@
+"""Craig-Hsu-Sastry adaptive computed torque with the paper's linear observer (Sec. 4, Eqs. 13-17).
+
+State z = [q_hat (n), qdot_hat (n), theta_hat (p)].
+
+Linear observer per joint, Eq. (17), driven by the measured position y and by v = qdd*:
+    q_hat'    = qdot_hat + K1 (y - q_hat)
+    qdot_hat' = v        + K2 (y - q_hat)
+The acceleration estimate is "a copy of the qdot_hat' term": qdd_hat = v + K2 (y - q_hat).
+
+Control, Eqs. (13)-(14), with the observer's estimates (the arguments of C^ are unstated in the
+paper; by default C^(q_hat, qdot_hat) qdot_hat, with position = "measured" the measured y
+replaces q_hat in M^, C^, G^ and Y):
+    E    = q_d - q_hat,  E' = qdot_d - qdot_hat                  (servo error, E = q_d - q)
+    qdd* = qdd_d + Kv E' + Kp E                                 (14)
+    T    = M^(q_hat) qdd* + C^(q_hat, qdot_hat) qdot_hat + G^(q_hat)   (13)
+
+Adaptation, Eq. (15): theta_hat' = Gamma Y(q_hat, qdot_hat, qdd_hat)^T M^-1(q_hat) E1,
+E1 = E' + Psi E, with Y(q, qd, qdd) = Y(q, qd, qd, qdd) in the Slotine-Li regressor's notation.
+Reset, Eq. (16), after every step: theta_i <- a_i if theta_i <= a_i - delta, and
+theta_i <- b_i if theta_i >= b_i + delta.
+
+Full-state variant (baseline): q, qdot and qdd are measured; only theta_hat is integrated.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .controller import Controller
+
+
+@dataclass
+class CraigConfig:
+    gamma: float | list = 1.0
+    kp: float | list = 4.0
+    kd: float | list = 4.0          # Kv of Eq. (14)
+    psi: float | list = 1.0         # Psi: (s + psi)/(s^2 + kv s + kp) SPR
+    K1: float | list = 20.0         # observer gains (Sec. 4.1: poles -10 +- 10 sqrt(2) j)
+    K2: float | list = 300.0
+    delta: float = 0.1              # reset margin of Eq. (16) (unstated)
+    position: str = "observer"      # q in M^, C^, G^, Y: "observer" (q_hat) or "measured" (y)
+    full_state: bool = False
+
+
+def parameter_reset(theta, lower, upper, delta):
+    """Eq. (16)."""
+    theta = np.where(theta <= lower - delta, lower, theta)
+    return np.where(theta >= upper + delta, upper, theta)
+
+
+class Craig(Controller):
+    name = "craig"
+
+    def __init__(self, model, config: CraigConfig = CraigConfig(), theta0=None):
+        self.cfg = config
+        n, p = model.n, model.p
+        vec = lambda v, k: np.broadcast_to(np.asarray(v, float), (k,)).copy()  # noqa: E731
+        self.gamma = vec(config.gamma, p)
+        self.kp, self.kv, self.psi = vec(config.kp, n), vec(config.kd, n), vec(config.psi, n)
+        self.K1, self.K2 = vec(config.K1, n), vec(config.K2, n)
+        self.lower, self.upper = model.bounds[:, 0], model.bounds[:, 1]
+        self.theta0 = model.theta_initial if theta0 is None else np.asarray(theta0, float)
+        if config.position not in ("observer", "measured"):
+            raise ValueError(f"craig.position must be 'observer' or 'measured', "
+                             f"got {config.position!r}")
+        self.needs_velocity = self.needs_acceleration = config.full_state
+        super().__init__(model)
+
+    def initial_state(self):
+        return np.concatenate([np.zeros(2 * self.n), self.theta0])
+
+    def _state(self, z, meas):
+        """(q, qdot) used by the control and adaptation laws."""
+        n = self.n
+        if self.cfg.full_state:
+            return meas.q, meas.qd
+        if self.cfg.position == "measured":
+            return meas.q, z[n:2 * n]
+        return z[:n], z[n:2 * n]
+
+    def _qdd_star(self, q, qd, ref):
+        return ref.qdd + self.kv * (ref.qd - qd) + self.kp * (ref.q - q)   # Eq. (14)
+
+    def torque(self, z, meas, ref):
+        q, qd = self._state(z, meas)
+        theta = z[2 * self.n:]
+        v = self._qdd_star(q, qd, ref)
+        return self.model.mass_matrix(q, theta) @ v + self.model.bias(q, qd, theta)  # Eq. (13)
+
+    def derivative(self, z, meas, ref, T):
+        n = self.n
+        q, qd = self._state(z, meas)
+        theta = z[2 * n:]
+        v = self._qdd_star(q, qd, ref)
+        if self.cfg.full_state:
+            dq = dqd = np.zeros(n)
+            qdd = meas.qdd
+        else:
+            innov = meas.q - z[:n]
+            dq = qd + self.K1 * innov                                   # Eq. (17)
+            dqd = v + self.K2 * innov
+            qdd = dqd
+        E, Edot = ref.q - q, ref.qd - qd
+        E1 = Edot + self.psi * E
+        Y = self.model.regressor(q, qd, qd, qdd)
+        dtheta = self.gamma * (Y.T @ self.model.solve_mass(q, theta, E1))  # Eq. (15)
+        return np.concatenate([dq, dqd, dtheta])
+
+    def discrete_update(self, z):
+        n = self.n
+        z = z.copy()
+        z[2 * n:] = parameter_reset(z[2 * n:], self.lower, self.upper, self.cfg.delta)
+        return z
+
+    def estimates(self, z):
+        n = self.n
+        return {"q_hat": z[:n], "qd_hat": z[n:2 * n], "theta_hat": z[2 * n:]}

@@ -1,0 +1,207 @@
+"""Experiment files (TOML) and running them.
+
+```toml
+robot = "planar2"             # bundled robot name or a spec path (relative to this file)
+controller = "lee-khalil"     # lee-khalil | craig | ekf | computed-torque
+mode = "sampled"              # sampled | continuous
+duration = 60.0               # s
+Ts = 0.001                    # sample time, s
+plant_substeps = 1            # plant RK4 steps per sample
+seed = 1                      # measurement-noise seed
+[trajectory]                  # pyadapt.trajectories.make_trajectory
+kind = "square"
+[noise]                       # pyadapt.measurement.PositionSensor
+kind = "uniform"              # none | uniform | quantize
+bits = 12
+[params]                      # fields of the controller's config dataclass
+gamma = 1.0
+```
+Bad input raises ExperimentError naming the file and key (the CLI exits 2).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .baselines import ComputedTorque, ComputedTorqueConfig
+from .craig import Craig, CraigConfig
+from .ekf import EKF, EKFConfig
+from .lee_khalil import LeeKhalil, LeeKhalilConfig
+from .measurement import PositionSensor
+from .model import ROBOTS_DIR, load_robot
+from .simulate import SimConfig
+from .trajectories import make_trajectory
+
+CONTROLLERS = {
+    "lee-khalil": (LeeKhalil, LeeKhalilConfig),
+    "craig": (Craig, CraigConfig),
+    "ekf": (EKF, EKFConfig),
+    "computed-torque": (ComputedTorque, ComputedTorqueConfig),
+}
+TOP_KEYS = {"robot", "controller", "mode", "duration", "Ts", "plant_substeps", "seed",
+            "trajectory", "noise", "params", "description", "divergence_error"}
+
+
+class ExperimentError(ValueError):
+    def __init__(self, path, key, what):
+        where = f"{path}: {key}" if key else str(path)
+        super().__init__(f"{where}: {what}")
+
+
+@dataclass
+class Experiment:
+    robot: str
+    controller: str
+    mode: str = "sampled"
+    duration: float = 60.0
+    Ts: float = 1e-3
+    plant_substeps: int = 1
+    seed: int = 1
+    trajectory: dict = field(default_factory=lambda: {"kind": "square"})
+    noise: dict = field(default_factory=lambda: {"kind": "none"})
+    params: dict = field(default_factory=dict)
+    description: str = ""
+    divergence_error: float = 10.0
+    source: str = "<dict>"
+
+    def model(self):
+        return load_robot(self.robot)
+
+    def make_controller(self, model):
+        cls, cfg_cls = CONTROLLERS[self.controller]
+        params = dict(self.params)
+        if cfg_cls is EKFConfig:
+            params.setdefault("Ts", self.Ts)
+            if "P0" in params and not isinstance(params["P0"], list):
+                params["P0"] = [params["P0"]] * (2 * model.n + model.p)
+        return cls(model, cfg_cls(**params))
+
+    def make_sensor(self):
+        return PositionSensor(self.noise.get("kind", "none"), bits=self.noise.get("bits", 12),
+                              seed=self.seed)
+
+    def sim_config(self, log_every=1):
+        return SimConfig(Ts=self.Ts, duration=self.duration, mode=self.mode,
+                         plant_substeps=self.plant_substeps,
+                         divergence_error=self.divergence_error, log_every=log_every)
+
+    def label(self):
+        return f"{self.robot} {self.controller} {self.mode} noise={self.noise.get('kind')}"
+
+
+def _number(path, key, value, positive=True):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ExperimentError(path, key, f"expected a finite number, got {value!r}")
+    if positive and value <= 0:
+        raise ExperimentError(path, key, f"must be positive, got {value!r}")
+    return value
+
+
+def validate(exp: Experiment) -> Experiment:
+    """Check every field (builds the robot, controller, sensor and trajectory once)."""
+    path = exp.source
+    if exp.controller not in CONTROLLERS:
+        raise ExperimentError(path, "controller", f"unknown controller {exp.controller!r} "
+                              f"(expected one of {', '.join(CONTROLLERS)})")
+    if exp.mode not in ("sampled", "continuous"):
+        raise ExperimentError(path, "mode", f"expected 'sampled' or 'continuous', got {exp.mode!r}")
+    for key in ("duration", "Ts", "divergence_error"):
+        _number(path, key, getattr(exp, key))
+    if not isinstance(exp.plant_substeps, int) or exp.plant_substeps < 1:
+        raise ExperimentError(path, "plant_substeps", "expected a positive integer")
+    if not isinstance(exp.seed, int) or isinstance(exp.seed, bool):
+        raise ExperimentError(path, "seed", "expected an integer")
+    try:
+        model = exp.model()
+    except Exception as exc:
+        raise ExperimentError(path, "robot", str(exc)) from None
+    cfg_cls = CONTROLLERS[exp.controller][1]
+    names = {f.name for f in dataclasses.fields(cfg_cls)}
+    for key in exp.params:
+        if key not in names:
+            raise ExperimentError(path, f"params.{key}", f"unknown parameter for {exp.controller} "
+                                  f"(allowed: {', '.join(sorted(names))})")
+    try:
+        exp.make_controller(model)
+    except (ValueError, TypeError) as exc:
+        raise ExperimentError(path, "params", str(exc)) from None
+    try:
+        exp.make_sensor()
+    except ValueError as exc:
+        raise ExperimentError(path, "noise", str(exc)) from None
+    try:
+        make_trajectory(exp.trajectory, model.n)
+    except ValueError as exc:
+        raise ExperimentError(path, "trajectory", str(exc)) from None
+    return exp
+
+
+def load_experiment(path) -> Experiment:
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ExperimentError(path, None, "file not found") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ExperimentError(path, None, f"not valid TOML: {exc}") from None
+    extra = sorted(set(data) - TOP_KEYS)
+    if extra:
+        raise ExperimentError(path, extra[0], f"unknown key (allowed: {', '.join(sorted(TOP_KEYS))})")
+    for required in ("robot", "controller"):
+        if required not in data:
+            raise ExperimentError(path, required, "missing required key")
+    robot = data["robot"]
+    if not isinstance(robot, str):
+        raise ExperimentError(path, "robot", "expected a robot name or spec path")
+    if robot.endswith(".toml"):
+        robot = str((path.parent / robot).resolve())
+    elif not (ROBOTS_DIR / f"{robot}.toml").exists():
+        raise ExperimentError(path, "robot", f"no bundled robot {robot!r} in {ROBOTS_DIR}")
+    for table in ("trajectory", "noise", "params"):
+        if table in data and not isinstance(data[table], dict):
+            raise ExperimentError(path, table, "expected a table")
+    fields = {k: v for k, v in data.items() if k != "robot"}
+    exp = Experiment(robot=robot, source=str(path), **fields)
+    return validate(exp)
+
+
+def run_experiment(exp: Experiment, backend: str = "python", progress: bool = False,
+                   log_every: int = 1):
+    """Simulate one experiment; returns (SimResult, metrics dict)."""
+    from .metrics import run_metrics
+    from .simulate import simulate
+
+    if backend != "python":
+        raise ExperimentError(exp.source, "backend", f"backend {backend!r} is not available "
+                              "(only 'python' in this version)")
+    model = exp.model()
+    controller = exp.make_controller(model)
+    trajectory = make_trajectory(exp.trajectory, model.n)
+    result = simulate(model, controller, trajectory, exp.make_sensor(), exp.sim_config(log_every),
+                      progress=progress)
+    return result, run_metrics(result, model)
+
+
+def write_outputs(outdir, exp: Experiment, result, metrics, figures=True):
+    """metrics.json, timeseries.npz and the PNG figures of one run."""
+    import json
+
+    import numpy as np
+
+    from .plots import run_figures
+
+    out = Path(outdir)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = {"experiment": {k: v for k, v in dataclasses.asdict(exp).items()}, **metrics}
+    (out / "metrics.json").write_text(json.dumps(meta, indent=2) + "\n")
+    arrays = {"t": result.t, "q": result.q, "qd": result.qd, "q_des": result.q_des,
+              "qd_des": result.qd_des, "error": result.error, "torque": result.torque,
+              "theta_hat": result.theta_hat}
+    arrays.update({f"est_{k}": v for k, v in result.estimates.items()})
+    np.savez_compressed(out / "timeseries.npz", **arrays)
+    if figures:
+        run_figures(result, exp.model(), out, title=f"({exp.controller}, {exp.mode})")
+    return out

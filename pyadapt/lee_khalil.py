@@ -1,0 +1,128 @@
+"""Lee-Khalil adaptive output feedback with a high-gain observer (paper Sec. 3, Eqs. 9-12).
+
+State z = [x1_hat (n), x2_hat (n), theta_hat (p)] with x1 = e = q - q_d, x2 = de/dt.
+From the observer, q_hat = q_d + x1_hat and qdot_hat = qdot_d + x2_hat.
+
+Control, Eq. (9) with the observer's estimates replacing e, de/dt (Sec. 3):
+    lambda   = lambda0 / (1 + ||x1_hat||)
+    qdot_r   = qdot_hat - lambda x1_hat
+    T        = M^(q_hat) qdd_d + C^(q_hat, qdot_r) qdot_d + G^(q_hat) - Kd x2_hat - Kp x1_hat
+             = Y(q_hat, qdot_r, qdot_d, qdd_d) theta_hat - Kd x2_hat - Kp x1_hat
+    T^s      = sat(T) at the controller's saturation level (prevents observer peaking)
+The C^(q, qdot_r) qdot_d term needs the Christoffel form of C (DESIGN section 5).
+
+Adaptation with projection, Eq. (10): phi = -Y_r^T(q_hat, qdot_r, qdot_d, qdd_d) s,
+s = x2_hat + lambda x1_hat, and per parameter
+    gamma_i phi_i                           if a_i < th_i < b_i, or th_i >= b_i and phi_i <= 0,
+                                            or th_i <= a_i and phi_i >= 0
+    gamma_i (1 + (b_i - th_i)/delta) phi_i  if th_i >= b_i and phi_i > 0
+    gamma_i (1 + (th_i - a_i)/delta) phi_i  if th_i <= a_i and phi_i < 0
+which keeps theta_hat in [a_i - delta, b_i + delta].
+
+High-gain observer, Eqs. (11)-(12), with x1 = y - q_d from the measured position y:
+    x1_hat' = x2_hat + (L1/eps)(x1 - x1_hat)
+    x2_hat' = (L2/eps^2)(x1 - x1_hat) - qdd_d
+              + M^-1(q_hat) [T^s - C^(q_hat, qdot_hat) qdot_hat - G^(q_hat)]
+(the estimated forward dynamics at theta_hat). As Eq. (12) writes T^s(x_hat, ..., theta_hat),
+the observer is driven by the control law evaluated at its current state, also inside the
+sampled-mode RK4 step (where the plant gets the torque held from the sample instant).
+
+Full-state variant (baseline): x1 = q - q_d and x2 = qdot - qdot_d are measured and only the
+parameters are integrated.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .controller import Controller, Measurement, Reference, saturate
+
+
+@dataclass
+class LeeKhalilConfig:
+    gamma: float | list = 1.0        # Gamma = diag(gamma) adaptation gain
+    kp: float | list = 4.0
+    kd: float | list = 4.0
+    lambda0: float = 0.5             # unstated in the paper (see the reproduce sensitivity)
+    epsilon: float = 1e-3            # observer gain parameter (Sec. 3.1)
+    L1: float | list = 1.0           # L1 = diag, L2 = diag: A_bar Hurwitz
+    L2: float | list = 1.0
+    saturation: float | list = 150.0  # T^s level, Nm (unstated)
+    delta: float = 0.05              # projection margin (unstated; keeps theta_hat >= a - delta > 0)
+    full_state: bool = False         # baseline: true e, de/dt instead of the observer
+
+
+def projection(theta, phi, gamma, lower, upper, delta):
+    """Eq. (10): the projected adaptation rate for every parameter."""
+    rate = gamma * phi
+    over = (theta >= upper) & (phi > 0)
+    under = (theta <= lower) & (phi < 0)
+    rate = np.where(over, gamma * (1.0 + (upper - theta) / delta) * phi, rate)
+    rate = np.where(under, gamma * (1.0 + (theta - lower) / delta) * phi, rate)
+    return rate
+
+
+class LeeKhalil(Controller):
+    name = "lee-khalil"
+
+    def __init__(self, model, config: LeeKhalilConfig = LeeKhalilConfig(), theta0=None):
+        self.cfg = config
+        n, p = model.n, model.p
+        vec = lambda v, k: np.broadcast_to(np.asarray(v, float), (k,)).copy()  # noqa: E731
+        self.gamma = vec(config.gamma, p)
+        self.kp, self.kd = vec(config.kp, n), vec(config.kd, n)
+        self.L1, self.L2 = vec(config.L1, n), vec(config.L2, n)
+        self.sat = vec(config.saturation, n)
+        self.lower, self.upper = model.bounds[:, 0], model.bounds[:, 1]
+        self.theta0 = model.theta_initial if theta0 is None else np.asarray(theta0, float)
+        self.needs_velocity = config.full_state
+        super().__init__(model)
+
+    def initial_state(self):
+        # robot starts at rest on the trajectory: zero observed error (Sec. 3.1)
+        return np.concatenate([np.zeros(2 * self.n), self.theta0])
+
+    def _errors(self, z, meas: Measurement, ref: Reference):
+        n = self.n
+        if self.cfg.full_state:
+            return meas.q - ref.q, meas.qd - ref.qd
+        return z[:n], z[n:2 * n]
+
+    def _law(self, z, meas, ref):
+        """Eq. (9): returns T^s and the pieces the adaptation law reuses."""
+        e, edot = self._errors(z, meas, ref)
+        theta = z[2 * self.n:]
+        lam = self.cfg.lambda0 / (1.0 + np.linalg.norm(e))
+        q_hat = ref.q + e
+        qdot_r = ref.qd + edot - lam * e
+        Yr = self.model.regressor(q_hat, qdot_r, ref.qd, ref.qdd)
+        T = Yr @ theta - self.kd * edot - self.kp * e
+        return saturate(T, self.sat), Yr, e, edot, lam, q_hat
+
+    def torque(self, z, meas, ref):
+        return self._law(z, meas, ref)[0]
+
+    def derivative(self, z, meas, ref, T):
+        n = self.n
+        T_s, Yr, e, edot, lam, q_hat = self._law(z, meas, ref)
+        theta = z[2 * n:]
+        s = edot + lam * e
+        phi = -Yr.T @ s
+        dtheta = projection(theta, phi, self.gamma, self.lower, self.upper, self.cfg.delta)
+        if self.cfg.full_state:
+            return np.concatenate([np.zeros(2 * n), dtheta])
+        # Eqs. (11)-(12)
+        eps = self.cfg.epsilon
+        innov = (meas.q - ref.q) - e
+        qdot_hat = ref.qd + edot
+        # Eq. (12) drives the observer with T^s(x_hat, theta_hat), the control law at the
+        # observer's own state (in sampled mode this differs from the held torque T)
+        qdd_hat = self.model.forward_dynamics(q_hat, qdot_hat, T_s, theta)
+        dx1 = edot + (self.L1 / eps) * innov
+        dx2 = (self.L2 / eps ** 2) * innov - ref.qdd + qdd_hat
+        return np.concatenate([dx1, dx2, dtheta])
+
+    def estimates(self, z):
+        n = self.n
+        return {"e_hat": z[:n], "edot_hat": z[n:2 * n], "theta_hat": z[2 * n:]}

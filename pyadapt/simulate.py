@@ -1,0 +1,188 @@
+"""Closed-loop simulation: true plant (RK4), sensor, reference trajectory and one controller.
+
+Plant: Eq. (1) with the spec's true parameters, qdd = M^-1 (T - C qd - G), integrated by RK4;
+the applied torque is saturated at the spec's actuator limits (`[limits] torque`), and
+controllers are given that applied torque.
+
+Modes (see pyadapt.controller for the controller side):
+* ``sampled``: every Ts the position is measured, the controller computes T_k (held, zero-order
+  hold) and advances its state by one RK4 step with inputs held; the plant is integrated over
+  the sample with ``plant_substeps`` RK4 steps.
+* ``continuous``: plant and controller form one ODE integrated by RK4 with step
+  Ts / plant_substeps; the torque is recomputed at every stage; the reference is evaluated at
+  the stage times; the additive measurement noise w_k is drawn once per step and held
+  (quantisation is applied to the stage's position).
+
+A run stops early and is marked diverged when the tracking error exceeds
+``divergence_error`` rad or any state becomes non-finite.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .controller import Measurement, Reference, saturate
+from .integrate import rk4_step
+
+
+@dataclass
+class SimConfig:
+    Ts: float = 1e-3
+    duration: float = 100.0
+    mode: str = "sampled"            # "sampled" | "continuous"
+    plant_substeps: int = 1
+    divergence_error: float = 10.0   # rad
+    log_every: int = 1               # keep every k-th sample in the time series
+
+
+@dataclass
+class SimResult:
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    q_des: np.ndarray
+    qd_des: np.ndarray
+    torque: np.ndarray
+    theta_hat: np.ndarray
+    estimates: dict = field(default_factory=dict)  # q_hat / qd_hat / e_hat ... time series
+    diverged: bool = False
+    diverged_at: float | None = None
+    Ts: float = 1e-3
+
+    @property
+    def error(self):
+        """Tracking error e = q - q_d."""
+        return self.q - self.q_des
+
+
+def _forward(model, theta, q, qd, T):
+    return model.forward_dynamics(q, qd, T, theta)
+
+
+class _Loop:
+    """One closed loop's pieces; `sampled_step` and `continuous_step` advance one sample."""
+
+    def __init__(self, model, controller, sensor, cfg, theta, refs):
+        self.model, self.c, self.sensor, self.cfg = model, controller, sensor, cfg
+        self.theta, self.n = theta, model.n
+        self.limit = model.torque_limit
+        self.m = int(cfg.plant_substeps)
+        self.h = cfg.Ts / self.m
+        self.rq, self.rqd, self.rqdd = refs
+
+    def ref(self, j):  # j indexes the half-step grid of the fine step h
+        return Reference(self.rq[j], self.rqd[j], self.rqdd[j])
+
+    def _meas(self, y, qd):
+        return Measurement(y, qd if self.c.needs_velocity else None)
+
+    def _torque(self, z, meas, ref):
+        return saturate(self.c.torque(z, meas, ref), self.limit)
+
+    def plant_rhs(self, T):
+        n, model, theta = self.n, self.model, self.theta
+        return lambda _t, s: np.concatenate([s[n:], _forward(model, theta, s[:n], s[n:], T)])
+
+    def sampled_step(self, k, q, qd, y):
+        c, n = self.c, self.n
+        ref = self.ref(2 * self.m * k)
+        meas = self._meas(y, qd.copy())
+        T = self._torque(c.z, meas, ref)
+        if not np.all(np.isfinite(T)):
+            raise FloatingPointError("non-finite torque")
+        if c.needs_acceleration:
+            meas.qdd = _forward(self.model, self.theta, q, qd, T)
+        c.advance(meas, ref, T, self.cfg.Ts)
+        s = np.concatenate([q, qd])
+        rhs = self.plant_rhs(T)
+        for _ in range(self.m):
+            s = rk4_step(rhs, 0.0, s, self.h)
+        return s[:n], s[n:], T
+
+    def continuous_step(self, k, q, qd, y):
+        c, n, h = self.c, self.n, self.h
+        noise = None if self.sensor.kind == "quantize" else y - q
+        j0 = 2 * self.m * k
+        T_out = self._torque(c.z, self._meas(y, qd), self.ref(j0))
+        s = np.concatenate([q, qd, c.z])
+        for i in range(self.m):
+            jj = j0 + 2 * i
+            stage_ref = {0.0: self.ref(jj), 0.5 * h: self.ref(jj + 1), h: self.ref(jj + 2)}
+
+            def rhs(tau, st, stage_ref=stage_ref):
+                qq, vv, zz = st[:n], st[n:2 * n], st[2 * n:]
+                r = stage_ref[tau]
+                yy = self.sensor.measure(qq) if noise is None else qq + noise
+                meas = self._meas(yy, vv)
+                TT = self._torque(zz, meas, r)
+                acc = _forward(self.model, self.theta, qq, vv, TT)
+                meas.qdd = acc
+                return np.concatenate([vv, acc, c.derivative(zz, meas, r, TT)])
+
+            s = rk4_step(rhs, 0.0, s, h)
+            s[2 * n:] = c.discrete_update(s[2 * n:])
+        c.z = s[2 * n:]
+        return s[:n], s[n:2 * n], T_out
+
+
+def simulate(model, controller, trajectory, sensor, cfg: SimConfig, theta_plant=None,
+             q0=None, progress=False) -> SimResult:
+    """Run one closed loop; returns the logged time series (logged at the sample instants:
+    the state at t_k and the torque applied over [t_k, t_k+1))."""
+    if cfg.mode not in ("sampled", "continuous"):
+        raise ValueError(f"mode must be 'sampled' or 'continuous', got {cfg.mode!r}")
+    n = model.n
+    theta = model.theta_true if theta_plant is None else np.asarray(theta_plant, float)
+    steps = int(round(cfg.duration / cfg.Ts))
+    m = int(cfg.plant_substeps)
+    grid = np.arange(2 * m * steps + 1) * (0.5 * cfg.Ts / m)
+    refs = trajectory.evaluate(grid)
+    loop = _Loop(model, controller, sensor, cfg, theta, refs)
+    advance = loop.sampled_step if cfg.mode == "sampled" else loop.continuous_step
+
+    q = refs[0][0].copy() if q0 is None else np.asarray(q0, float).copy()
+    qd = np.zeros(n)
+    controller.reset()
+    keep = max(1, int(cfg.log_every))
+    nlog = (steps + keep - 1) // keep
+    log_t = np.empty(nlog)
+    log_q, log_qd, log_qdes, log_qddes, log_T = (np.empty((nlog, n)) for _ in range(5))
+    est_log = {}
+    diverged, diverged_at = False, None
+
+    iterator = range(steps)
+    if progress:
+        from tqdm import tqdm
+        iterator = tqdm(iterator, desc=f"{controller.name} {cfg.mode}", unit="step",
+                        mininterval=0.5, leave=False)
+    stored = 0
+    for k in iterator:
+        z_before = controller.z
+        y = sensor.measure(q)
+        try:
+            q_next, qd_next, T = advance(k, q, qd, y)
+        except (np.linalg.LinAlgError, FloatingPointError):
+            # e.g. an estimated mass matrix that is no longer positive definite
+            diverged, diverged_at = True, k * cfg.Ts
+            break
+        if k % keep == 0:
+            log_t[stored] = k * cfg.Ts
+            log_q[stored], log_qd[stored], log_T[stored] = q, qd, T
+            log_qdes[stored], log_qddes[stored] = refs[0][2 * m * k], refs[1][2 * m * k]
+            for key, val in controller.estimates(z_before).items():
+                if key == "P":
+                    key, val = "P_diag", np.diag(val)
+                est_log.setdefault(key, np.empty((nlog, np.size(val))))[stored] = val
+            stored += 1
+        q, qd = q_next, qd_next
+        if (not np.all(np.isfinite(controller.z)) or not np.all(np.isfinite(q))
+                or np.abs(q - refs[0][2 * m * (k + 1)]).max() > cfg.divergence_error):
+            diverged, diverged_at = True, (k + 1) * cfg.Ts
+            break
+    sl = slice(0, stored)
+    est = {k: v[sl] for k, v in est_log.items()}
+    theta_hat = est.get("theta_hat", np.tile(model.theta_true, (stored, 1)))
+    return SimResult(t=log_t[sl], q=log_q[sl], qd=log_qd[sl], q_des=log_qdes[sl],
+                     qd_des=log_qddes[sl], torque=log_T[sl], theta_hat=theta_hat, estimates=est, diverged=diverged,
+                     diverged_at=diverged_at, Ts=cfg.Ts * keep)
