@@ -29,7 +29,7 @@ class ComputedTorque(Controller):
         self.kp, self.kv = vec(config.kp), vec(config.kd)
         super().__init__(model)
 
-    def initial_state(self):
+    def initial_state(self, y0=None, ref0=None):
         return np.zeros(0)
 
     def torque(self, z, meas, ref):

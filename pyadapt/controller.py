@@ -65,7 +65,9 @@ class Controller:
         self.n, self.p = model.n, model.p
         self.z = self.initial_state()
 
-    def initial_state(self) -> np.ndarray:
+    def initial_state(self, y0=None, ref0: Reference | None = None) -> np.ndarray:
+        """State at the first sample; observers start at the first measurement y0 (at rest;
+        y0 = None means zero)."""
         raise NotImplementedError
 
     def torque(self, z, meas: Measurement, ref: Reference) -> np.ndarray:
@@ -77,8 +79,8 @@ class Controller:
     def discrete_update(self, z) -> np.ndarray:
         return z
 
-    def reset(self):
-        self.z = self.initial_state()
+    def reset(self, y0=None, ref0: Reference | None = None):
+        self.z = self.initial_state(y0, ref0)
 
     def advance(self, meas: Measurement, ref: Reference, T, Ts: float):
         """Sampled mode: advance the state over one sample with y, r and T held (see module)."""

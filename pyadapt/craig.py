@@ -67,8 +67,9 @@ class Craig(Controller):
         self.needs_velocity = self.needs_acceleration = config.full_state
         super().__init__(model)
 
-    def initial_state(self):
-        return np.concatenate([np.zeros(2 * self.n), self.theta0])
+    def initial_state(self, y0=None, ref0=None):
+        q0 = np.zeros(self.n) if y0 is None else np.asarray(y0, float)
+        return np.concatenate([q0, np.zeros(self.n), self.theta0])
 
     def _state(self, z, meas):
         """(q, qdot) used by the control and adaptation laws."""

@@ -53,8 +53,9 @@ class EKF(Controller):
         self.theta0 = model.theta_initial if theta0 is None else np.asarray(theta0, float)
         super().__init__(model)
 
-    def initial_state(self):
-        x0 = np.concatenate([np.zeros(2 * self.n), self.theta0])
+    def initial_state(self, y0=None, ref0=None):
+        q0 = np.zeros(self.n) if y0 is None else np.asarray(y0, float)
+        x0 = np.concatenate([q0, np.zeros(self.n), self.theta0])
         return np.concatenate([x0, self.P0.ravel()])
 
     def _split(self, z):

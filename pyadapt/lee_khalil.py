@@ -79,9 +79,10 @@ class LeeKhalil(Controller):
         self.needs_velocity = config.full_state
         super().__init__(model)
 
-    def initial_state(self):
-        # robot starts at rest on the trajectory: zero observed error (Sec. 3.1)
-        return np.concatenate([np.zeros(2 * self.n), self.theta0])
+    def initial_state(self, y0=None, ref0=None):
+        # x1_hat(0) = y0 - q_d(0) (zero in the paper: the robot starts on the trajectory), x2_hat = 0
+        e0 = np.zeros(self.n) if y0 is None or ref0 is None else np.asarray(y0) - ref0.q
+        return np.concatenate([e0, np.zeros(self.n), self.theta0])
 
     def _errors(self, z, meas: Measurement, ref: Reference):
         n = self.n

@@ -126,13 +126,17 @@ def sensitivity_cases(duration=SENSITIVITY_DURATION):
         add("delta", delta, "lee-khalil", 50.0, "uniform", {"delta": delta})
     for bits in (10, 12, 14):
         add("bits", bits, "lee-khalil", 50.0, "uniform", {}, bits)
+    for bits in (9, 10, 11):
+        add("bits", bits, "lee-khalil", 1.0, "uniform", {}, bits)
     for ctrl, gamma in (("lee-khalil", 1.0), ("craig", 1.0), ("ekf", None)):
         add("noise_form", "quantize", ctrl, gamma, "quantize", {})
     for pos in ("observer", "measured"):
         add("craig_position", pos, "craig", 1.0, "none", {"position": pos})
         add("craig_position", pos, "craig", 1.0, "uniform", {"position": pos})
-    for R in (1e-5, 1e-4, 1e-3):
+    for R in (1e-5, 1e-4, 1.5e-4, 2e-4, 1e-3):
         add("ekf_R_intensity", R, "ekf", None, "none", {"R": R})
+    for R in (1.5e-4, 2e-4):
+        add("ekf_R_intensity", R, "ekf", None, "uniform", {"R": R})
     add("ekf_R_kind", "variance", "ekf", None, "none", {"R_kind": "variance"})
     add("ekf_R_kind", "variance", "ekf", None, "uniform", {"R_kind": "variance"})
     return c
@@ -263,10 +267,46 @@ def write_report(out: Path, records: list, defaults_text: str, quick: bool, tota
                      f"{_fmt(paper)} | {_fmt(r['peak_error'])} | {_deviation(r['peak_error'], paper)} "
                      f"| {'yes' if r['diverged'] else 'no'} | {_fmt(r['torque_noise_rms'], 3)} |")
         L.append("")
+    L += bracket_section(records)
     L += ["## Figures", "", "Per case: `figures/<case>/{tracking_error,parameters,torque,"
           "observer_error}.png`; overlays: `figures/overlay_link1.png`, `figures/overlay_link2.png`,"
           " `figures/torque_noise.png`.", ""]
     (out / "report.md").write_text("\n".join(L) + "\n")
+
+
+def bracket_section(records, tolerance=0.15):
+    """For every paper number our default misses by more than 15%, the runs (other mode or an
+    unstated value varied) whose results bracket it."""
+    L = ["## Paper numbers outside 15% at the defaults, and the assumptions that bracket them",
+         ""]
+    found = False
+    for r in records:
+        paper = r["paper_peak_error"]
+        if r["group"] != "paper" or paper is None or r["diverged"]:
+            continue
+        for j, (ours, ref) in enumerate(zip(r["peak_error"], paper)):
+            if abs(ours - ref) <= tolerance * ref:
+                continue
+            found = True
+            peers = [x for x in records
+                     if x["controller"] == r["controller"] and x["gamma"] == r["gamma"]
+                     and (x["noise"] == "none") == (r["noise"] == "none") and not x["diverged"]]
+            label = lambda x: (x["note"] or "defaults") + f", {x['mode']}"  # noqa: E731
+            below = [x for x in peers if x["peak_error"][j] <= ref]
+            above = [x for x in peers if x["peak_error"][j] >= ref]
+            head = (f"- {r['id']}, link {j + 1}: paper {ref:.4f}, ours {ours:.4f} "
+                    f"({100 * (ours - ref) / ref:+.1f}%)")
+            if below and above:
+                lo = max(below, key=lambda x: x["peak_error"][j])
+                hi = min(above, key=lambda x: x["peak_error"][j])
+                L.append(f"{head}: bracketed by {label(lo)} → {lo['peak_error'][j]:.4f} and "
+                         f"{label(hi)} → {hi['peak_error'][j]:.4f}.")
+            else:
+                L.append(f"{head}: **not bracketed** by the runs here.")
+    if not found:
+        L.append("None.")
+    L.append("")
+    return L
 
 
 def _pick(by_id, key):

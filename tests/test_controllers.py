@@ -1,0 +1,144 @@
+"""Reference controllers: paper equations, convergence, modes, reproducibility."""
+import numpy as np
+import pytest
+
+from pyadapt.craig import Craig, CraigConfig, parameter_reset
+from pyadapt.ekf import EKF, EKFConfig
+from pyadapt.lee_khalil import LeeKhalil, LeeKhalilConfig, projection
+from pyadapt.baselines import ComputedTorque
+from pyadapt.measurement import PositionSensor
+from pyadapt.model import load_robot
+from pyadapt.simulate import SimConfig, simulate
+from pyadapt.trajectories import SquareWave
+
+
+@pytest.fixture(scope="module")
+def planar2():
+    return load_robot("planar2")
+
+
+def test_projection_eq10_cases():
+    a, b, d, g = np.array([1.0]), np.array([2.0]), 0.1, np.array([3.0])
+    rate = lambda th, phi: projection(np.array([th]), np.array([phi]), g, a, b, d)[0]  # noqa
+    assert rate(1.5, 0.7) == pytest.approx(2.1)               # interior
+    assert rate(2.05, -0.7) == pytest.approx(-2.1)            # at upper bound, moving inwards
+    assert rate(0.95, 0.7) == pytest.approx(2.1)              # at lower bound, moving inwards
+    assert rate(2.05, 0.7) == pytest.approx(3 * (1 - 0.5) * 0.7)   # scaled outwards
+    assert rate(0.95, -0.7) == pytest.approx(3 * (1 - 0.5) * -0.7)
+    assert rate(2.1, 0.7) == pytest.approx(0.0)               # stops at b + delta
+    assert rate(0.9, -0.7) == pytest.approx(0.0)              # stops at a - delta
+
+
+def test_reset_eq16():
+    lo, hi = np.array([1.0, 1.0, 1.0]), np.array([2.0, 2.0, 2.0])
+    out = parameter_reset(np.array([0.85, 0.95, 2.2]), lo, hi, 0.1)
+    np.testing.assert_array_equal(out, [1.0, 0.95, 2.0])
+
+
+def test_forward_euler_is_on_the_boundary_and_rk4_is_stable_at_eps_equal_ts():
+    """Observer error dynamics of Eqs. (11)-(12) with L1 = L2 = 1: s^2 + s/eps + 1/eps^2."""
+    eps = Ts = 1e-3
+    A = np.array([[-1 / eps, 1.0], [-1 / eps ** 2, 0.0]])
+    z = np.linalg.eigvals(A) * Ts
+    euler = np.abs(1 + z)
+    rk4 = np.abs(1 + z + z ** 2 / 2 + z ** 3 / 6 + z ** 4 / 24)
+    np.testing.assert_allclose(euler, 1.0, atol=1e-12)
+    assert rk4.max() < 0.62   # |R(z)| = 0.614: a stable, well-damped one-step map
+    # the one-step maps agree: our RK4 on the linear observer contracts at eps = Ts
+    from pyadapt.integrate import rk4_step
+    x = np.array([1.0, 0.0])
+    for _ in range(200):
+        x = rk4_step(lambda _t, v: A @ v, 0.0, x, Ts)
+    assert np.abs(x).max() < 1e-30
+
+
+def _decays(model, controller, mode="sampled", duration=15.0):
+    traj = SquareWave(model.n, amplitude=0.0)          # regulate to q_d = 0
+    res = simulate(model, controller, traj, PositionSensor("none"),
+                   SimConfig(Ts=1e-3, duration=duration, mode=mode), q0=[0.2, -0.15])
+    e = np.abs(res.error).max(axis=1)
+    assert not res.diverged
+    assert e[: 500].max() >= 0.15
+    mid = len(e) // 2
+    assert e[-1000:].max() < 0.5 * e[mid - 500: mid + 500].max()
+    assert e[-1000:].max() < 0.1 * e[: 500].max()
+    return res
+
+
+@pytest.mark.parametrize("make", [
+    lambda m: LeeKhalil(m, LeeKhalilConfig(), theta0=m.theta_true),
+    lambda m: Craig(m, CraigConfig(), theta0=m.theta_true),
+    lambda m: EKF(m, EKFConfig(P0=[1e-2] * 4 + [1e-6] * 2), theta0=m.theta_true),
+], ids=["lee-khalil", "craig", "ekf"])
+def test_tracking_error_decays_with_true_parameters(planar2, make):
+    _decays(planar2, make(planar2))
+
+
+def test_computed_torque_with_true_model_tracks(planar2):
+    res = simulate(planar2, ComputedTorque(planar2), SquareWave(2), PositionSensor("none"),
+                   SimConfig(duration=12.0))
+    assert np.abs(res.error).max() < 0.01
+
+
+def test_ekf_parameters_converge_within_2_percent_in_100s(planar2):
+    res = simulate(planar2, EKF(planar2, EKFConfig()), SquareWave(2), PositionSensor("none"),
+                   SimConfig(duration=100.0, mode="sampled", log_every=100))
+    rel = np.abs(res.theta_hat[-1] - planar2.theta_true) / planar2.theta_true
+    assert not res.diverged
+    assert rel.max() < 0.02, rel
+    # started 50% off
+    assert np.abs(res.theta_hat[0] - planar2.theta_true).max() > 0.4
+
+
+def test_ekf_covariance_stays_symmetric_positive_definite(planar2):
+    ekf = EKF(planar2, EKFConfig())
+    simulate(planar2, ekf, SquareWave(2), PositionSensor("uniform", seed=3), SimConfig(duration=3))
+    P = ekf.estimates(ekf.z)["P"]
+    np.testing.assert_array_equal(P, P.T)
+    assert np.linalg.eigvalsh(P).min() > 0
+
+
+def test_runs_are_reproducible_by_seed(planar2):
+    def run(seed):
+        c = LeeKhalil(planar2, LeeKhalilConfig())
+        return simulate(planar2, c, SquareWave(2), PositionSensor("uniform", seed=seed),
+                        SimConfig(duration=1.0))
+    a, b, c = run(5), run(5), run(6)
+    np.testing.assert_array_equal(a.torque, b.torque)
+    np.testing.assert_array_equal(a.theta_hat, b.theta_hat)
+    assert np.abs(a.torque - c.torque).max() > 1e-3
+
+
+def test_continuous_and_sampled_modes_agree_as_ts_shrinks(planar2):
+    diffs = []
+    for Ts in (4e-3, 2e-3, 1e-3):
+        runs = {}
+        for mode in ("continuous", "sampled"):
+            c = Craig(planar2, CraigConfig())
+            runs[mode] = simulate(planar2, c, SquareWave(2), PositionSensor("none"),
+                                  SimConfig(Ts=Ts, duration=4.0, mode=mode))
+        diffs.append(np.abs(runs["continuous"].error - runs["sampled"].error).max())
+    # zero-order hold: the mode difference is first order in Ts
+    assert diffs[0] > diffs[1] > diffs[2]
+    assert diffs[2] < 0.65 * diffs[1] and diffs[1] < 0.65 * diffs[0]
+    assert diffs[2] < 2e-3
+
+
+def test_lee_khalil_saturates_torque(planar2):
+    c = LeeKhalil(planar2, LeeKhalilConfig(saturation=5.0))
+    res = simulate(planar2, c, SquareWave(2), PositionSensor("none"), SimConfig(duration=0.5))
+    assert np.abs(res.torque).max() == pytest.approx(5.0)
+
+
+def test_plant_saturation_from_spec():
+    carleton = load_robot("carleton")
+    c = Craig(carleton, CraigConfig(kp=36.0, kd=12.0))
+    res = simulate(carleton, c, SquareWave(2, amplitude=10.0), PositionSensor("none"),
+                   SimConfig(duration=0.5, Ts=2e-3))
+    assert np.abs(res.torque).max() == pytest.approx(8.5)
+
+
+def test_non_positive_definite_estimate_is_reported_as_divergence(planar2):
+    c = Craig(planar2, CraigConfig(), theta0=[-1.0, -1.0])
+    res = simulate(planar2, c, SquareWave(2), PositionSensor("none"), SimConfig(duration=1.0))
+    assert res.diverged and res.diverged_at == 0.0

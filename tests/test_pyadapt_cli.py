@@ -1,0 +1,103 @@
+"""pyadapt CLI: simulate and reproduce --quick, bad input handling."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def run(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "pyadapt.cli", *args], capture_output=True,
+                          text=True, cwd=cwd)
+
+
+def test_help():
+    for args in ([], ["simulate"], ["reproduce"]):
+        proc = run(*args, "--help")
+        assert proc.returncode == 0 and "usage" in proc.stdout
+
+
+def test_bundled_experiments_are_valid():
+    from pyadapt.experiment import load_experiment
+    files = sorted((REPO / "experiments").glob("*.toml"))
+    assert len(files) >= 4
+    for f in files:
+        exp = load_experiment(f)
+        assert exp.controller in ("lee-khalil", "craig", "ekf", "computed-torque")
+
+
+def test_simulate_writes_metrics_series_and_figures(tmp_path):
+    text = (REPO / "experiments" / "planar2_craig.toml").read_text().replace(
+        "duration = 60.0", "duration = 2.0")
+    exp = tmp_path / "short.toml"
+    exp.write_text(text)
+    out = tmp_path / "out"
+    proc = run("simulate", str(exp), "--out", str(out), "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert len(metrics["peak_error"]) == 2 and metrics["diverged"] is False
+    assert 0 < metrics["peak_error"][0] < 0.2
+    series = np.load(out / "timeseries.npz")
+    assert series["t"].shape == (2000,) and series["torque"].shape == (2000, 2)
+    np.testing.assert_allclose(series["error"], series["q"] - series["q_des"])
+    for fig in ("tracking_error", "parameters", "torque", "observer_error"):
+        assert (out / f"{fig}.png").stat().st_size > 5000
+
+
+@pytest.mark.parametrize("edit,fragment", [
+    (("controller = \"craig\"", "controller = \"pid\""), "controller"),
+    (("gamma = 1.0", "gama = 1.0"), "params.gama"),
+    (("mode = \"sampled\"", "mode = \"fast\""), "mode"),
+    (("kind = \"square\"", "kind = \"triangle\""), "trajectory"),
+    (("kind = \"uniform\"", "kind = \"gaussian\""), "noise"),
+    (("robot = \"planar2\"", "robot = \"nope\""), "robot"),
+    (("duration = 60.0", "duration = -1.0"), "duration"),
+    (("Ts = 0.001", "Ts = \"fast\""), "Ts"),
+])
+def test_bad_experiment_exit_2_and_nothing_written(tmp_path, edit, fragment):
+    text = (REPO / "experiments" / "planar2_craig.toml").read_text()
+    assert edit[0] in text
+    exp = tmp_path / "bad.toml"
+    exp.write_text(text.replace(edit[0], edit[1]))
+    out = tmp_path / "out"
+    proc = run("simulate", str(exp), "--out", str(out))
+    assert proc.returncode == 2
+    assert str(exp) in proc.stderr and fragment in proc.stderr
+    assert not out.exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_missing_experiment_file(tmp_path):
+    proc = run("simulate", str(tmp_path / "none.toml"), "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2 and "file not found" in proc.stderr
+
+
+def test_reproduce_quick(tmp_path):
+    out = tmp_path / "rep"
+    proc = run("reproduce", "--quick", "--out", str(out), "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    results = json.loads((out / "results.json").read_text())
+    cases = results["cases"]
+    assert len(cases) == 8
+    keys = {"id", "controller", "gamma", "noise", "mode", "peak_error", "paper_peak_error",
+            "paper_diverged", "diverged", "final_theta", "torque_noise_rms"}
+    for c in cases:
+        assert keys <= set(c)
+        assert c["controller"] in ("lee-khalil", "craig", "ekf")
+        assert c["mode"] == "sampled"
+    by = {c["id"]: c for c in cases}
+    craig = by["craig-g1-clean-sampled"]
+    assert craig["paper_peak_error"] == [0.2115, 0.1676]
+    # quick runs reach the first falling edge, where the paper's peaks occur
+    assert craig["peak_error"][0] == pytest.approx(0.2115, rel=0.15)
+    assert by["lee-khalil-g50-noise-sampled"]["paper_diverged"] is True
+    noisy = {c["controller"]: np.mean(c["torque_noise_rms"]) for c in cases
+             if c["noise"] != "none" and c["gamma"] in (1.0, None)}
+    assert noisy["lee-khalil"] > 10 * noisy["craig"] > 10 * noisy["ekf"]
+    report = (out / "report.md").read_text()
+    assert "paper vs ours" in report and "qualitative claims" in report
+    assert (out / "figures" / "overlay_link1.png").exists()
