@@ -16,6 +16,7 @@ import sympy as sp
 
 from . import __version__
 from .cprint import CPrinter
+from .emit_control import control_header, control_source
 from .derive import Derivation, derive
 from .spec import Spec
 
@@ -303,6 +304,7 @@ class ModelEmitter:
             f"#define {N}_LOG logf",
             f"#define {N}_SQRT sqrtf",
             f"#define {N}_POW powf",
+            f"#define {N}_RINT rintf",
             "#else",
             f"typedef double {r};",
             f"#define {N}_R(x) x",
@@ -313,6 +315,7 @@ class ModelEmitter:
             f"#define {N}_LOG log",
             f"#define {N}_SQRT sqrt",
             f"#define {N}_POW pow",
+            f"#define {N}_RINT rint",
             "#endif",
             "",
             "/* Matrices are row-major. */",
@@ -369,6 +372,10 @@ def render(spec: Spec, deriv: Derivation | None = None) -> dict:
     files = {
         f"{spec.name}_model.h": stamp(spec, total, f"{spec.name} model kernels (header)") + header,
         f"{spec.name}_model.c": stamp(spec, total, f"{spec.name} model kernels") + source,
+        f"{spec.name}_control.h": stamp(spec, total, f"{spec.name} controller steps (header)")
+        + control_header(spec),
+        f"{spec.name}_control.c": stamp(spec, total, f"{spec.name} controller steps (glue for "
+                                        "csrc/pa_control_impl.h)") + control_source(spec),
         "model.json": model_json(spec, deriv, em.ops),
     }
     return files

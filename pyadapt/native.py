@@ -19,7 +19,7 @@ import numpy as np
 REPO_ROOT = Path(__file__).resolve().parents[1]
 GENERATED = REPO_ROOT / "generated"
 CSRC = REPO_ROOT / "csrc"
-CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Wdouble-promotion", "-Wfloat-equal"]
+CFLAGS = ["-std=c99", "-O2"]  # the strict-warning build of the generated C is tested separately
 
 _PROTOTYPE = re.compile(r"^(?:void|int) [a-z0-9_]+\(.*\);$")
 _DEFINE = re.compile(r"^#define ([A-Z0-9_]+) (\d+)\b")
@@ -29,10 +29,17 @@ def cache_dir() -> Path:
     return Path(os.environ.get("PYADAPT_CACHE", REPO_ROOT / "build" / "native"))
 
 
+_CFFI_BLOCK = re.compile(r"/\* cffi:begin \*/(.*?)/\* cffi:end \*/", re.S)
+
+
 def _cdef(name: str, real: str, headers: list[Path]) -> str:
     lines = [f"typedef {real} {name}_real;"]
     for header in headers:
         text = header.read_text()
+        block = _CFFI_BLOCK.search(text)
+        if block:  # declarations written for cffi (literal array sizes)
+            lines.append(block.group(1))
+            continue
         # join prototypes spread over several lines
         text = re.sub(r",\s*\n\s*", ", ", text)
         for line in text.splitlines():
@@ -134,3 +141,110 @@ class ModelKernels:
 
     def ekf_noise_input(self, x):
         return self._call("ekf_noise_input", (self.nx, self.nw), x)
+
+
+# --- controllers ---------------------------------------------------------------------------
+
+
+def _c_config(ffi, name, controller, Ts, torque_limit):
+    """The C init struct of a reference controller instance (same gains, bounds, theta0)."""
+    from .craig import Craig
+    from .ekf import EKF
+    from .lee_khalil import LeeKhalil
+
+    kind = {LeeKhalil: "lk", Craig: "craig", EKF: "ekf"}.get(type(controller))
+    if kind is None:
+        raise ValueError(f"no C implementation of controller {controller.name!r}")
+    if getattr(controller.cfg, "full_state", False):
+        raise ValueError("the C core implements the output-feedback controllers only "
+                         "(full_state baselines run in Python)")
+    cfg = ffi.new(f"{name}_{kind}_config *")
+    n = controller.n
+    limit = np.zeros(n) if torque_limit is None else np.asarray(torque_limit, float)
+    fields = {"torque_limit": limit, "theta0": controller.theta0, "Ts": Ts}
+    if kind == "lk":
+        fields.update(gamma=controller.gamma, kp=controller.kp, kd=controller.kd,
+                      L1=controller.L1, L2=controller.L2, saturation=controller.sat,
+                      lower=controller.lower, upper=controller.upper,
+                      lambda0=controller.cfg.lambda0, epsilon=controller.cfg.epsilon,
+                      delta=controller.cfg.delta)
+    elif kind == "craig":
+        fields.update(gamma=controller.gamma, kp=controller.kp, kv=controller.kv,
+                      psi=controller.psi, K1=controller.K1, K2=controller.K2,
+                      lower=controller.lower, upper=controller.upper, delta=controller.cfg.delta,
+                      position_measured=int(controller.cfg.position == "measured"))
+    else:
+        q = np.diag(controller.Q)
+        fields.update(kp=controller.kp, kv=controller.kv, R=1.0 / controller.R_inv, Q1=q[:n],
+                      Q2=q[n:], P0=np.diag(controller.P0))
+    for key, value in fields.items():
+        if np.ndim(value) == 0:
+            setattr(cfg, key, value if key == "position_measured" else float(value))
+        else:
+            getattr(cfg, key)[0:len(value)] = [float(v) for v in value]
+    return kind, cfg
+
+
+class NativeController:
+    """A reference controller's C twin: same config, same `reset`/`step` interface, the state
+    `z` (same layout as the reference) read from the C struct."""
+
+    def __init__(self, model, controller, Ts, real="double"):
+        self.model, self.ref_ctrl, self.Ts, self.real = model, controller, Ts, real
+        self.name = controller.name
+        self.n = model.n
+        self.ffi, self.lib = load_model_lib(model.name, real)
+        self.kind, self.cfg = _c_config(self.ffi, model.name, controller, Ts, model.torque_limit)
+        self.c = self.ffi.new(f"{model.name}_{self.kind} *")
+        self.dtype = np.float64 if real == "double" else np.float32
+        status = self._fn("init")(self.c, self.cfg)
+        if status != 0:
+            raise ValueError(f"{model.name}_{self.kind}_init rejected the configuration "
+                             f"(status {status})")
+
+    def _fn(self, what):
+        return getattr(self.lib, f"{self.model.name}_{self.kind}_{what}")
+
+    def _ptr(self, arr):
+        return self.ffi.cast(f"{self.model.name}_real *", self.ffi.from_buffer(arr))
+
+    def _arr(self, v):
+        return np.ascontiguousarray(v, dtype=self.dtype)
+
+    @property
+    def z(self):
+        return np.frombuffer(self.ffi.buffer(self.c.z), dtype=self.dtype).astype(float)
+
+    def estimates(self, z):
+        return self.ref_ctrl.estimates(z)
+
+    def reset(self, y0=None, ref0=None):
+        y = self._arr(np.zeros(self.n) if y0 is None else y0)
+        if self.kind == "lk":
+            qd0 = self._arr(np.zeros(self.n) if ref0 is None else ref0.q)
+            return self._fn("reset")(self.c, self._ptr(y), self._ptr(qd0))
+        return self._fn("reset")(self.c, self._ptr(y))
+
+    def step(self, meas, ref, Ts=None):
+        """One sample: returns the torque (the status is in `last_status`)."""
+        if Ts is not None and Ts != self.Ts:
+            raise ValueError(f"this C controller was initialised for Ts = {self.Ts}, got {Ts}")
+        bufs = [self._arr(v) for v in (meas.q, ref.q, ref.qd, ref.qdd)]
+        tau = np.zeros(self.n, dtype=self.dtype)
+        self.last_status = self._fn("step")(self.c, *(self._ptr(b) for b in bufs), self._ptr(tau))
+        return tau.astype(float)
+
+    def simulate(self, theta_plant, ref, noise, lsb, q0, steps, substeps, divergence):
+        """The whole sampled closed loop in C; returns (completed, q, qd, tau, z) logs."""
+        n = self.n
+        nz = len(self.c.z)
+        logs = [np.zeros((steps, n), self.dtype) for _ in range(3)]
+        log_z = np.zeros((steps, nz), self.dtype)
+        args = [self._arr(theta_plant), self._arr(ref), None if noise is None else
+                self._arr(noise)]
+        q0 = self._arr(q0)
+        done = self._fn("simulate")(
+            self.c, steps, substeps, self._ptr(args[0]), self._ptr(args[1]),
+            self.ffi.NULL if args[2] is None else self._ptr(args[2]), float(lsb), self._ptr(q0),
+            float(divergence), *(self._ptr(a) for a in logs), self._ptr(log_z))
+        return (done, *(a[:done].astype(float) for a in logs), log_z[:done].astype(float))

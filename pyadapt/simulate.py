@@ -127,11 +127,18 @@ class _Loop:
 
 
 def simulate(model, controller, trajectory, sensor, cfg: SimConfig, theta_plant=None,
-             q0=None, progress=False) -> SimResult:
+             q0=None, progress=False, backend="python", real="double") -> SimResult:
     """Run one closed loop; returns the logged time series (logged at the sample instants:
-    the state at t_k and the torque applied over [t_k, t_k+1))."""
+    the state at t_k and the torque applied over [t_k, t_k+1)).
+
+    backend="c" runs the whole loop (controller step and plant RK4) in the generated C core
+    (sampled mode only; `real` selects its double or float build); "python" is the reference."""
     if cfg.mode not in ("sampled", "continuous"):
         raise ValueError(f"mode must be 'sampled' or 'continuous', got {cfg.mode!r}")
+    if backend == "c":
+        return _simulate_c(model, controller, trajectory, sensor, cfg, theta_plant, q0, real)
+    if backend != "python":
+        raise ValueError(f"backend must be 'python' or 'c', got {backend!r}")
     n = model.n
     theta = model.theta_true if theta_plant is None else np.asarray(theta_plant, float)
     steps = int(round(cfg.duration / cfg.Ts))
@@ -143,7 +150,8 @@ def simulate(model, controller, trajectory, sensor, cfg: SimConfig, theta_plant=
 
     q = refs[0][0].copy() if q0 is None else np.asarray(q0, float).copy()
     qd = np.zeros(n)
-    controller.reset()
+    # the observers start at the first measurement, at rest (no sensor noise drawn for it)
+    controller.reset(q.copy(), loop.ref(0))
     keep = max(1, int(cfg.log_every))
     nlog = (steps + keep - 1) // keep
     log_t = np.empty(nlog)
@@ -186,3 +194,42 @@ def simulate(model, controller, trajectory, sensor, cfg: SimConfig, theta_plant=
     return SimResult(t=log_t[sl], q=log_q[sl], qd=log_qd[sl], q_des=log_qdes[sl],
                      qd_des=log_qddes[sl], torque=log_T[sl], theta_hat=theta_hat, estimates=est, diverged=diverged,
                      diverged_at=diverged_at, Ts=cfg.Ts * keep)
+
+
+def _simulate_c(model, controller, trajectory, sensor, cfg, theta_plant, q0, real):
+    """simulate() on the C core: same reference, same noise sequence, same logs."""
+    from .native import NativeController
+
+    if cfg.mode != "sampled":
+        raise ValueError("the C core implements the sampled mode only")
+    n = model.n
+    theta = model.theta_true if theta_plant is None else np.asarray(theta_plant, float)
+    steps = int(round(cfg.duration / cfg.Ts))
+    t = np.arange(steps + 1) * cfg.Ts
+    rq, rqd, rqdd = trajectory.evaluate(t)
+    ref = np.concatenate([rq, rqd, rqdd], axis=1)
+    q_start = rq[0].copy() if q0 is None else np.asarray(q0, float)
+    native = NativeController(model, controller, cfg.Ts, real)
+    native.reset(q_start, Reference(rq[0], rqd[0], rqdd[0]))
+    noise, lsb = None, 0.0
+    if sensor.kind == "uniform":   # the same draws, in the same order, as the Python loop
+        noise = np.array([sensor.measure(np.zeros(n)) for _ in range(steps)])
+    elif sensor.kind == "quantize":
+        lsb = sensor.lsb
+    done, q, qd, tau, Z = native.simulate(theta, ref, noise, lsb, q_start, steps,
+                                          cfg.plant_substeps, cfg.divergence_error)
+    keep = max(1, int(cfg.log_every))
+    sl = slice(0, done, keep)
+    est = {}
+    for row in Z[sl]:
+        for key, val in controller.estimates(row).items():
+            if key == "P":
+                key, val = "P_diag", np.diag(val)
+            est.setdefault(key, []).append(np.ravel(val))
+    est = {k: np.array(v) for k, v in est.items()}
+    est["z"] = Z[sl]
+    theta_hat = est.get("theta_hat", np.tile(model.theta_true, (len(t[sl]), 1)))
+    return SimResult(t=t[:done][::keep], q=q[sl], qd=qd[sl], q_des=rq[:done][::keep],
+                     qd_des=rqd[:done][::keep], torque=tau[sl], theta_hat=theta_hat,
+                     estimates=est, diverged=done < steps,
+                     diverged_at=None if done >= steps else done * cfg.Ts, Ts=cfg.Ts * keep)

@@ -23,6 +23,7 @@ typedef float carleton_real;
 #define CARLETON_LOG logf
 #define CARLETON_SQRT sqrtf
 #define CARLETON_POW powf
+#define CARLETON_RINT rintf
 #else
 typedef double carleton_real;
 #define CARLETON_R(x) x
@@ -33,6 +34,7 @@ typedef double carleton_real;
 #define CARLETON_LOG log
 #define CARLETON_SQRT sqrt
 #define CARLETON_POW pow
+#define CARLETON_RINT rint
 #endif
 
 /* Matrices are row-major. */

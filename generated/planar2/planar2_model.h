@@ -23,6 +23,7 @@ typedef float planar2_real;
 #define PLANAR2_LOG logf
 #define PLANAR2_SQRT sqrtf
 #define PLANAR2_POW powf
+#define PLANAR2_RINT rintf
 #else
 typedef double planar2_real;
 #define PLANAR2_R(x) x
@@ -33,6 +34,7 @@ typedef double planar2_real;
 #define PLANAR2_LOG log
 #define PLANAR2_SQRT sqrt
 #define PLANAR2_POW pow
+#define PLANAR2_RINT rint
 #endif
 
 /* Matrices are row-major. */

@@ -1,0 +1,190 @@
+"""C glue for the controller steps (DESIGN section 3): <name>_control.h and <name>_control.c.
+
+The controllers' logic is hand-written once, robot-agnostic, in csrc/pa_control_impl.h; this
+module emits only the name-prefixed structs (fixed sizes from n and p), the prototypes and the
+macro bindings of the template to the robot's model kernels, plus the spec's parameter data.
+The header's declarations between `cffi:begin` and `cffi:end` use literal array sizes so that
+pyadapt.native can hand them to cffi unchanged.
+"""
+from __future__ import annotations
+
+from .spec import Spec
+
+
+def _fields(real, rows):
+    return "\n".join(f"    {real} {name}[{size}];{' ' * max(1, 14 - len(name) - len(str(size)))}/* {doc} */"
+                     if size else f"    {real} {name};{' ' * max(1, 16 - len(name))}/* {doc} */"
+                     for name, size, doc in rows)
+
+
+def control_header(spec: Spec) -> str:
+    nm, r = spec.name, f"{spec.name}_real"
+    n, p = spec.n, spec.p
+    nx = 2 * n + p
+    lk = _fields(r, [
+        ("gamma", p, "adaptation gain Gamma = diag(gamma), Eq. (10)"),
+        ("kp", n, "Kp"), ("kd", n, "Kd"),
+        ("L1", n, "observer L1 = diag(L1), Eq. (11)"), ("L2", n, "observer L2, Eq. (12)"),
+        ("saturation", n, "T^s level of Eq. (12), Nm"),
+        ("torque_limit", n, "actuator saturation, <= 0: none"),
+        ("lower", p, "projection bounds a_i, Eq. (10)"), ("upper", p, "b_i"),
+        ("theta0", p, "initial estimate"),
+        ("lambda0", 0, "lambda = lambda0 / (1 + |e|), lambda0 > 0"),
+        ("epsilon", 0, "high-gain observer parameter eps"),
+        ("delta", 0, "projection margin delta > 0"),
+        ("Ts", 0, "sample time, s"),
+    ])
+    craig = _fields(r, [
+        ("gamma", p, "adaptation gain, Eq. (15)"),
+        ("kp", n, "Kp of Eq. (14)"), ("kv", n, "Kv of Eq. (14)"),
+        ("psi", n, "Psi of E1 = E' + Psi E"),
+        ("K1", n, "observer gains, Eq. (17)"), ("K2", n, "observer gains, Eq. (17)"),
+        ("torque_limit", n, "actuator saturation, <= 0: none"),
+        ("lower", p, "reset bounds a_i, Eq. (16)"), ("upper", p, "b_i"),
+        ("theta0", p, "initial estimate"),
+        ("delta", 0, "reset margin delta > 0"),
+        ("Ts", 0, "sample time, s"),
+    ])
+    ekf = _fields(r, [
+        ("kp", n, "Kp of Eq. (14)"), ("kv", n, "Kv of Eq. (14)"),
+        ("R", n, "measurement-noise intensity (diagonal), Eqs. (25)-(26)"),
+        ("Q1", n, "input-disturbance intensity (diagonal)"),
+        ("Q2", p, "parameter-variation intensity (diagonal)"),
+        ("P0", nx, "initial covariance (diagonal)"),
+        ("torque_limit", n, "actuator saturation, <= 0: none"),
+        ("theta0", p, "initial estimate"),
+        ("Ts", 0, "sample time, s"),
+    ])
+    step_args = (f"const {r} y[], const {r} q_d[], const {r} qd_d[], const {r} qdd_d[], "
+                 f"{r} tau[]")
+    sim_args = (f"long steps, int substeps, const {r} theta[], const {r} ref[], "
+                f"const {r} noise[], {r} lsb, const {r} q0[], {r} divergence, {r} log_q[], "
+                f"{r} log_qd[], {r} log_tau[], {r} log_z[]")
+    N = nm.upper()
+    return f"""#ifndef {N}_CONTROL_H
+#define {N}_CONTROL_H
+
+/* Sampled-data steps of the paper's three controllers for {nm} (n = {n}, p = {p}).
+ * Semantics: csrc/pa_control_impl.h; status codes: csrc/pa_status.h. All structs are fixed-size
+ * and caller-owned; nothing is allocated. Call *_init once (it validates the config and resets),
+ * *_reset(y0, ...) with the first measurement, then *_step once per sample. The state vector z
+ * is readable for logging: Lee-Khalil z = [e_hat, edot_hat, theta_hat], Craig z = [q_hat,
+ * qd_hat, theta_hat], EKF z = [x_hat (q, qd, theta), P (row-major)]. */
+
+#include "{nm}_model.h"
+#include "pa_status.h"
+
+/* cffi:begin */
+typedef struct {{
+{lk}
+}} {nm}_lk_config;
+
+typedef struct {{
+    {nm}_lk_config cfg;
+    {r} z[{2 * n + p}];
+    unsigned long steps;
+    unsigned long errors;
+}} {nm}_lk;
+
+typedef struct {{
+{craig}
+    int position_measured;      /* 1: measured y instead of q_hat in M, C, G, Y */
+}} {nm}_craig_config;
+
+typedef struct {{
+    {nm}_craig_config cfg;
+    {r} z[{2 * n + p}];
+    unsigned long steps;
+    unsigned long errors;
+}} {nm}_craig;
+
+typedef struct {{
+{ekf}
+}} {nm}_ekf_config;
+
+typedef struct {{
+    {nm}_ekf_config cfg;
+    {r} z[{nx + nx * nx}];
+    unsigned long steps;
+    unsigned long errors;
+    unsigned long cov_events;   /* steps after which P was not positive definite */
+}} {nm}_ekf;
+
+/* The spec's true parameters, initial estimates, bounds and actuator limits (<= 0: none). */
+void {nm}_spec_parameters({r} theta_true[], {r} theta_initial[], {r} lower[], {r} upper[],
+                          {r} torque_limit[]);
+
+int {nm}_lk_init({nm}_lk *c, const {nm}_lk_config *cfg);
+int {nm}_lk_reset({nm}_lk *c, const {r} y0[], const {r} q_d0[]);
+int {nm}_lk_step({nm}_lk *c, {step_args});
+int {nm}_craig_init({nm}_craig *c, const {nm}_craig_config *cfg);
+int {nm}_craig_reset({nm}_craig *c, const {r} y0[]);
+int {nm}_craig_step({nm}_craig *c, {step_args});
+int {nm}_ekf_init({nm}_ekf *c, const {nm}_ekf_config *cfg);
+int {nm}_ekf_reset({nm}_ekf *c, const {r} y0[]);
+int {nm}_ekf_step({nm}_ekf *c, {step_args});
+
+/* Plant of Eq. (1) at theta: `substeps` RK4 steps of length h with the torque held. */
+void {nm}_plant_step({r} q[], {r} qd[], const {r} tau[], const {r} theta[], {r} h, int substeps);
+/* Closed loop in sampled mode (see closed_loop in csrc/pa_control_impl.h). */
+long {nm}_lk_simulate({nm}_lk *c, {sim_args});
+long {nm}_craig_simulate({nm}_craig *c, {sim_args});
+long {nm}_ekf_simulate({nm}_ekf *c, {sim_args});
+/* cffi:end */
+
+#endif /* {N}_CONTROL_H */
+"""
+
+
+def _array(values):
+    return ", ".join(f"PA_R({float(v)!r})" for v in values)
+
+
+def control_source(spec: Spec) -> str:
+    nm, N, r = spec.name, spec.name.upper(), f"{spec.name}_real"
+    limits = spec.torque_limit or [0.0] * spec.n
+    params = spec.parameters
+    return f"""#include "{nm}_control.h"
+#include <float.h>
+#include <math.h>
+#include <string.h>
+
+typedef {r} pa_real;
+#define PA_R(x) {N}_R(x)
+#define PA_SQRT(x) {N}_SQRT(x)
+#define PA_RINT(x) {N}_RINT(x)
+#ifdef {N}_REAL_FLOAT
+#define PA_REAL_HUGE FLT_MAX
+#else
+#define PA_REAL_HUGE DBL_MAX
+#endif
+#define PA_N {N}_N
+#define PA_P {N}_P
+#define PA_NX {N}_NX
+#define PA_NW {N}_NW
+#define PA_FN(x) {nm}_##x
+#define PA_MASS_MATRIX {nm}_mass_matrix
+#define PA_CORIOLIS {nm}_coriolis_matrix
+#define PA_GRAVITY {nm}_gravity
+#define PA_REGRESSOR {nm}_regressor
+#define PA_EKF_F {nm}_ekf_f
+#define PA_EKF_JACOBIAN {nm}_ekf_jacobian
+#define PA_EKF_NOISE {nm}_ekf_noise_input
+#include "pa_linalg.h"
+#include "pa_control_impl.h"
+
+void {nm}_spec_parameters({r} theta_true[], {r} theta_initial[], {r} lower[], {r} upper[],
+                          {r} torque_limit[])
+{{
+    static const {r} t[{N}_P] = {{{_array(p.true for p in params)}}};
+    static const {r} i0[{N}_P] = {{{_array(p.initial for p in params)}}};
+    static const {r} lo[{N}_P] = {{{_array(p.bounds[0] for p in params)}}};
+    static const {r} hi[{N}_P] = {{{_array(p.bounds[1] for p in params)}}};
+    static const {r} lim[{N}_N] = {{{_array(limits)}}};
+    memcpy(theta_true, t, sizeof t);
+    memcpy(theta_initial, i0, sizeof i0);
+    memcpy(lower, lo, sizeof lo);
+    memcpy(upper, hi, sizeof hi);
+    memcpy(torque_limit, lim, sizeof lim);
+}}
+"""
