@@ -56,15 +56,26 @@ def cmd_simulate(args) -> int:
 def cmd_reproduce(args) -> int:
     from .reproduce import reproduce
 
-    if args.backend != "python":
-        raise ExperimentError("--backend", None, f"backend {args.backend!r} is not available "
-                              "(only 'python' in this version)")
     out = Path(args.out)
     results = _atomic_dir(out, lambda tmp: reproduce(tmp, quick=args.quick, workers=args.workers,
-                                                      progress=not args.no_progress))
+                                                      progress=not args.no_progress,
+                                                      backend=args.backend))
     paper = [c for c in results["cases"] if c["group"] == "paper"]
     print(f"{len(results['cases'])} cases ({len(paper)} paper cases) in "
           f"{results['wall_seconds']:.0f} s -> {out / 'report.md'}")
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from .bench import dumps, format_table, run_bench
+
+    if args.steps < 1000 or args.python_seconds <= 0:
+        raise ExperimentError("--steps/--python-seconds", None,
+                              "need at least 1000 steps and a positive Python duration")
+    result = run_bench(steps=args.steps, python_seconds=args.python_seconds,
+                       robots=tuple(args.robot or ("planar2", "carleton")),
+                       progress=not (args.no_progress or args.json))
+    print(dumps(result) if args.json else format_table(result))
     return 0
 
 
@@ -74,7 +85,8 @@ def main(argv=None) -> int:
     s = sub.add_parser("simulate", help="run one experiment TOML file")
     s.add_argument("experiment", help="experiment file (see experiments/)")
     s.add_argument("--out", help="output folder (default: out/<experiment name>)")
-    s.add_argument("--backend", default="python", choices=["python"])
+    s.add_argument("--backend", default="python", choices=["python", "c"],
+                   help="python reference or the generated C core (sampled mode)")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_simulate)
     r = sub.add_parser("reproduce", help="the paper's simulation study -> report.md, results.json")
@@ -82,9 +94,19 @@ def main(argv=None) -> int:
     r.add_argument("--quick", action="store_true",
                    help="sampled mode only, short runs (for tests and a first look)")
     r.add_argument("--workers", type=int, default=None, help="parallel processes (default: 2)")
-    r.add_argument("--backend", default="python", choices=["python"])
+    r.add_argument("--backend", default="python", choices=["python", "c"],
+                   help="run the sampled-mode cases on the C core (continuous mode: Python)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_reproduce)
+    b = sub.add_parser("bench", help="C step times (median/p99/max) and closed-loop C vs Python")
+    b.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    b.add_argument("--steps", type=int, default=1_000_000, help="timed steps per controller")
+    b.add_argument("--python-seconds", type=float, default=100.0,
+                   help="simulated seconds of the Python run (its time is scaled to 100 s)")
+    b.add_argument("--robot", action="append", choices=["planar2", "carleton"],
+                   help="robot(s) to benchmark (default: both)")
+    b.add_argument("--no-progress", action="store_true")
+    b.set_defaults(func=cmd_bench)
     args = parser.parse_args(argv)
     try:
         return args.func(args)

@@ -174,14 +174,15 @@ def run_experiment(exp: Experiment, backend: str = "python", progress: bool = Fa
     from .metrics import run_metrics
     from .simulate import simulate
 
-    if backend != "python":
-        raise ExperimentError(exp.source, "backend", f"backend {backend!r} is not available "
-                              "(only 'python' in this version)")
+    if backend not in ("python", "c"):
+        raise ExperimentError(exp.source, "backend", f"expected 'python' or 'c', got {backend!r}")
+    if backend == "c" and exp.mode != "sampled":
+        raise ExperimentError(exp.source, "mode", "the C backend runs the sampled mode only")
     model = exp.model()
     controller = exp.make_controller(model)
     trajectory = make_trajectory(exp.trajectory, model.n)
     result = simulate(model, controller, trajectory, exp.make_sensor(), exp.sim_config(log_every),
-                      progress=progress)
+                      progress=progress, backend=backend)
     return result, run_metrics(result, model)
 
 

@@ -71,14 +71,26 @@ def load_model_lib(name: str, real: str = "double", generated: Path | None = Non
         digest.update(f.name.encode() + b"\0" + f.read_bytes())
     digest.update(f"{real} {CFLAGS} {extra_cflags} {cffi.__version__} {sys.version}".encode())
     modname = f"_pyadapt_{name}_{real}_{digest.hexdigest()[:16]}"
+    N = name.upper()
     out = cache_dir()
     out.mkdir(parents=True, exist_ok=True)
     existing = list(out.glob(f"{modname}.*.so")) + list(out.glob(f"{modname}.so"))
     if not existing:
         ffi = cffi.FFI()
-        ffi.cdef(_cdef(name, real, headers))
-        macros = [(f"{name.upper()}_REAL_FLOAT", None)] if real == "float" else []
-        includes = "\n".join(f'#include "{h.name}"' for h in headers)
+        r = f"{name}_real"
+        bench_cdef = "\n".join(
+            [f"void pa_timer_overhead_ns(long n, long long ns[]);"]
+            + [f"long {name}_{c}_bench({name}_{c} *c, long steps, const {r} y[], const {r} ref[], "
+               f"long long ns[]);" for c in ("lk", "craig", "ekf")])
+        ffi.cdef(_cdef(name, real, headers) + "\n" + bench_cdef)
+        macros = [(f"{N}_REAL_FLOAT", None)] if real == "float" else []
+        # the extension also carries the step-time harness (hosted builds only)
+        includes = "\n".join(f'#include "{h.name}"' for h in headers) + f"""
+typedef {r} pa_real;
+#define PA_N {N}_N
+#define PA_FN(x) {name}_##x
+#include "pa_bench_impl.h"
+"""
         ffi.set_source(modname, includes, sources=[str(s) for s in sources],
                        include_dirs=[str(gen), str(CSRC)], define_macros=macros,
                        extra_compile_args=CFLAGS + list(extra_cflags), libraries=["m"])
@@ -234,17 +246,33 @@ class NativeController:
         self.last_status = self._fn("step")(self.c, *(self._ptr(b) for b in bufs), self._ptr(tau))
         return tau.astype(float)
 
-    def simulate(self, theta_plant, ref, noise, lsb, q0, steps, substeps, divergence):
-        """The whole sampled closed loop in C; returns (completed, q, qd, tau, z) logs."""
+    def simulate(self, theta_plant, ref, noise, lsb, q0, steps, substeps, divergence,
+                 log_state=True):
+        """The whole sampled closed loop in C; returns (completed, q, qd, tau, z) logs
+        (z is empty unless log_state)."""
         n = self.n
         nz = len(self.c.z)
         logs = [np.zeros((steps, n), self.dtype) for _ in range(3)]
-        log_z = np.zeros((steps, nz), self.dtype)
+        log_z = np.zeros((steps if log_state else 0, nz), self.dtype)
         args = [self._arr(theta_plant), self._arr(ref), None if noise is None else
                 self._arr(noise)]
         q0 = self._arr(q0)
         done = self._fn("simulate")(
             self.c, steps, substeps, self._ptr(args[0]), self._ptr(args[1]),
             self.ffi.NULL if args[2] is None else self._ptr(args[2]), float(lsb), self._ptr(q0),
-            float(divergence), *(self._ptr(a) for a in logs), self._ptr(log_z))
+            float(divergence), *(self._ptr(a) for a in logs),
+            self._ptr(log_z) if log_state else self.ffi.NULL)
         return (done, *(a[:done].astype(float) for a in logs), log_z[:done].astype(float))
+
+    def bench(self, y, ref):
+        """Time every step over recorded inputs (y: steps x n, ref: steps x 3n); returns ns."""
+        y, ref = self._arr(y), self._arr(ref)
+        ns = np.zeros(len(y), dtype=np.int64)
+        done = self._fn("bench")(self.c, len(y), self._ptr(y), self._ptr(ref),
+                                 self.ffi.cast("long long *", self.ffi.from_buffer(ns)))
+        return ns[:done]
+
+    def timer_overhead(self, n=100000):
+        ns = np.zeros(n, dtype=np.int64)
+        self.lib.pa_timer_overhead_ns(n, self.ffi.cast("long long *", self.ffi.from_buffer(ns)))
+        return ns

@@ -169,20 +169,23 @@ def torque_noise(runs):
     return out
 
 
-def _run_case(case: Case):
+def _run_case(args):
+    case, backend = args
     t0 = time.perf_counter()
-    result, metrics = run_experiment(case.experiment())
+    # the C core implements the sampled mode; continuous cases always run in Python
+    use = backend if case.mode == "sampled" else "python"
+    result, metrics = run_experiment(case.experiment(), backend=use)
     return case, result, metrics, time.perf_counter() - t0
 
 
-def run_cases(cases, workers=None, progress=True):
+def run_cases(cases, workers=None, progress=True, backend="python"):
     workers = workers or min(2, os.cpu_count() or 1)
     out = []
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=len(cases), desc="reproduce", unit="case")
     with Pool(workers) as pool:
-        for item in pool.imap_unordered(_run_case, cases):
+        for item in pool.imap_unordered(_run_case, [(c, backend) for c in cases]):
             out.append(item)
             if progress:
                 bar.update(1)
@@ -224,11 +227,14 @@ def _deviation(ours, paper):
     return ", ".join(f"{100 * (o - p) / p:+.1f}%" for o, p in zip(ours, paper))
 
 
-def write_report(out: Path, records: list, defaults_text: str, quick: bool, total_s: float):
+def write_report(out: Path, records: list, defaults_text: str, quick: bool, total_s: float,
+                 backend: str = "python"):
     by_id = {r["id"]: r for r in records}
     L = ["# Reproduction of the paper's simulation study (planar2)", ""]
     L += [f"{'Quick run (sampled mode, ' + str(QUICK_DURATION) + ' s)' if quick else 'Full run'}; "
-          f"wall time {total_s:.0f} s. Rerun: `pyadapt reproduce{' --quick' if quick else ''}`.", ""]
+          f"backend {backend} (sampled-mode cases; continuous mode runs in Python); "
+          f"wall time {total_s:.0f} s. Rerun: `pyadapt reproduce{' --quick' if quick else ''}"
+          f"{' --backend c' if backend == 'c' else ''}`.", ""]
     L += ["## Settings (paper values and our choices for unstated ones)", "", defaults_text, ""]
     L += ["## Peak tracking error: paper vs ours", "",
           "| case | mode | paper peak (rad) | ours (rad) | deviation | diverged (paper/ours) | "
@@ -407,7 +413,7 @@ def defaults_text():
     ])
 
 
-def reproduce(out, quick=False, workers=None, progress=True) -> dict:
+def reproduce(out, quick=False, workers=None, progress=True, backend="python") -> dict:
     out = Path(out)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     if quick:
@@ -415,14 +421,18 @@ def reproduce(out, quick=False, workers=None, progress=True) -> dict:
     else:
         cases = paper_cases() + context_cases() + sensitivity_cases()
     t0 = time.perf_counter()
-    runs = run_cases(with_twins(cases), workers, progress)
+    if backend == "c":  # build the C extensions once, before the workers need them
+        from .native import load_model_lib
+        load_model_lib("planar2")
+    runs = run_cases(with_twins(cases), workers, progress, backend)
     total = time.perf_counter() - t0
     noise_rms = torque_noise(runs)
     records = [case_record(c, m, s, noise_rms[c.id]) for c, _, m, s in runs if c.group != "twin"]
-    results = {"cases": records, "quick": quick, "wall_seconds": round(total, 1)}
+    results = {"cases": records, "quick": quick, "backend": backend,
+               "wall_seconds": round(total, 1)}
     (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     write_figures(out / "figures", runs, noise_rms)
-    write_report(out, records, defaults_text(), quick, total)
+    write_report(out, records, defaults_text(), quick, total, backend)
     return results
 
 

@@ -1,0 +1,176 @@
+"""`pyadapt bench`: step times of the generated C controllers and closed-loop speed C vs Python.
+
+Step times: for each robot, controller and real type, the C closed loop runs `steps` samples
+(12-bit quantised positions) and the recorded inputs are replayed through the controller's
+step with every call timed by CLOCK_MONOTONIC (pa_bench_impl.h); median, p99 and max are
+reported, with the timer's own overhead. Closed loop: a 100 s simulation in C (the
+`*_simulate` call, plant RK4 included) and in the Python reference, same settings.
+The machines are noisy: compare ratios measured in one run.
+"""
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+
+from .craig import Craig, CraigConfig
+from .ekf import EKF, EKFConfig
+from .lee_khalil import LeeKhalil, LeeKhalilConfig
+from .measurement import PositionSensor
+from .model import load_robot
+from .trajectories import SquareWave, Warshaw
+
+ROBOTS = ("planar2", "carleton")
+CONTROLLERS = ("lee-khalil", "craig", "ekf")
+
+
+def paper_setup(robot: str, controller: str):
+    """(model, controller instance, trajectory, Ts) with the paper's settings for the robot:
+    planar2 = the simulation study (Sec. 3.1, 4.1, 5.1), carleton = the experiments (3.2-5.2)."""
+    model = load_robot(robot)
+    if robot == "carleton":
+        Ts, traj, g = 2e-3, Warshaw(), dict(kp=36.0, kd=12.0)
+        make = {"lee-khalil": lambda: LeeKhalil(model, LeeKhalilConfig(
+                    gamma=0.3, epsilon=0.01, saturation=8.5, **g)),
+                "craig": lambda: Craig(model, CraigConfig(gamma=0.1, K2=500.0, **g)),
+                "ekf": lambda: EKF(model, EKFConfig(R=2e-4, Q1=0.8, Q2=1e-3,
+                                                    P0=[0.1] * (2 * model.n + model.p), Ts=Ts,
+                                                    **g))}
+    else:
+        Ts, traj = 1e-3, SquareWave(model.n)
+        make = {"lee-khalil": lambda: LeeKhalil(model, LeeKhalilConfig()),
+                "craig": lambda: Craig(model, CraigConfig()),
+                "ekf": lambda: EKF(model, EKFConfig())}
+    return model, make[controller](), traj, Ts
+
+
+def _stats(ns):
+    return {"median_ns": float(np.median(ns)), "p99_ns": float(np.percentile(ns, 99)),
+            "max_ns": float(ns.max()), "samples": int(ns.size)}
+
+
+def step_times(robot, controller, real="double", steps=1_000_000):
+    from .controller import Reference
+    from .native import NativeController
+
+    model, ctrl, traj, Ts = paper_setup(robot, controller)
+    t = np.arange(steps + 1) * Ts
+    rq, rqd, rqdd = traj.evaluate(t)
+    ref = np.concatenate([rq, rqd, rqdd], axis=1)
+    lsb = PositionSensor("quantize").lsb
+    native = NativeController(model, ctrl, Ts, real)
+    native.reset(rq[0], Reference(rq[0], rqd[0], rqdd[0]))
+    done, q, _, _, _ = native.simulate(model.theta_true, ref, None, lsb, rq[0], steps, 1, 10.0,
+                                       log_state=False)
+    y = lsb * np.round(q / lsb)
+    native.reset(rq[0], Reference(rq[0], rqd[0], rqdd[0]))
+    ns = native.bench(y, ref[:done])
+    out = {"robot": robot, "controller": controller, "real": real, **_stats(ns),
+           "timer_overhead_median_ns": float(np.median(native.timer_overhead()))}
+    return out
+
+
+def closed_loop_times(robot, controller, seconds=100.0, python_seconds=100.0):
+    from .simulate import SimConfig, simulate
+
+    model, ctrl, traj, Ts = paper_setup(robot, controller)
+    sensor = PositionSensor("quantize")
+    t0 = time.perf_counter()
+    simulate(model, ctrl, traj, sensor, SimConfig(Ts=Ts, duration=seconds), backend="c")
+    c_total = time.perf_counter() - t0
+    # the C call alone (reference and logs prepared outside)
+    from .controller import Reference
+    from .native import NativeController
+    steps = int(round(seconds / Ts))
+    tt = np.arange(steps + 1) * Ts
+    rq, rqd, rqdd = traj.evaluate(tt)
+    ref = np.concatenate([rq, rqd, rqdd], axis=1)
+    native = NativeController(model, ctrl, Ts)
+    native.reset(rq[0], Reference(rq[0], rqd[0], rqdd[0]))
+    t0 = time.perf_counter()
+    native.simulate(model.theta_true, ref, None, sensor.lsb, rq[0], steps, 1, 10.0,
+                    log_state=False)
+    c_call = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    simulate(model, ctrl, traj, sensor, SimConfig(Ts=Ts, duration=python_seconds))
+    py = (time.perf_counter() - t0) * seconds / python_seconds
+    return {"robot": robot, "controller": controller, "simulated_s": seconds,
+            "seconds_c": c_call, "seconds_c_end_to_end": c_total, "seconds_python": py,
+            "python_simulated_s": python_seconds, "ratio": py / c_call}
+
+
+def run_bench(steps=1_000_000, python_seconds=100.0, robots=ROBOTS, reals=("double", "float"),
+              progress=True):
+    from .native import load_model_lib
+
+    for robot in robots:
+        for real in reals:
+            load_model_lib(robot, real)
+    jobs = [(r, c, real) for r in robots for c in CONTROLLERS for real in reals]
+    result = {"steps": [], "closed_loop": [], "ops": {}}
+    for robot, ctrl, real in _progress(jobs, progress, "step times"):
+        result["steps"].append(step_times(robot, ctrl, real, steps))
+    for robot, ctrl in _progress([(r, c) for r in robots for c in CONTROLLERS], progress,
+                                 "closed loop"):
+        result["closed_loop"].append(closed_loop_times(robot, ctrl, 100.0, python_seconds))
+    from .native import GENERATED
+    for robot in robots:
+        result["ops"][robot] = json.loads((GENERATED / robot / "model.json").read_text())["ops"]
+    return result
+
+
+def _progress(items, enabled, desc):
+    if not enabled:
+        return items
+    from tqdm import tqdm
+    return tqdm(items, desc=desc, leave=False)
+
+
+def format_table(result) -> str:
+    lines = ["| robot | controller | real | median ns | p99 ns | max ns | max/median |",
+             "|---|---|---|---:|---:|---:|---:|"]
+    for s in result["steps"]:
+        lines.append(f"| {s['robot']} | {s['controller']} | {s['real']} | {s['median_ns']:.0f} | "
+                     f"{s['p99_ns']:.0f} | {s['max_ns']:.0f} | {s['max_ns'] / s['median_ns']:.1f} |")
+    overhead = np.median([s["timer_overhead_median_ns"] for s in result["steps"]])
+    lines += ["", f"(timer overhead, included above: median {overhead:.0f} ns per step)", "",
+              "| robot | controller | 100 s in C (s) | in Python (s) | ratio |",
+              "|---|---|---:|---:|---:|"]
+    for c in result["closed_loop"]:
+        note = "" if c["python_simulated_s"] == c["simulated_s"] else \
+            f" (from {c['python_simulated_s']:g} s)"
+        lines.append(f"| {c['robot']} | {c['controller']} | {c['seconds_c']:.4f} | "
+                     f"{c['seconds_python']:.1f}{note} | {c['ratio']:.0f}x |")
+    return "\n".join(lines)
+
+
+def dumps(result) -> str:
+    return json.dumps(result, indent=2)
+
+
+def float_study(epsilons=(1e-3, 5e-4, 4e-4, 3e-4), seconds=20.0, Ts=1e-3):
+    """Lee-Khalil on planar2 with 12-bit quantised positions: float vs double build of the C
+    step at several eps (the observer gain 1/eps^2 magnifies rounding). Torque deviation over
+    the first 2 s relative to each joint's peak torque, and the peak-error change."""
+    from .simulate import SimConfig, simulate
+
+    model = load_robot("planar2")
+    rows = []
+    for eps in epsilons:
+        runs = {}
+        for real in ("double", "float"):
+            runs[real] = simulate(model, LeeKhalil(model, LeeKhalilConfig(epsilon=eps)),
+                                  SquareWave(model.n), PositionSensor("quantize"),
+                                  SimConfig(Ts=Ts, duration=seconds), backend="c", real=real)
+        d, f = runs["double"], runs["float"]
+        k = min(int(round(2.0 / Ts)), len(d.t), len(f.t))
+        row = {"epsilon": eps, "Ts": Ts, "double_diverged": d.diverged,
+               "float_diverged": f.diverged}
+        if not (d.diverged or f.diverged):
+            row["torque_dev_rel"] = (np.abs(f.torque[:k] - d.torque[:k]).max(axis=0)
+                                     / np.abs(d.torque[:k]).max(axis=0)).tolist()
+            row["peak_error_change_rel"] = (np.abs(f.error).max(axis=0)
+                                            / np.abs(d.error).max(axis=0) - 1).tolist()
+        rows.append(row)
+    return rows

@@ -1,0 +1,225 @@
+"""C core vs the Python reference: closed-loop equivalence, float build, safety, sanitizers."""
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from pyadapt.bench import paper_setup
+from pyadapt.controller import Measurement, Reference
+from pyadapt.measurement import PositionSensor
+from pyadapt.native import CSRC, GENERATED, NativeController, load_model_lib
+from pyadapt.simulate import SimConfig, simulate
+
+CASES = [(r, c) for r in ("planar2", "carleton") for c in ("lee-khalil", "craig", "ekf")]
+
+
+def _run(robot, controller, noise, backend, duration, real="double", seed=7):
+    model, ctrl, traj, Ts = paper_setup(robot, controller)
+    sensor = PositionSensor(noise, seed=seed)
+    return simulate(model, ctrl, traj, sensor, SimConfig(Ts=Ts, duration=duration),
+                    backend=backend, real=real), ctrl
+
+
+def _state_log_python(res, ctrl):
+    """The reference's per-step state z, rebuilt from its estimates log."""
+    est = res.estimates
+    if ctrl.name == "lee-khalil":
+        return np.hstack([est["e_hat"], est["edot_hat"], est["theta_hat"]])
+    return np.hstack([est["q_hat"], est["qd_hat"], est["theta_hat"]])
+
+
+@pytest.mark.parametrize("robot,controller", CASES)
+@pytest.mark.parametrize("noise", ["none", "uniform"])
+def test_closed_loop_matches_python_reference_every_step(robot, controller, noise):
+    py, ctrl = _run(robot, controller, noise, "python", 20.0)
+    c, _ = _run(robot, controller, noise, "c", 20.0)
+    assert not py.diverged and not c.diverged
+    assert len(py.t) == len(c.t) == int(round(20.0 / (py.t[1] - py.t[0])))
+    tol = lambda ref: 1e-9 * np.maximum(1.0, np.abs(ref))  # noqa: E731
+    assert np.all(np.abs(c.torque - py.torque) <= tol(py.torque))
+    assert np.all(np.abs(c.q - py.q) <= tol(py.q))
+    assert np.all(np.abs(c.theta_hat - py.theta_hat) <= tol(py.theta_hat))
+    nx = 2 * ctrl.n + ctrl.p
+    if controller == "ekf":
+        # full covariance every step: C logs z = [x, P]; the reference logs diag(P) and x
+        Pc = c.estimates["z"][:, nx:]
+        diag = Pc[:, :: nx + 1]
+        assert np.all(np.abs(diag - py.estimates["P_diag"]) <= tol(py.estimates["P_diag"]))
+        P_last = Pc[-1].reshape(nx, nx)
+        np.testing.assert_array_equal(P_last, P_last.T)
+        assert np.linalg.eigvalsh(P_last).min() > 0
+        for key in ("q_hat", "qd_hat"):
+            assert np.all(np.abs(c.estimates[key] - py.estimates[key]) <= tol(py.estimates[key]))
+    else:
+        zp = _state_log_python(py, ctrl)
+        zc = c.estimates["z"]
+        assert np.all(np.abs(zc - zp) <= tol(zp))
+
+
+def test_ekf_full_covariance_matches_reference_step_by_step():
+    """Step both implementations side by side and compare the whole P every step."""
+    from pyadapt.ekf import EKF
+
+    model, ctrl, traj, Ts = paper_setup("planar2", "ekf")
+    native = NativeController(model, ctrl, Ts)
+    ref_ctrl = EKF(model, ctrl.cfg)
+    rq, rqd, rqdd = traj.evaluate(np.arange(3000) * Ts)
+    y = np.zeros(2)
+    native.reset(y)
+    ref_ctrl.reset(y)
+    rng = np.random.default_rng(1)
+    for k in range(3000):
+        r = Reference(rq[k], rqd[k], rqdd[k])
+        meas = Measurement(rq[k] + rng.uniform(-1e-3, 1e-3, 2))
+        tc = native.step(meas, r, Ts)
+        tp = ref_ctrl.step(meas, r, Ts)
+        assert np.all(np.abs(tc - tp) <= 1e-9 * np.maximum(1, np.abs(tp)))
+        assert np.all(np.abs(native.z - ref_ctrl.z) <= 1e-9 * np.maximum(1, np.abs(ref_ctrl.z)))
+    assert native.c.cov_events == 0
+
+
+@pytest.mark.parametrize("robot,controller", [(r, c) for r, c in CASES if c != "lee-khalil"])
+def test_float_build_close_to_double(robot, controller):
+    d, _ = _run(robot, controller, "none", "c", 2.0)
+    f, _ = _run(robot, controller, "none", "c", 2.0, real="float")
+    peak_T = np.abs(d.torque).max(axis=0)
+    assert np.all(np.abs(f.torque - d.torque).max(axis=0) <= 1e-3 * peak_T)
+    dl, _ = _run(robot, controller, "none", "c", 20.0)
+    fl, _ = _run(robot, controller, "none", "c", 20.0, real="float")
+    pd, pf = np.abs(dl.error).max(axis=0), np.abs(fl.error).max(axis=0)
+    assert np.all(np.abs(pf - pd) <= 0.02 * pd)
+
+
+def test_non_finite_inputs_give_error_status_and_finite_torque():
+    for controller in ("lee-khalil", "craig", "ekf"):
+        model, ctrl, traj, Ts = paper_setup("planar2", controller)
+        native = NativeController(model, ctrl, Ts)
+        native.reset(np.zeros(2))
+        good = Reference(np.zeros(2), np.zeros(2), np.zeros(2))
+        z0 = native.z.copy()
+        for meas, ref in [(Measurement(np.array([np.nan, 0.0])), good),
+                          (Measurement(np.zeros(2)), Reference(np.zeros(2), np.array([np.inf, 0]),
+                                                               np.zeros(2)))]:
+            tau = native.step(meas, ref, Ts)
+            assert native.last_status == 2                       # PA_ERR_INPUT
+            assert np.all(np.isfinite(tau))
+            np.testing.assert_array_equal(native.z, z0)          # state kept
+        # a non-finite state: finite torque, error status
+        native.c.z[0] = float("nan")
+        tau = native.step(Measurement(np.zeros(2)), good, Ts)
+        assert native.last_status == 3 and np.all(np.isfinite(tau))
+        assert native.c.errors == 3
+
+
+def test_invalid_config_is_rejected():
+    from pyadapt.lee_khalil import LeeKhalil, LeeKhalilConfig
+    model, _, _, Ts = paper_setup("planar2", "lee-khalil")
+    with pytest.raises(ValueError, match="status 1"):
+        NativeController(model, LeeKhalil(model, LeeKhalilConfig(epsilon=-1.0)), Ts)
+
+
+def test_loss_of_positive_definiteness_is_counted():
+    model, ctrl, traj, Ts = paper_setup("planar2", "ekf")
+    native = NativeController(model, ctrl, Ts)
+    native.reset(np.zeros(2))
+    nx = 6
+    for i in range(nx):            # make P indefinite: the step reports it, never clamps
+        native.c.z[nx + i * nx + i] = -1e-3
+    native.step(Measurement(np.zeros(2)), Reference(np.zeros(2), np.zeros(2), np.zeros(2)), Ts)
+    assert native.last_status == 4 and native.c.cov_events == 1
+
+
+def test_no_heap_functions_in_objects(tmp_path):
+    for robot in ("planar2", "carleton"):
+        for src in sorted((GENERATED / robot).glob("*.c")):
+            obj = tmp_path / f"{src.stem}.o"
+            subprocess.run(["gcc", "-std=c99", "-O2", f"-I{CSRC}", f"-I{GENERATED / robot}", "-c",
+                            str(src), "-o", str(obj)], check=True)
+            syms = subprocess.run(["nm", str(obj)], capture_output=True, text=True).stdout.split()
+            assert not {"malloc", "calloc", "realloc", "free"} & set(syms), src
+
+
+DRIVER = r'''
+#include <stdio.h>
+#include <stdlib.h>
+#include HEADER
+#define CAT2(a, b) a##_##b
+#define CAT(a, b) CAT2(a, b)
+#define FN(x) CAT(PFX, x)
+/* reads: steps, config bytes, theta, q0, lsb, ref, noise; writes: done, q, tau, z */
+int main(int argc, char **argv)
+{
+    FILE *in = fopen(argv[1], "rb"), *out = fopen(argv[2], "wb");
+    long steps; double lsb; int has_noise;
+    static CTRL c; static CFG cfg;
+    REAL theta[NP], q0[NJ], *ref, *noise, *lq, *lqd, *lt, *lz;
+    long done; int nz = (int)(sizeof c.z / sizeof c.z[0]);
+    (void)argc;
+    if (!in || !out) return 2;
+    if (fread(&steps, sizeof steps, 1, in) != 1 || fread(&cfg, sizeof cfg, 1, in) != 1
+        || fread(theta, sizeof theta, 1, in) != 1 || fread(q0, sizeof q0, 1, in) != 1
+        || fread(&lsb, sizeof lsb, 1, in) != 1 || fread(&has_noise, sizeof has_noise, 1, in) != 1)
+        return 3;
+    ref = malloc(sizeof(REAL) * 3 * NJ * (size_t)(steps + 1));
+    noise = malloc(sizeof(REAL) * NJ * (size_t)steps);
+    lq = malloc(sizeof(REAL) * NJ * (size_t)steps); lqd = malloc(sizeof(REAL) * NJ * (size_t)steps);
+    lt = malloc(sizeof(REAL) * NJ * (size_t)steps); lz = malloc(sizeof(REAL) * (size_t)nz * (size_t)steps);
+    if (fread(ref, sizeof(REAL) * 3 * NJ, (size_t)(steps + 1), in) != (size_t)(steps + 1)) return 4;
+    if (has_noise && fread(noise, sizeof(REAL) * NJ, (size_t)steps, in) != (size_t)steps) return 5;
+    if (FN(CAT(KIND, init))(&c, &cfg) != 0) return 6;
+    RESET;
+    done = FN(CAT(KIND, simulate))(&c, steps, 1, theta, ref, has_noise ? noise : NULL, lsb, q0,
+                                   10.0, lq, lqd, lt, lz);
+    fwrite(&done, sizeof done, 1, out);
+    fwrite(lq, sizeof(REAL) * NJ, (size_t)done, out);
+    fwrite(lt, sizeof(REAL) * NJ, (size_t)done, out);
+    fwrite(lz, sizeof(REAL) * (size_t)nz, (size_t)done, out);
+    free(ref); free(noise); free(lq); free(lqd); free(lt); free(lz);
+    fclose(in); fclose(out);
+    return 0;
+}
+'''
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+@pytest.mark.parametrize("controller", ["lee-khalil", "craig", "ekf"])
+def test_closed_loop_under_asan_and_ubsan_matches_reference(controller, tmp_path):
+    """The closed-loop equivalence run, compiled with -fsanitize=address,undefined."""
+    robot = "carleton"
+    kind = {"lee-khalil": "lk", "craig": "craig", "ekf": "ekf"}[controller]
+    model, ctrl, traj, Ts = paper_setup(robot, controller)
+    ffi, lib = load_model_lib(robot)
+    native = NativeController(model, ctrl, Ts)
+    steps = 2500                                   # 5 s at 500 Hz
+    t = np.arange(steps + 1) * Ts
+    rq, rqd, rqdd = traj.evaluate(t)
+    sensor = PositionSensor("uniform", seed=2)
+    noise = np.array([sensor.measure(np.zeros(2)) for _ in range(steps)])
+    blob = (np.array([steps], np.int64).tobytes() + bytes(ffi.buffer(native.cfg))
+            + model.theta_true.astype(np.float64).tobytes() + rq[0].tobytes()
+            + np.array([0.0]).tobytes() + np.array([1], np.int32).tobytes()
+            + np.concatenate([rq, rqd, rqdd], axis=1).tobytes() + noise.tobytes())
+    (tmp_path / "in.bin").write_bytes(blob)
+    (tmp_path / "driver.c").write_text(DRIVER)
+    reset = (f"FN(lk_reset)(&c, q0, ref)" if kind == "lk" else f"FN({kind}_reset)(&c, q0)")
+    exe = tmp_path / "driver"
+    subprocess.run(["gcc", "-std=c99", "-g", "-O1", "-fsanitize=address,undefined",
+                    "-fno-sanitize-recover=all", "-fno-omit-frame-pointer",
+                    f'-DHEADER="{robot}_control.h"', f"-DPFX={robot}", f"-DKIND={kind}",
+                    f"-DCTRL={robot}_{kind}", f"-DCFG={robot}_{kind}_config", "-DREAL=double",
+                    "-DNP=3", "-DNJ=2", f"-DRESET={reset}", f"-I{CSRC}", f"-I{GENERATED / robot}",
+                    str(tmp_path / "driver.c"), *map(str, sorted((GENERATED / robot).glob("*.c"))),
+                    "-lm", "-o", str(exe)], check=True)
+    proc = subprocess.run([str(exe), str(tmp_path / "in.bin"), str(tmp_path / "out.bin")],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert "runtime error" not in proc.stderr and "AddressSanitizer" not in proc.stderr
+    raw = (tmp_path / "out.bin").read_bytes()
+    done = int(np.frombuffer(raw[:8], np.int64)[0])
+    assert done == steps
+    data = np.frombuffer(raw[8:], np.float64)
+    tau = data[steps * 2: steps * 4].reshape(steps, 2)
+    py = simulate(model, ctrl, traj, PositionSensor("uniform", seed=2),
+                  SimConfig(Ts=Ts, duration=steps * Ts))
+    assert np.all(np.abs(tau - py.torque) <= 1e-9 * np.maximum(1, np.abs(py.torque)))
