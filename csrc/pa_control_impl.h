@@ -5,7 +5,7 @@
  *   PA_RINT(x)                         of the robot
  *   PA_N, PA_P, PA_NX, PA_NW           dimensions (compile-time)
  *   PA_FN(x)                           name prefix: PA_FN(lk_step) -> <name>_lk_step
- *   PA_MASS_MATRIX ... PA_EKF_NOISE    the robot's model kernels
+ *   PA_MASS_MATRIX ... PA_EKF_MODEL    the robot's model kernels
  * and including pa_linalg.h. The structs are declared in the generated <name>_control.h.
  *
  * Sampled-data semantics (identical to pyadapt.controller, the Python reference):
@@ -376,11 +376,9 @@ static int ekf_deriv(const void *vcfg, const pa_inputs *in, const pa_real T[], c
     const PA_FN(ekf_config) *cfg = (const PA_FN(ekf_config) *)vcfg;
     const pa_real *x = z, *P = z + PA_NX;
     pa_real *dx = dz, *dP = dz + PA_NX;
-    pa_real f[PA_NX], F[PA_NX * PA_NX], Gw[PA_NX * PA_NW], FP[PA_N * PA_NX], innov[PA_N];
+    pa_real f[PA_NX], F[PA_NX * PA_NX], Minv[PA_N * PA_N], FP[PA_N * PA_NX], innov[PA_N];
     int a, b, i, k;
-    PA_EKF_F(x, T, f);
-    PA_EKF_JACOBIAN(x, T, F);
-    PA_EKF_NOISE(x, Gw);
+    PA_EKF_MODEL(x, T, f, F, Minv);                             /* Eqs. (18), (19), (21) */
     if (!all_finite(f, PA_NX)) return -1;
     for (i = 0; i < PA_N; ++i) innov[i] = (in->y[i] - x[i]) / cfg->R[i];   /* R^-1 (y - H x) */
     for (a = 0; a < PA_NX; ++a) {                               /* Eq. (25): f + P H^T R^-1 (.) */
@@ -405,7 +403,7 @@ static int ekf_deriv(const void *vcfg, const pa_inputs *in, const pa_real T[], c
                 s -= P[a * PA_NX + i] * P[b * PA_NX + i] / cfg->R[i];
             if (a >= PA_N && a < 2 * PA_N && b < 2 * PA_N)      /* M^-1 Q1 M^-T block */
                 for (i = 0; i < PA_N; ++i)
-                    s += Gw[a * PA_NW + i] * cfg->Q1[i] * Gw[b * PA_NW + i];
+                    s += Minv[(a - PA_N) * PA_N + i] * cfg->Q1[i] * Minv[(b - PA_N) * PA_N + i];
             if (a >= 2 * PA_N && a == b)                        /* Q2 block */
                 s += cfg->Q2[a - 2 * PA_N];
             dP[a * PA_NX + b] = s;

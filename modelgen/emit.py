@@ -17,6 +17,7 @@ import sympy as sp
 from . import __version__
 from .cprint import CPrinter
 from .emit_control import control_header, control_source
+from .emit_build import cmake_lists, makefile
 from .derive import Derivation, derive
 from .spec import Spec
 
@@ -194,7 +195,8 @@ class ModelEmitter:
                               ["x", "tau"], body,
                               ops=pr.ops, extra_ops=cholesky_ops(n) + cholesky_solve_ops(n, 1))
 
-    def ekf_jacobian(self):
+    def _ekf_body(self, kernel, signature, args, all_outputs):
+        """F = df/dx (and, for ekf_model, f and M^-1) with one factorisation of M."""
         d, r, N = self.d, self.real, self.NAME
         n, p = d.n, d.p
         nx = 2 * n + p
@@ -208,17 +210,16 @@ class ModelEmitter:
         J = d.dr_dq.row_join(d.dr_dqd).row_join(d.Y_ekf)
         late = [(f"J[{i * nx + j}]", -J[i, j]) for i in range(n) for j in range(nx)]
         b = Block(pr, r, early, late, late_symbols=d.a)
+        nan_fill = [f"        for (i = 0; i < {N}_NX * {N}_NX; ++i) F[i] = (({r})NAN);"]
+        if all_outputs:
+            nan_fill += [f"        for (i = 0; i < {N}_NX; ++i) f[i] = (({r})NAN);",
+                         f"        for (i = 0; i < {N}_N * {N}_N; ++i) Minv[i] = (({r})NAN);"]
         body = [f"    {r} L[{N}_N * {N}_N];", f"    {r} qdd[{N}_N];",
                 f"    {r} J[{N}_N * {N}_NX];", "    int i, j;"]
         body += b.early_lines
-        body += [
-            f"    if (pa_cholesky({N}_N, L) != 0) {{",
-            f"        for (i = 0; i < {N}_NX * {N}_NX; ++i) F[i] = (({r})NAN);",
-            "        return;",
-            "    }",
-            f"    pa_cholesky_solve({N}_N, L, 1, qdd);",
-            "    /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */",
-        ]
+        body += [f"    if (pa_cholesky({N}_N, L) != 0) {{", *nan_fill, "        return;", "    }",
+                 f"    pa_cholesky_solve({N}_N, L, 1, qdd);",
+                 "    /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */"]
         body += b.late_lines
         body += [
             f"    pa_cholesky_solve({N}_N, L, {N}_NX, J);",
@@ -228,9 +229,31 @@ class ModelEmitter:
             f"        for (j = 0; j < {N}_NX; ++j) F[({N}_N + i) * {N}_NX + j] = J[i * {N}_NX + j];",
             "    }",
         ]
-        return self._function("ekf_jacobian", f"const {r} x[], const {r} tau[], {r} F[]",
-                              ["x", "tau"], body, ops=pr.ops,
-                              extra_ops=cholesky_ops(n) + cholesky_solve_ops(n, 1 + nx))
+        extra = cholesky_ops(n) + cholesky_solve_ops(n, 1 + nx)
+        if all_outputs:
+            body += [
+                f"    for (i = 0; i < {N}_N; ++i) {{         /* Eq. (18) */",
+                f"        f[i] = x[{N}_N + i];",
+                f"        f[{N}_N + i] = qdd[i];",
+                "    }",
+                f"    for (i = 2 * {N}_N; i < {N}_NX; ++i) f[i] = {N}_R(0.0);",
+                f"    for (i = 0; i < {N}_N * {N}_N; ++i) Minv[i] = {N}_R(0.0);",
+                f"    for (i = 0; i < {N}_N; ++i) Minv[i * {N}_N + i] = {N}_R(1.0);",
+                f"    pa_cholesky_solve({N}_N, L, {N}_N, Minv);   /* block of Gw, Eq. (21) */",
+            ]
+            extra += cholesky_solve_ops(n, n)
+        return self._function(kernel, signature, args, body, ops=pr.ops, extra_ops=extra)
+
+    def ekf_jacobian(self):
+        r = self.real
+        return self._ekf_body("ekf_jacobian", f"const {r} x[], const {r} tau[], {r} F[]",
+                              ["x", "tau"], all_outputs=False)
+
+    def ekf_model(self):
+        r = self.real
+        return self._ekf_body("ekf_model",
+                              f"const {r} x[], const {r} tau[], {r} f[], {r} F[], {r} Minv[]",
+                              ["x", "tau"], all_outputs=True)
 
     def ekf_noise_input(self):
         d, r, N = self.d, self.real, self.NAME
@@ -260,7 +283,7 @@ class ModelEmitter:
     # --- files ---------------------------------------------------------------------------
     def source(self):
         funcs = [self.mass_matrix(), self.coriolis_matrix(), self.gravity(), self.regressor(),
-                 self.ekf_f(), self.ekf_jacobian(), self.ekf_noise_input()]
+                 self.ekf_f(), self.ekf_jacobian(), self.ekf_noise_input(), self.ekf_model()]
         N = self.NAME
         pre = [
             f'#include "{self.name}_model.h"',
@@ -331,6 +354,8 @@ class ModelEmitter:
             f"void {nm}_ekf_f(const {r} x[], const {r} tau[], {r} f[]);",
             f"void {nm}_ekf_jacobian(const {r} x[], const {r} tau[], {r} F[]);",
             f"void {nm}_ekf_noise_input(const {r} x[], {r} Gw[]);",
+            "/* f, F and the M^-1 block of Gw together, with one factorisation (the EKF step) */",
+            f"void {nm}_ekf_model(const {r} x[], const {r} tau[], {r} f[], {r} F[], {r} Minv[]);",
             "",
             f"#endif /* {N}_MODEL_H */",
         ]
@@ -377,6 +402,8 @@ def render(spec: Spec, deriv: Derivation | None = None) -> dict:
         f"{spec.name}_control.c": stamp(spec, total, f"{spec.name} controller steps (glue for "
                                         "csrc/pa_control_impl.h)") + control_source(spec),
         "model.json": model_json(spec, deriv, em.ops),
+        "CMakeLists.txt": cmake_lists(spec),
+        "Makefile": makefile(spec),
     }
     return files
 

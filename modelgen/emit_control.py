@@ -168,8 +168,7 @@ typedef {r} pa_real;
 #define PA_GRAVITY {nm}_gravity
 #define PA_REGRESSOR {nm}_regressor
 #define PA_EKF_F {nm}_ekf_f
-#define PA_EKF_JACOBIAN {nm}_ekf_jacobian
-#define PA_EKF_NOISE {nm}_ekf_noise_input
+#define PA_EKF_MODEL {nm}_ekf_model
 #include "pa_linalg.h"
 #include "pa_control_impl.h"
 

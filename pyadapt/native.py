@@ -154,6 +154,16 @@ class ModelKernels:
     def ekf_noise_input(self, x):
         return self._call("ekf_noise_input", (self.nx, self.nw), x)
 
+    def ekf_model(self, x, tau):
+        """(f, F, M^-1) from the combined kernel."""
+        outs = [np.zeros(s, dtype=self.dtype) for s in ((self.nx,), (self.nx, self.nx),
+                                                          (self.n, self.n))]
+        keep = [self._in(x), self._in(tau)]
+        getattr(self.lib, f"{self.name}_ekf_model")(
+            keep[0][1], keep[1][1], *(self.ffi.cast(self.ctype, self.ffi.from_buffer(o))
+                                      for o in outs))
+        return tuple(o.astype(np.float64) for o in outs)
+
 
 # --- controllers ---------------------------------------------------------------------------
 

@@ -60,6 +60,20 @@ def test_c_matches_symbolic_model(name, real, tol):
     assert max(worst.values()) <= tol, worst
 
 
+@pytest.mark.parametrize("name", BUNDLED)
+def test_combined_ekf_model_kernel_matches(name):
+    model = load_robot(name)
+    kernels = ModelKernels(name)
+    rng = np.random.default_rng(12)
+    for _ in range(50):
+        args = _kernel_args(model, rng)["ekf_f"]
+        f, F, Minv = kernels.ekf_model(*args)
+        f_ref, F_ref, Gw_ref = model.ekf_model(*args)
+        n = model.n
+        for out, ref in ((f, f_ref), (F, F_ref), (Minv, Gw_ref[n:2 * n, :n])):
+            assert np.abs(out - ref).max() <= 1e-12 * max(1.0, np.abs(ref).max())
+
+
 def test_kernels_return_nan_when_mass_matrix_not_positive_definite():
     kernels = ModelKernels("planar2")
     x = np.array([0.1, 0.2, 0.0, 0.0, -1.0, -2.0])  # negative inertias
@@ -106,7 +120,7 @@ def test_stamp_and_model_json(name):
     assert [p["true"] for p in meta["parameters"]] == [p.true for p in spec.parameters]
     assert [p["initial"] for p in meta["parameters"]] == [p.initial for p in spec.parameters]
     assert [p["bounds"] for p in meta["parameters"]] == [list(p.bounds) for p in spec.parameters]
-    assert set(meta["ops"]) == set(KERNELS)
+    assert set(meta["ops"]) == set(KERNELS) | {"ekf_model"}
     assert all(isinstance(v, int) and v > 0 for k, v in meta["ops"].items() if k != "gravity")
     total = sum(meta["ops"].values())
     for f in (GENERATED / name).glob("*.[ch]"):

@@ -21,8 +21,8 @@ def test_build_prints_generation_time(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "planar2: n=2 p=2" in proc.stdout and "generated in" in proc.stdout
     assert sorted(p.name for p in (tmp_path / "planar2").iterdir()) == [
-        "model.json", "planar2_control.c", "planar2_control.h", "planar2_model.c",
-        "planar2_model.h"]
+        "CMakeLists.txt", "Makefile", "model.json", "planar2_control.c", "planar2_control.h",
+        "planar2_model.c", "planar2_model.h"]
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp folders left
 
 
