@@ -90,6 +90,35 @@ static int rk4(pa_deriv_fn f, const void *cfg, const pa_inputs *in, const pa_rea
     return 0;
 }
 
+typedef void (*pa_torque_fn)(const void *cfg, const pa_inputs *in, const pa_real z[],
+                             pa_real T[]);
+
+/* The part of every controller step that is the same (see the semantics above): check the
+ * inputs, compute and saturate T_k, advance a copy of the state by one RK4 step. The caller
+ * applies its discrete update to znew and commits it. */
+static int sampled_step(const void *cfg, pa_torque_fn torque, pa_deriv_fn deriv,
+                        const pa_real limit[], pa_real Ts, const pa_real z[], int nz,
+                        const pa_inputs *in, pa_real tau[], pa_real znew[], unsigned long *errors)
+{
+    if (!inputs_finite(in->y, in->q_d, in->qd_d, in->qdd_d)) {
+        zero(tau, PA_N);
+        (*errors)++;
+        return PA_ERR_INPUT;
+    }
+    torque(cfg, in, z, tau);
+    saturate(tau, limit);
+    if (!all_finite(tau, PA_N)) {
+        zero(tau, PA_N);
+        (*errors)++;
+        return PA_ERR_STATE;
+    }
+    if (rk4(deriv, cfg, in, tau, z, nz, Ts, znew) != 0 || !all_finite(znew, nz)) {
+        (*errors)++;
+        return PA_ERR_STATE;
+    }
+    return PA_OK;
+}
+
 /* qdd = M^-1 (T - C qd - G) at (q, qd, theta) through the generated ekf_f kernel. */
 static int forward_dynamics(const pa_real q[], const pa_real qd[], const pa_real theta[],
                             const pa_real T[], pa_real qdd[])
@@ -208,32 +237,24 @@ int PA_FN(lk_reset)(PA_FN(lk) *c, const pa_real y0[], const pa_real q_d0[])
     return all_finite(c->z, PA_LK_NZ) ? PA_OK : PA_ERR_INPUT;
 }
 
+static void lk_torque(const void *cfg, const pa_inputs *in, const pa_real z[], pa_real T[])
+{
+    pa_real Y[PA_N * PA_P], lam;
+    lk_law((const PA_FN(lk_config) *)cfg, in, z, T, Y, &lam);
+}
+
 int PA_FN(lk_step)(PA_FN(lk) *c, const pa_real y[], const pa_real q_d[], const pa_real qd_d[],
                    const pa_real qdd_d[], pa_real tau[])
 {
     pa_inputs in;
-    pa_real Y[PA_N * PA_P], lam, znew[PA_LK_NZ];
+    pa_real znew[PA_LK_NZ];
+    int status;
     in.y = y; in.q_d = q_d; in.qd_d = qd_d; in.qdd_d = qdd_d;
     c->steps++;
-    if (!inputs_finite(y, q_d, qd_d, qdd_d)) {
-        zero(tau, PA_N);
-        c->errors++;
-        return PA_ERR_INPUT;
-    }
-    lk_law(&c->cfg, &in, c->z, tau, Y, &lam);
-    saturate(tau, c->cfg.torque_limit);
-    if (!all_finite(tau, PA_N)) {
-        zero(tau, PA_N);
-        c->errors++;
-        return PA_ERR_STATE;
-    }
-    if (rk4(lk_deriv, &c->cfg, &in, tau, c->z, PA_LK_NZ, c->cfg.Ts, znew) != 0
-        || !all_finite(znew, PA_LK_NZ)) {
-        c->errors++;
-        return PA_ERR_STATE;
-    }
-    memcpy(c->z, znew, sizeof znew);
-    return PA_OK;
+    status = sampled_step(&c->cfg, lk_torque, lk_deriv, c->cfg.torque_limit, c->cfg.Ts, c->z,
+                          PA_LK_NZ, &in, tau, znew, &c->errors);
+    if (status == PA_OK) memcpy(c->z, znew, sizeof znew);
+    return status;
 }
 
 /* ---- Craig-Hsu-Sastry with the linear observer, Eqs. (13)-(17) -------------------------------- */
@@ -252,9 +273,9 @@ static void craig_qdd_star(const PA_FN(craig_config) *cfg, const pa_inputs *in,
         v[i] = in->qdd_d[i] + cfg->kv[i] * (in->qd_d[i] - qd[i]) + cfg->kp[i] * (in->q_d[i] - q[i]);
 }
 
-static void craig_torque(const PA_FN(craig_config) *cfg, const pa_inputs *in, const pa_real z[],
-                         pa_real T[])
+static void craig_torque(const void *vcfg, const pa_inputs *in, const pa_real z[], pa_real T[])
 {
+    const PA_FN(craig_config) *cfg = (const PA_FN(craig_config) *)vcfg;
     const pa_real *q, *qd = z + PA_N, *theta = z + 2 * PA_N;
     pa_real v[PA_N];
     craig_position(cfg, in, z, &q);
@@ -325,26 +346,12 @@ int PA_FN(craig_step)(PA_FN(craig) *c, const pa_real y[], const pa_real q_d[],
 {
     pa_inputs in;
     pa_real znew[PA_CR_NZ];
-    int j;
+    int j, status;
     in.y = y; in.q_d = q_d; in.qd_d = qd_d; in.qdd_d = qdd_d;
     c->steps++;
-    if (!inputs_finite(y, q_d, qd_d, qdd_d)) {
-        zero(tau, PA_N);
-        c->errors++;
-        return PA_ERR_INPUT;
-    }
-    craig_torque(&c->cfg, &in, c->z, tau);
-    saturate(tau, c->cfg.torque_limit);
-    if (!all_finite(tau, PA_N)) {
-        zero(tau, PA_N);
-        c->errors++;
-        return PA_ERR_STATE;
-    }
-    if (rk4(craig_deriv, &c->cfg, &in, tau, c->z, PA_CR_NZ, c->cfg.Ts, znew) != 0
-        || !all_finite(znew, PA_CR_NZ)) {
-        c->errors++;
-        return PA_ERR_STATE;
-    }
+    status = sampled_step(&c->cfg, craig_torque, craig_deriv, c->cfg.torque_limit, c->cfg.Ts,
+                          c->z, PA_CR_NZ, &in, tau, znew, &c->errors);
+    if (status != PA_OK) return status;
     for (j = 0; j < PA_P; ++j) {                               /* reset, Eq. (16) */
         pa_real *th = &znew[2 * PA_N + j];
         if (*th <= c->cfg.lower[j] - c->cfg.delta) *th = c->cfg.lower[j];
@@ -356,9 +363,9 @@ int PA_FN(craig_step)(PA_FN(craig) *c, const pa_real y[], const pa_real q_d[],
 
 /* ---- Gourdeau-Schwartz EKF, Eqs. (13)-(14), (18)-(26) ---------------------------------------- */
 
-static void ekf_torque(const PA_FN(ekf_config) *cfg, const pa_inputs *in, const pa_real z[],
-                       pa_real T[])
+static void ekf_torque(const void *vcfg, const pa_inputs *in, const pa_real z[], pa_real T[])
 {
+    const PA_FN(ekf_config) *cfg = (const PA_FN(ekf_config) *)vcfg;
     const pa_real *q = z, *qd = z + PA_N, *theta = z + 2 * PA_N;
     pa_real v[PA_N];
     int i;
@@ -447,26 +454,12 @@ int PA_FN(ekf_step)(PA_FN(ekf) *c, const pa_real y[], const pa_real q_d[], const
     pa_inputs in;
     pa_real znew[PA_EKF_NZ], L[PA_NX * PA_NX];
     pa_real *P = znew + PA_NX;
-    int a, b, status = PA_OK;
+    int a, b, status;
     in.y = y; in.q_d = q_d; in.qd_d = qd_d; in.qdd_d = qdd_d;
     c->steps++;
-    if (!inputs_finite(y, q_d, qd_d, qdd_d)) {
-        zero(tau, PA_N);
-        c->errors++;
-        return PA_ERR_INPUT;
-    }
-    ekf_torque(&c->cfg, &in, c->z, tau);
-    saturate(tau, c->cfg.torque_limit);
-    if (!all_finite(tau, PA_N)) {
-        zero(tau, PA_N);
-        c->errors++;
-        return PA_ERR_STATE;
-    }
-    if (rk4(ekf_deriv, &c->cfg, &in, tau, c->z, PA_EKF_NZ, c->cfg.Ts, znew) != 0
-        || !all_finite(znew, PA_EKF_NZ)) {
-        c->errors++;
-        return PA_ERR_STATE;
-    }
+    status = sampled_step(&c->cfg, ekf_torque, ekf_deriv, c->cfg.torque_limit, c->cfg.Ts, c->z,
+                          PA_EKF_NZ, &in, tau, znew, &c->errors);
+    if (status != PA_OK) return status;
     for (a = 0; a < PA_NX; ++a)                                 /* P <- (P + P^T) / 2 */
         for (b = a + 1; b < PA_NX; ++b) {
             const pa_real m = PA_R(0.5) * (P[a * PA_NX + b] + P[b * PA_NX + a]);

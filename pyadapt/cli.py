@@ -16,6 +16,9 @@ from modelgen.errors import SpecError
 from .experiment import ExperimentError
 
 
+DEFAULT_REPRODUCE_OUT = "out/reproduce"
+
+
 def _atomic_dir(target: Path, fill):
     """Run fill(tmpdir) and move the result to `target` only when it completes."""
     target = Path(target)
@@ -57,6 +60,14 @@ def cmd_reproduce(args) -> int:
     from .reproduce import reproduce
 
     out = Path(args.out)
+    if args.experiments:
+        from .lab import reproduce_experiments
+        out = Path(args.out if args.out != DEFAULT_REPRODUCE_OUT else "out/experiments")
+        records = _atomic_dir(out, lambda tmp: reproduce_experiments(
+            tmp, backend=args.backend, quick=args.quick, workers=args.workers,
+            progress=not args.no_progress))
+        print(f"{len(records)} lab-twin runs -> {out / 'report.md'}")
+        return 0
     results = _atomic_dir(out, lambda tmp: reproduce(tmp, quick=args.quick, workers=args.workers,
                                                       progress=not args.no_progress,
                                                       backend=args.backend))
@@ -90,7 +101,10 @@ def main(argv=None) -> int:
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_simulate)
     r = sub.add_parser("reproduce", help="the paper's simulation study -> report.md, results.json")
-    r.add_argument("--out", default="out/reproduce", help="output folder (default: out/reproduce)")
+    r.add_argument("--out", default=DEFAULT_REPRODUCE_OUT,
+                   help="output folder (default: out/reproduce, or out/experiments)")
+    r.add_argument("--experiments", action="store_true",
+                   help="the experimental comparison on the Carleton lab twin instead")
     r.add_argument("--quick", action="store_true",
                    help="sampled mode only, short runs (for tests and a first look)")
     r.add_argument("--workers", type=int, default=None, help="parallel processes (default: 2)")
@@ -116,6 +130,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         return 130
     except Exception as exc:
+        if os.environ.get("PYADAPT_DEBUG"):
+            import traceback
+            traceback.print_exc()
         print(f"internal error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1
 

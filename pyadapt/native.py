@@ -11,7 +11,9 @@ import hashlib
 import importlib.util
 import os
 import re
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -94,10 +96,14 @@ typedef {r} pa_real;
         ffi.set_source(modname, includes, sources=[str(s) for s in sources],
                        include_dirs=[str(gen), str(CSRC)], define_macros=macros,
                        extra_compile_args=CFLAGS + list(extra_cflags), libraries=["m"])
-        ffi.compile(tmpdir=str(out / f"tmp_{modname}"), verbose=False)
-        existing = list(out.glob(f"tmp_{modname}/{modname}*.so"))
-        final = out / existing[0].name
-        os.replace(existing[0], final)
+        # a private build folder and an atomic rename: several processes may build at once
+        tmp = Path(tempfile.mkdtemp(prefix=f"tmp_{modname}_", dir=out))
+        try:
+            built = Path(ffi.compile(tmpdir=str(tmp), verbose=False))
+            final = out / built.name
+            os.replace(built, final)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
         existing = [final]
     spec = importlib.util.spec_from_file_location(modname, existing[0])
     module = importlib.util.module_from_spec(spec)

@@ -83,3 +83,23 @@ def bar_chart(labels, values, path, ylabel, title):
     ax.set(ylabel=ylabel, title=title)
     ax.grid(alpha=0.3, axis="y")
     return _save(fig, path)
+
+
+def run_figures_lab(res, outdir, title=""):
+    """Position error, parameter estimates and torques of one lab-twin run."""
+    out = Path(outdir)
+    out.mkdir(parents=True, exist_ok=True)
+    t = res["t"]
+    names = ["link 1", "link 2"]
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    _per_joint(ax, t, res["q_m"] - res["q_des"], "e", names)
+    ax.set(xlabel="time (s)", ylabel="rad", title=f"Position error {title}")
+    _save(fig, out / "position_error.png")
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    _per_joint(ax, t, res["theta_hat"], "estimate", ["θ1", "θ2", "θ3"])
+    ax.set(xlabel="time (s)", ylabel="", title=f"Parameter estimates {title}")
+    _save(fig, out / "parameters.png")
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    _per_joint(ax, t, res["tau_cmd"], "T", names)
+    ax.set(xlabel="time (s)", ylabel="Nm", title=f"Computed torque {title}")
+    _save(fig, out / "torque.png")
