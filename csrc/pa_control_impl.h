@@ -67,36 +67,37 @@ typedef struct {
 } pa_inputs;
 
 /* Generic classical RK4 step of length h for a state of size n <= PA_EKF_NZ. */
-typedef int (*pa_deriv_fn)(const void *cfg, const pa_inputs *in, const pa_real T[],
+/* ctx: the controller's config (Craig, EKF) or the controller itself (Lee-Khalil). */
+typedef int (*pa_deriv_fn)(const void *ctx, const pa_inputs *in, const pa_real T[],
                            const pa_real z[], pa_real dz[]);
 
-static int rk4(pa_deriv_fn f, const void *cfg, const pa_inputs *in, const pa_real T[],
+static int rk4(pa_deriv_fn f, const void *ctx, const pa_inputs *in, const pa_real T[],
                const pa_real z[], int n, pa_real h, pa_real out[])
 {
     pa_real k[PA_EKF_NZ], acc[PA_EKF_NZ], tmp[PA_EKF_NZ];
     int i, s;
     const pa_real half = PA_R(0.5) * h;
-    if (f(cfg, in, T, z, k) != 0) return -1;                           /* k1 */
+    if (f(ctx, in, T, z, k) != 0) return -1;                           /* k1 */
     for (i = 0; i < n; ++i) { acc[i] = k[i]; tmp[i] = z[i] + half * k[i]; }
     for (s = 0; s < 2; ++s) {                                         /* k2, k3 */
-        if (f(cfg, in, T, tmp, k) != 0) return -1;
+        if (f(ctx, in, T, tmp, k) != 0) return -1;
         for (i = 0; i < n; ++i) {
             acc[i] += PA_R(2.0) * k[i];
             tmp[i] = z[i] + (s == 0 ? half : h) * k[i];
         }
     }
-    if (f(cfg, in, T, tmp, k) != 0) return -1;                         /* k4 */
+    if (f(ctx, in, T, tmp, k) != 0) return -1;                         /* k4 */
     for (i = 0; i < n; ++i) out[i] = z[i] + (h / PA_R(6.0)) * (acc[i] + k[i]);
     return 0;
 }
 
-typedef void (*pa_torque_fn)(const void *cfg, const pa_inputs *in, const pa_real z[],
+typedef void (*pa_torque_fn)(const void *ctx, const pa_inputs *in, const pa_real z[],
                              pa_real T[]);
 
 /* The part of every controller step that is the same (see the semantics above): check the
  * inputs, compute and saturate T_k, advance a copy of the state by one RK4 step. The caller
  * applies its discrete update to znew and commits it. */
-static int sampled_step(const void *cfg, pa_torque_fn torque, pa_deriv_fn deriv,
+static int sampled_step(const void *ctx, pa_torque_fn torque, pa_deriv_fn deriv,
                         const pa_real limit[], pa_real Ts, const pa_real z[], int nz,
                         const pa_inputs *in, pa_real tau[], pa_real znew[], unsigned long *errors)
 {
@@ -105,14 +106,14 @@ static int sampled_step(const void *cfg, pa_torque_fn torque, pa_deriv_fn deriv,
         (*errors)++;
         return PA_ERR_INPUT;
     }
-    torque(cfg, in, z, tau);
+    torque(ctx, in, z, tau);
     saturate(tau, limit);
     if (!all_finite(tau, PA_N)) {
         zero(tau, PA_N);
         (*errors)++;
         return PA_ERR_STATE;
     }
-    if (rk4(deriv, cfg, in, tau, z, nz, Ts, znew) != 0 || !all_finite(znew, nz)) {
+    if (rk4(deriv, ctx, in, tau, z, nz, Ts, znew) != 0 || !all_finite(znew, nz)) {
         (*errors)++;
         return PA_ERR_STATE;
     }
@@ -174,13 +175,13 @@ static void lk_law(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_re
     *lam_out = lam;
 }
 
-static int lk_deriv(const void *vcfg, const pa_inputs *in, const pa_real T[], const pa_real z[],
+static int lk_deriv(const void *vc, const pa_inputs *in, const pa_real T[], const pa_real z[],
                     pa_real dz[])
 {
-    const PA_FN(lk_config) *cfg = (const PA_FN(lk_config) *)vcfg;
+    const PA_FN(lk) *c = (const PA_FN(lk) *)vc;
+    const PA_FN(lk_config) *cfg = &c->cfg;
     const pa_real *e = z, *edot = z + PA_N, *theta = z + 2 * PA_N;
     pa_real Ts[PA_N], Y[PA_N * PA_P], lam, q_hat[PA_N], qdot_hat[PA_N], qdd_hat[PA_N];
-    const pa_real eps = cfg->epsilon;
     int i, j;
     (void)T;  /* Eq. (12) drives the observer with T^s at the observer's own state */
     lk_law(cfg, in, z, Ts, Y, &lam);
@@ -201,8 +202,8 @@ static int lk_deriv(const void *vcfg, const pa_inputs *in, const pa_real T[], co
     if (forward_dynamics(q_hat, qdot_hat, theta, Ts, qdd_hat) != 0) return -1;
     for (i = 0; i < PA_N; ++i) {                               /* Eqs. (11)-(12) */
         const pa_real innov = (in->y[i] - in->q_d[i]) - e[i];
-        dz[i] = edot[i] + (cfg->L1[i] / eps) * innov;
-        dz[PA_N + i] = (cfg->L2[i] / (eps * eps)) * innov - in->qdd_d[i] + qdd_hat[i];
+        dz[i] = edot[i] + c->gain1[i] * innov;
+        dz[PA_N + i] = c->gain2[i] * innov - in->qdd_d[i] + qdd_hat[i];
     }
     return 0;
 }
@@ -221,6 +222,10 @@ int PA_FN(lk_init)(PA_FN(lk) *c, const PA_FN(lk_config) *cfg)
             || !isfinite(cfg->kp[i]) || !isfinite(cfg->kd[i]) || !isfinite(cfg->torque_limit[i]))
             return PA_ERR_CONFIG;
     c->cfg = *cfg;
+    for (i = 0; i < PA_N; ++i) {
+        c->gain1[i] = cfg->L1[i] / cfg->epsilon;
+        c->gain2[i] = cfg->L2[i] / (cfg->epsilon * cfg->epsilon);
+    }
     c->steps = 0;
     c->errors = 0;
     return PA_FN(lk_reset)(c, 0, 0);
@@ -237,10 +242,10 @@ int PA_FN(lk_reset)(PA_FN(lk) *c, const pa_real y0[], const pa_real q_d0[])
     return all_finite(c->z, PA_LK_NZ) ? PA_OK : PA_ERR_INPUT;
 }
 
-static void lk_torque(const void *cfg, const pa_inputs *in, const pa_real z[], pa_real T[])
+static void lk_torque(const void *vc, const pa_inputs *in, const pa_real z[], pa_real T[])
 {
     pa_real Y[PA_N * PA_P], lam;
-    lk_law((const PA_FN(lk_config) *)cfg, in, z, T, Y, &lam);
+    lk_law(&((const PA_FN(lk) *)vc)->cfg, in, z, T, Y, &lam);
 }
 
 int PA_FN(lk_step)(PA_FN(lk) *c, const pa_real y[], const pa_real q_d[], const pa_real qd_d[],
@@ -251,7 +256,7 @@ int PA_FN(lk_step)(PA_FN(lk) *c, const pa_real y[], const pa_real q_d[], const p
     int status;
     in.y = y; in.q_d = q_d; in.qd_d = qd_d; in.qdd_d = qdd_d;
     c->steps++;
-    status = sampled_step(&c->cfg, lk_torque, lk_deriv, c->cfg.torque_limit, c->cfg.Ts, c->z,
+    status = sampled_step(c, lk_torque, lk_deriv, c->cfg.torque_limit, c->cfg.Ts, c->z,
                           PA_LK_NZ, &in, tau, znew, &c->errors);
     if (status == PA_OK) memcpy(c->z, znew, sizeof znew);
     return status;

@@ -13,8 +13,9 @@
 #define PA_LINALG_H
 
 /* In-place Cholesky factorisation A = L L^T of a symmetric positive definite n x n matrix.
- * Only the lower triangle of A is read; L overwrites it. Returns 0, or -1 when a pivot is not
- * positive (or not finite): A is then not (numerically) positive definite. */
+ * Only the lower triangle of A is read; L overwrites it, except that the diagonal holds the
+ * reciprocals 1/L_jj (the solves then multiply instead of divide). Returns 0, or -1 when a
+ * pivot is not positive (or not finite): A is then not (numerically) positive definite. */
 static int pa_cholesky(int n, pa_real A[])
 {
     int i, j, k;
@@ -28,8 +29,8 @@ static int pa_cholesky(int n, pa_real A[])
             return -1;
         }
         d = PA_SQRT(s);
-        A[j * n + j] = d;
         inv = 1 / d;
+        A[j * n + j] = inv;
         for (i = j + 1; i < n; ++i) {
             pa_real t = A[i * n + j];
             for (k = 0; k < j; ++k) {
@@ -42,7 +43,7 @@ static int pa_cholesky(int n, pa_real A[])
 }
 
 /* Solve L L^T X = B in place for the n x m right-hand side B (row-major), with L from
- * pa_cholesky. */
+ * pa_cholesky (reciprocal diagonal). */
 static void pa_cholesky_solve(int n, const pa_real L[], int m, pa_real B[])
 {
     int i, k, c;
@@ -52,14 +53,14 @@ static void pa_cholesky_solve(int n, const pa_real L[], int m, pa_real B[])
             for (k = 0; k < i; ++k) {
                 s -= L[i * n + k] * B[k * m + c];
             }
-            B[i * m + c] = s / L[i * n + i];
+            B[i * m + c] = s * L[i * n + i];
         }
         for (i = n - 1; i >= 0; --i) {       /* backward: L^T x = y */
             pa_real s = B[i * m + c];
             for (k = i + 1; k < n; ++k) {
                 s -= L[k * n + i] * B[k * m + c];
             }
-            B[i * m + c] = s / L[i * n + i];
+            B[i * m + c] = s * L[i * n + i];
         }
     }
 }

@@ -82,6 +82,8 @@ typedef struct {{
 typedef struct {{
     {nm}_lk_config cfg;
     {r} z[{2 * n + p}];
+    {r} gain1[{n}];             /* L1 / eps, set by init (Eq. 11) */
+    {r} gain2[{n}];             /* L2 / eps^2, set by init (Eq. 12) */
     unsigned long steps;
     unsigned long errors;
 }} {nm}_lk;

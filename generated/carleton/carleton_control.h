@@ -37,6 +37,8 @@ typedef struct {
 typedef struct {
     carleton_lk_config cfg;
     carleton_real z[7];
+    carleton_real gain1[2];             /* L1 / eps, set by init (Eq. 11) */
+    carleton_real gain2[2];             /* L2 / eps^2, set by init (Eq. 12) */
     unsigned long steps;
     unsigned long errors;
 } carleton_lk;

@@ -37,6 +37,8 @@ typedef struct {
 typedef struct {
     planar2_lk_config cfg;
     planar2_real z[6];
+    planar2_real gain1[2];             /* L1 / eps, set by init (Eq. 11) */
+    planar2_real gain2[2];             /* L2 / eps^2, set by init (Eq. 12) */
     unsigned long steps;
     unsigned long errors;
 } planar2_lk;
