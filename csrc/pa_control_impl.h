@@ -515,8 +515,9 @@ typedef int (*pa_step_fn)(void *c, const pa_real y[], const pa_real q_d[], const
  * (y = q + noise[k], or quantised to lsb when lsb > 0), the controller steps and the plant is
  * integrated over Ts. ref holds (steps + 1) rows of [q_d, qd_d, qdd_d]; noise (steps x N) may be
  * null. Logs (each may be null) get the state at t_k, the torque applied over [t_k, t_k+1) and
- * the controller state before the step. Returns the number of samples completed; it stops early
- * when a step reports an error, the state is not finite or |q - q_d| exceeds `divergence`. */
+ * the controller state before the step. Returns the number of samples completed, negated when
+ * the run stopped because it diverged: a step reported an error, the state is not finite or
+ * |q - q_d| exceeds `divergence` (also after the last sample). */
 static long closed_loop(void *c, pa_step_fn step, const pa_real *z, int nz, long steps,
                         int substeps, pa_real Ts, const pa_real theta[], const pa_real ref[],
                         const pa_real noise[], pa_real lsb, const pa_real q0[], pa_real divergence,
@@ -534,17 +535,17 @@ static long closed_loop(void *c, pa_step_fn step, const pa_real *z, int nz, long
         }
         if (log_z != 0) memcpy(log_z + k * nz, z, (size_t)nz * sizeof(pa_real));
         status = step(c, y, r, r + PA_N, r + 2 * PA_N, tau);
-        if (status == PA_ERR_STATE || status == PA_ERR_INPUT) return k;   /* diverged */
+        if (status == PA_ERR_STATE || status == PA_ERR_INPUT) return -k;  /* diverged */
         for (i = 0; i < PA_N; ++i) {
             if (log_q != 0) log_q[k * PA_N + i] = q[i];
             if (log_qd != 0) log_qd[k * PA_N + i] = qd[i];
             if (log_tau != 0) log_tau[k * PA_N + i] = tau[i];
         }
         PA_FN(plant_step)(q, qd, tau, theta, Ts / (pa_real)substeps, substeps);
-        if (!all_finite(q, PA_N) || !all_finite(qd, PA_N) || !all_finite(z, nz)) return k + 1;
+        if (!all_finite(q, PA_N) || !all_finite(qd, PA_N) || !all_finite(z, nz)) return -(k + 1);
         for (i = 0; i < PA_N; ++i) {
             pa_real e = q[i] - rn[i];
-            if (e > divergence || e < -divergence) return k + 1;
+            if (e > divergence || e < -divergence) return -(k + 1);
         }
     }
     return steps;

@@ -38,8 +38,8 @@ class CPrinter:
                 self.ops += 1
                 return f"(-{self.literal(-e)})"
             return self.literal(e)
-        if e is sp.pi:
-            return self.literal(sp.Float(sp.pi, 17))
+        if e is sp.pi or e is sp.E:
+            return self.literal(sp.Float(e, 17))
         if e.is_Add:
             return self._print_add(e)
         if e.is_Mul:

@@ -104,14 +104,32 @@ def _unknown_keys(path, prefix, table: dict, allowed: set):
         raise SpecError(path, where, f"unknown key (allowed: {', '.join(sorted(allowed))})")
 
 
+# Names the derivation and the emitter make up themselves (velocities <joint>_dot, regressor
+# arguments v_<joint>, a_<joint>, torques tau_<i>): user names must not collide with them.
+DERIVED_NAME_RE = re.compile(r"^(v_|a_|tau_).*|.*_dot$")
+MAX_EXPONENT = 64
+
+
 def _identifier(path, key, value, pattern=SYMBOL_RE) -> str:
     if not isinstance(value, str):
         raise SpecError(path, key, f"expected a string, got {type(value).__name__} {value!r}")
     if not pattern.match(value):
         raise SpecError(path, key, f"{value!r} is not a valid name (pattern {pattern.pattern})")
-    if value in RESERVED_NAMES:
-        raise SpecError(path, key, f"{value!r} is a reserved name")
+    if value in RESERVED_NAMES or DERIVED_NAME_RE.match(value):
+        raise SpecError(path, key, f"{value!r} is a reserved name (names ending in _dot or "
+                        "starting with v_, a_, tau_ are used by the derivation)")
     return value
+
+
+def _check_numbers(path, key, text, expr):
+    """Reject exponents that would blow up and numbers that are not finite doubles."""
+    for node in sp.preorder_traversal(expr):
+        if isinstance(node, sp.Pow) and node.exp.is_number and (
+                not node.exp.is_Number or abs(node.exp) > MAX_EXPONENT):
+            raise SpecError(path, key, f"exponent {node.exp} in {text!r} is too large or not a "
+                            f"plain number (at most {MAX_EXPONENT})")
+        if isinstance(node, sp.Number) and not (node.is_finite and abs(float(node)) < 1e300):
+            raise SpecError(path, key, f"number {node} in {text!r} is not a finite double")
 
 
 def parse_expression(path, key, text, symbols: dict) -> sp.Expr:
@@ -127,19 +145,26 @@ def parse_expression(path, key, text, symbols: dict) -> sp.Expr:
     local = dict(EXPRESSION_FUNCTIONS)
     local.update(symbols)
     global_dict = {}
-    exec("from sympy import Integer, Float, Rational, Symbol, Function", global_dict)
-    try:
-        expr = parse_expr(
-            text,
-            local_dict=local,
-            global_dict=global_dict,
-            transformations=standard_transformations + (convert_xor,),
-            evaluate=True,
-        )
+    exec("from sympy import Integer, Float, Rational, Symbol, Function, Add, Mul, Pow", global_dict)
+    transformations = standard_transformations + (convert_xor,)
+    try:  # first unevaluated, to refuse huge powers before SymPy evaluates them
+        raw = parse_expr(text, local_dict=local, global_dict=dict(global_dict),
+                         transformations=transformations, evaluate=False)
     except Exception as exc:  # SymPy raises many types for bad syntax
+        raise SpecError(path, key, f"cannot parse expression {text!r}: {exc}") from None
+    if not isinstance(raw, sp.Expr):
+        raise SpecError(path, key, f"{text!r} is not a scalar expression")
+    _check_numbers(path, key, text, raw)
+    try:
+        expr = parse_expr(text, local_dict=local, global_dict=global_dict,
+                          transformations=transformations, evaluate=True)
+    except Exception as exc:
         raise SpecError(path, key, f"cannot parse expression {text!r}: {exc}") from None
     if not isinstance(expr, sp.Expr):
         raise SpecError(path, key, f"{text!r} is not a scalar expression")
+    _check_numbers(path, key, text, expr)
+    if expr.has(sp.I) or expr.is_real is False:
+        raise SpecError(path, key, f"expression {text!r} is not real")
     undefined = sorted(str(f.func) for f in expr.atoms(AppliedUndef))
     if undefined:
         raise SpecError(path, key, f"unknown function {undefined[0]!r} in {text!r}")
@@ -202,6 +227,8 @@ def _load_parameters(path, table) -> tuple[Parameter, ...]:
         if not isinstance(entry, dict):
             raise SpecError(path, key, "expected a table with keys true, initial, bounds")
         _unknown_keys(path, key, entry, PARAMETER_KEYS)
+        if not isinstance(entry.get("description", ""), str):
+            raise SpecError(path, f"{key}.description", "expected a string")
         for required in ("true", "initial", "bounds"):
             if required not in entry:
                 raise SpecError(path, f"{key}.{required}", "missing required key")
@@ -248,6 +275,8 @@ def load_spec(path) -> Spec:
     if not isinstance(name, str) or not NAME_RE.match(name):
         raise SpecError(path, "name", f"{name!r} is not a valid C identifier prefix "
                         f"(pattern {NAME_RE.pattern})")
+    if name == "pa" or name.startswith("pa_"):
+        raise SpecError(path, "name", f"{name!r} collides with the C runtime's pa_ prefix")
     description = data.get("description", "")
     if not isinstance(description, str):
         raise SpecError(path, "description", "expected a string")
@@ -284,7 +313,7 @@ def load_spec(path) -> Spec:
     if "kind" not in model:
         raise SpecError(path, "model.kind", "missing required key")
     kind = model["kind"]
-    if kind not in _MODEL_LOADERS:
+    if not isinstance(kind, str) or kind not in _MODEL_LOADERS:
         raise SpecError(path, "model.kind",
                         f"unknown kind {kind!r} (expected one of {', '.join(_MODEL_LOADERS)})")
     symbols = {j: sp.Symbol(j, real=True) for j in joints}

@@ -51,7 +51,7 @@ def cmd_simulate(args) -> int:
         return metrics
 
     metrics = _atomic_dir(out, fill)
-    peak = ", ".join(f"{v:.4f}" for v in metrics["peak_error"])
+    peak = ", ".join("—" if v is None else f"{v:.4f}" for v in metrics["peak_error"])
     print(f"{exp.label()}: peak error [{peak}] rad, diverged={metrics['diverged']} -> {out}")
     return 0
 

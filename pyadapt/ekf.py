@@ -16,7 +16,7 @@ State z = [x_hat (2n+p), P (row-major, (2n+p)^2)]. After every step P is replace
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -30,7 +30,7 @@ class EKFConfig:
     R: float | list = 1e-4          # measurement-noise intensity, per joint (Sec. 5.1)
     Q1: float | list = 1e-2         # input-disturbance intensity, per joint
     Q2: float | list = 2.5e-3       # parameter-variation intensity, per parameter
-    P0: list = field(default_factory=lambda: [1e-4, 1e-4, 1e-4, 1e-4, 1e-2, 1e-2])
+    P0: list | None = None          # default: 1e-4 for q and qd, 1e-2 for theta (Sec. 5.1)
     R_kind: str = "intensity"       # "intensity" or "variance" (per sample: intensity R * Ts)
     Ts: float = 1e-3                # used only to convert a per-sample variance
 
@@ -49,7 +49,8 @@ class EKF(Controller):
         self.R_inv = 1.0 / R
         self.Q = np.diag(np.concatenate([vec(config.Q1, n), vec(config.Q2, p)]))
         self.nx = 2 * n + p
-        self.P0 = np.diag(vec(config.P0, self.nx))
+        P0 = config.P0 if config.P0 is not None else [1e-4] * (2 * n) + [1e-2] * p
+        self.P0 = np.diag(vec(P0, self.nx))
         self.theta0 = model.theta_initial if theta0 is None else np.asarray(theta0, float)
         super().__init__(model)
 

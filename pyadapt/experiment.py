@@ -100,10 +100,38 @@ def _number(path, key, value, positive=True):
     return value
 
 
+# controller parameters that must be positive, or non-negative (the C *_init checks the same)
+POSITIVE = {"epsilon", "delta", "lambda0", "saturation", "L1", "L2", "R", "P0", "Ts"}
+NON_NEGATIVE = {"gamma", "Q1", "Q2"}
+
+
+def _check_param(path, key, value, fld):
+    """Type and range of one [params] entry, by its dataclass field's default."""
+    default = fld.default if fld.default is not dataclasses.MISSING else fld.default_factory()
+    where = f"params.{key}"
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ExperimentError(path, where, f"expected true or false, got {value!r}")
+        return
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ExperimentError(path, where, f"expected a string, got {value!r}")
+        return
+    values = value if isinstance(value, list) else [value]
+    if not values:
+        raise ExperimentError(path, where, "expected a number or a list of numbers")
+    for v in values:
+        _number(path, where, v, positive=False)
+        if key in POSITIVE and not v > 0:
+            raise ExperimentError(path, where, f"must be positive, got {v!r}")
+        if key in NON_NEGATIVE and v < 0:
+            raise ExperimentError(path, where, f"must not be negative, got {v!r}")
+
+
 def validate(exp: Experiment) -> Experiment:
     """Check every field (builds the robot, controller, sensor and trajectory once)."""
     path = exp.source
-    if exp.controller not in CONTROLLERS:
+    if not isinstance(exp.controller, str) or exp.controller not in CONTROLLERS:
         raise ExperimentError(path, "controller", f"unknown controller {exp.controller!r} "
                               f"(expected one of {', '.join(CONTROLLERS)})")
     if exp.mode not in ("sampled", "continuous"):
@@ -112,18 +140,24 @@ def validate(exp: Experiment) -> Experiment:
         _number(path, key, getattr(exp, key))
     if not isinstance(exp.plant_substeps, int) or exp.plant_substeps < 1:
         raise ExperimentError(path, "plant_substeps", "expected a positive integer")
-    if not isinstance(exp.seed, int) or isinstance(exp.seed, bool):
-        raise ExperimentError(path, "seed", "expected an integer")
+    if not isinstance(exp.seed, int) or isinstance(exp.seed, bool) or exp.seed < 0:
+        raise ExperimentError(path, "seed", "expected a non-negative integer")
+    if exp.duration < exp.Ts:
+        raise ExperimentError(path, "duration", f"must be at least one sample (Ts = {exp.Ts})")
+    extra = sorted(set(exp.noise) - {"kind", "bits"})
+    if extra:
+        raise ExperimentError(path, f"noise.{extra[0]}", "unknown key (allowed: bits, kind)")
     try:
         model = exp.model()
     except Exception as exc:
         raise ExperimentError(path, "robot", str(exc)) from None
     cfg_cls = CONTROLLERS[exp.controller][1]
-    names = {f.name for f in dataclasses.fields(cfg_cls)}
-    for key in exp.params:
-        if key not in names:
+    fields = {f.name: f for f in dataclasses.fields(cfg_cls)}
+    for key, value in exp.params.items():
+        if key not in fields:
             raise ExperimentError(path, f"params.{key}", f"unknown parameter for {exp.controller} "
-                                  f"(allowed: {', '.join(sorted(names))})")
+                                  f"(allowed: {', '.join(sorted(fields))})")
+        _check_param(path, key, value, fields[key])
     try:
         exp.make_controller(model)
     except (ValueError, TypeError) as exc:
@@ -134,7 +168,7 @@ def validate(exp: Experiment) -> Experiment:
         raise ExperimentError(path, "noise", str(exc)) from None
     try:
         make_trajectory(exp.trajectory, model.n)
-    except ValueError as exc:
+    except (ValueError, TypeError) as exc:
         raise ExperimentError(path, "trajectory", str(exc)) from None
     return exp
 
@@ -168,6 +202,11 @@ def load_experiment(path) -> Experiment:
     return validate(exp)
 
 
+def c_supported(exp: Experiment) -> bool:
+    """Whether the C core implements this experiment's controller."""
+    return exp.controller in ("lee-khalil", "craig", "ekf") and not exp.params.get("full_state")
+
+
 def run_experiment(exp: Experiment, backend: str = "python", progress: bool = False,
                    log_every: int = 1):
     """Simulate one experiment; returns (SimResult, metrics dict)."""
@@ -178,6 +217,9 @@ def run_experiment(exp: Experiment, backend: str = "python", progress: bool = Fa
         raise ExperimentError(exp.source, "backend", f"expected 'python' or 'c', got {backend!r}")
     if backend == "c" and exp.mode != "sampled":
         raise ExperimentError(exp.source, "mode", "the C backend runs the sampled mode only")
+    if backend == "c" and not c_supported(exp):
+        raise ExperimentError(exp.source, "controller", "the C core implements the output-feedback "
+                              "lee-khalil, craig and ekf controllers (baselines run in Python)")
     model = exp.model()
     controller = exp.make_controller(model)
     trajectory = make_trajectory(exp.trajectory, model.n)

@@ -265,7 +265,7 @@ class NativeController:
     def simulate(self, theta_plant, ref, noise, lsb, q0, steps, substeps, divergence,
                  log_state=True):
         """The whole sampled closed loop in C; returns (completed, q, qd, tau, z) logs
-        (z is empty unless log_state)."""
+        (z is empty unless log_state) and sets `last_diverged`."""
         n = self.n
         nz = len(self.c.z)
         logs = [np.zeros((steps, n), self.dtype) for _ in range(3)]
@@ -273,11 +273,12 @@ class NativeController:
         args = [self._arr(theta_plant), self._arr(ref), None if noise is None else
                 self._arr(noise)]
         q0 = self._arr(q0)
-        done = self._fn("simulate")(
+        ret = self._fn("simulate")(
             self.c, steps, substeps, self._ptr(args[0]), self._ptr(args[1]),
             self.ffi.NULL if args[2] is None else self._ptr(args[2]), float(lsb), self._ptr(q0),
             float(divergence), *(self._ptr(a) for a in logs),
             self._ptr(log_z) if log_state else self.ffi.NULL)
+        done, self.last_diverged = abs(ret), ret < 0 or abs(ret) < steps
         return (done, *(a[:done].astype(float) for a in logs), log_z[:done].astype(float))
 
     def bench(self, y, ref):

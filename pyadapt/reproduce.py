@@ -172,9 +172,12 @@ def torque_noise(runs):
 def _run_case(args):
     case, backend = args
     t0 = time.perf_counter()
-    # the C core implements the sampled mode; continuous cases always run in Python
-    use = backend if case.mode == "sampled" else "python"
-    result, metrics = run_experiment(case.experiment(), backend=use)
+    # the C core implements the sampled mode of the output-feedback controllers; continuous
+    # cases and the baselines always run in Python
+    from .experiment import c_supported
+    exp = case.experiment()
+    use = backend if case.mode == "sampled" and c_supported(exp) else "python"
+    result, metrics = run_experiment(exp, backend=use)
     return case, result, metrics, time.perf_counter() - t0
 
 

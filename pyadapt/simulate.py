@@ -231,5 +231,6 @@ def _simulate_c(model, controller, trajectory, sensor, cfg, theta_plant, q0, rea
     theta_hat = est.get("theta_hat", np.tile(model.theta_true, (len(t[sl]), 1)))
     return SimResult(t=t[:done][::keep], q=q[sl], qd=qd[sl], q_des=rq[:done][::keep],
                      qd_des=rqd[:done][::keep], torque=tau[sl], theta_hat=theta_hat,
-                     estimates=est, diverged=done < steps,
-                     diverged_at=None if done >= steps else done * cfg.Ts, Ts=cfg.Ts * keep)
+                     estimates=est, diverged=native.last_diverged,
+                     diverged_at=done * cfg.Ts if native.last_diverged else None,
+                     Ts=cfg.Ts * keep)

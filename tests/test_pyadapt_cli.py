@@ -57,6 +57,13 @@ def test_simulate_writes_metrics_series_and_figures(tmp_path):
     (("robot = \"planar2\"", "robot = \"nope\""), "robot"),
     (("duration = 60.0", "duration = -1.0"), "duration"),
     (("Ts = 0.001", "Ts = \"fast\""), "Ts"),
+    (("delta = 0.1", "delta = 0.0"), "params.delta"),
+    (("gamma = 1.0", "gamma = \"x\""), "params.gamma"),
+    (("gamma = 1.0", "gamma = -1.0"), "params.gamma"),
+    (("bits = 12", "bits = 12\nbitz = 3"), "noise.bitz"),
+    (("controller = \"craig\"", "controller = [\"craig\"]"), "controller"),
+    (("duration = 60.0", "duration = 0.0001"), "duration"),
+    (("seed = 1", "seed = -1"), "seed"),
 ])
 def test_bad_experiment_exit_2_and_nothing_written(tmp_path, edit, fragment):
     text = (REPO / "experiments" / "planar2_craig.toml").read_text()
@@ -69,6 +76,14 @@ def test_bad_experiment_exit_2_and_nothing_written(tmp_path, edit, fragment):
     assert str(exp) in proc.stderr and fragment in proc.stderr
     assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_c_backend_refuses_python_only_baselines(tmp_path):
+    exp = tmp_path / "ct.toml"
+    exp.write_text('robot = "planar2"\ncontroller = "computed-torque"\nduration = 0.1\n')
+    proc = run("simulate", str(exp), "--backend", "c", "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2 and "controller" in proc.stderr
+    assert not (tmp_path / "o").exists()
 
 
 def test_missing_experiment_file(tmp_path):
