@@ -116,3 +116,20 @@ def test_reproduce_quick(tmp_path):
     report = (out / "report.md").read_text()
     assert "paper vs ours" in report and "qualitative claims" in report
     assert (out / "figures" / "overlay_link1.png").exists()
+
+
+def test_reproduce_quick_c_backend_gives_the_same_table(tmp_path):
+    tables = {}
+    for backend in ("python", "c"):
+        out = tmp_path / backend
+        proc = run("reproduce", "--quick", "--backend", backend, "--out", str(out),
+                   "--no-progress")
+        assert proc.returncode == 0, proc.stderr
+        tables[backend] = {c["id"]: c for c in
+                           json.loads((out / "results.json").read_text())["cases"]}
+    assert tables["python"].keys() == tables["c"].keys()
+    for cid, ref in tables["python"].items():
+        got = tables["c"][cid]
+        assert got["diverged"] == ref["diverged"]
+        for key in ("peak_error", "final_theta", "torque_noise_rms"):
+            np.testing.assert_allclose(got[key], ref[key], rtol=1e-9, atol=1e-12)
