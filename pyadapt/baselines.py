@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controller import Controller
+from .controller import Controller, per_item
 
 
 @dataclass
@@ -25,8 +25,7 @@ class ComputedTorque(Controller):
 
     def __init__(self, model, config: ComputedTorqueConfig = ComputedTorqueConfig()):
         self.cfg = config
-        vec = lambda v: np.broadcast_to(np.asarray(v, float), (model.n,)).copy()  # noqa: E731
-        self.kp, self.kv = vec(config.kp), vec(config.kd)
+        self.kp, self.kv = per_item(config.kp, model.n), per_item(config.kd, model.n)
         super().__init__(model)
 
     def initial_state(self, y0=None, ref0=None):

@@ -46,6 +46,11 @@ class Measurement:
     qdd: np.ndarray | None = None
 
 
+def per_item(value, k):
+    """A scalar or a length-k sequence (a gain per joint or parameter) as a float array."""
+    return np.broadcast_to(np.asarray(value, float), (k,)).copy()
+
+
 def saturate(T, limit):
     """Component-wise saturation to +-limit (limit None: no saturation)."""
     if limit is None:

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controller import Controller
+from .controller import Controller, per_item
 
 
 @dataclass
@@ -55,10 +55,10 @@ class Craig(Controller):
     def __init__(self, model, config: CraigConfig = CraigConfig(), theta0=None):
         self.cfg = config
         n, p = model.n, model.p
-        vec = lambda v, k: np.broadcast_to(np.asarray(v, float), (k,)).copy()  # noqa: E731
-        self.gamma = vec(config.gamma, p)
-        self.kp, self.kv, self.psi = vec(config.kp, n), vec(config.kd, n), vec(config.psi, n)
-        self.K1, self.K2 = vec(config.K1, n), vec(config.K2, n)
+        self.gamma = per_item(config.gamma, p)
+        self.kp, self.kv = per_item(config.kp, n), per_item(config.kd, n)
+        self.psi = per_item(config.psi, n)
+        self.K1, self.K2 = per_item(config.K1, n), per_item(config.K2, n)
         self.lower, self.upper = model.bounds[:, 0], model.bounds[:, 1]
         self.theta0 = model.theta_initial if theta0 is None else np.asarray(theta0, float)
         if config.position not in ("observer", "measured"):

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controller import Controller
+from .controller import Controller, per_item
 
 
 @dataclass
@@ -41,16 +41,15 @@ class EKF(Controller):
     def __init__(self, model, config: EKFConfig = EKFConfig(), theta0=None):
         self.cfg = config
         n, p = model.n, model.p
-        vec = lambda v, k: np.broadcast_to(np.asarray(v, float), (k,)).copy()  # noqa: E731
-        self.kp, self.kv = vec(config.kp, n), vec(config.kd, n)
+        self.kp, self.kv = per_item(config.kp, n), per_item(config.kd, n)
         if config.R_kind not in ("intensity", "variance"):
             raise ValueError(f"ekf.R_kind must be 'intensity' or 'variance', got {config.R_kind!r}")
-        R = vec(config.R, n) * (config.Ts if config.R_kind == "variance" else 1.0)
+        R = per_item(config.R, n) * (config.Ts if config.R_kind == "variance" else 1.0)
         self.R_inv = 1.0 / R
-        self.Q = np.diag(np.concatenate([vec(config.Q1, n), vec(config.Q2, p)]))
+        self.Q = np.diag(np.concatenate([per_item(config.Q1, n), per_item(config.Q2, p)]))
         self.nx = 2 * n + p
         P0 = config.P0 if config.P0 is not None else [1e-4] * (2 * n) + [1e-2] * p
-        self.P0 = np.diag(vec(P0, self.nx))
+        self.P0 = np.diag(per_item(P0, self.nx))
         self.theta0 = model.theta_initial if theta0 is None else np.asarray(theta0, float)
         super().__init__(model)
 

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .controller import per_item
 from .integrate import rk4_step
 from .model import chol_solve, cholesky
 
@@ -60,9 +61,8 @@ class LabTwin:
     def __init__(self, model, cfg: TwinConfig = TwinConfig()):
         self.model, self.cfg = model, cfg
         n = self.n = model.n
-        vec = lambda v: np.broadcast_to(np.asarray(v, float), (n,)).copy()  # noqa: E731
-        self.Jm = vec(cfg.motor_inertia)
-        self.b, self.Fc = vec(cfg.viscous), vec(cfg.coulomb)
+        self.Jm = per_item(cfg.motor_inertia, n)
+        self.b, self.Fc = per_item(cfg.viscous, n), per_item(cfg.coulomb, n)
         if not cfg.friction:
             self.b, self.Fc = np.zeros(n), np.zeros(n)
         theta = model.theta_true
@@ -71,11 +71,11 @@ class LabTwin:
         if np.any(Ml <= 0):
             raise ValueError("motor inertia must be below the link's rigid inertia")
         self.mu = 1.0 / (1.0 / self.Jm + 1.0 / Ml)
-        w = 2 * np.pi * vec(cfg.mode_hz)
+        w = 2 * np.pi * per_item(cfg.mode_hz, n)
         self.k = w ** 2 * self.mu
-        self.c = 2 * vec(cfg.mode_zeta) * w * self.mu
+        self.c = 2 * per_item(cfg.mode_zeta, n) * w * self.mu
         self.position_lsb = 2 * math.pi / 2 ** cfg.resolver_bits
-        self.noise_amp = vec(cfg.resolver_noise_lsb) * self.position_lsb
+        self.noise_amp = per_item(cfg.resolver_noise_lsb, n) * self.position_lsb
         self.tach_lsb = 2 * cfg.tach_range / 2 ** cfg.tach_bits
         self.dac_lsb = 2 * cfg.dac_volts / 2 ** cfg.dac_bits
         self.torque_limit = cfg.torque_constant * cfg.dac_volts

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controller import Controller, Measurement, Reference, saturate
+from .controller import Controller, Measurement, Reference, per_item, saturate
 
 
 @dataclass
@@ -69,11 +69,10 @@ class LeeKhalil(Controller):
     def __init__(self, model, config: LeeKhalilConfig = LeeKhalilConfig(), theta0=None):
         self.cfg = config
         n, p = model.n, model.p
-        vec = lambda v, k: np.broadcast_to(np.asarray(v, float), (k,)).copy()  # noqa: E731
-        self.gamma = vec(config.gamma, p)
-        self.kp, self.kd = vec(config.kp, n), vec(config.kd, n)
-        self.L1, self.L2 = vec(config.L1, n), vec(config.L2, n)
-        self.sat = vec(config.saturation, n)
+        self.gamma = per_item(config.gamma, p)
+        self.kp, self.kd = per_item(config.kp, n), per_item(config.kd, n)
+        self.L1, self.L2 = per_item(config.L1, n), per_item(config.L2, n)
+        self.sat = per_item(config.saturation, n)
         self.lower, self.upper = model.bounds[:, 0], model.bounds[:, 1]
         self.theta0 = model.theta_initial if theta0 is None else np.asarray(theta0, float)
         self.needs_velocity = config.full_state
