@@ -7,14 +7,12 @@ no timestamps, sorted keys, and SymPy's canonical CSE ordering.
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import sympy as sp
 
 from . import __version__
+from .atomic import atomic_dir
 from .cprint import CPrinter
 from .emit_control import control_header, control_source
 from .emit_build import cmake_lists, makefile
@@ -411,21 +409,11 @@ def render(spec: Spec, deriv: Derivation | None = None) -> dict:
 def build(spec: Spec, outdir, files: dict | None = None) -> Path:
     """Write generated/<name>/ under `outdir` atomically; returns the robot's folder."""
     files = files if files is not None else render(spec)
-    outdir = Path(outdir)
-    outdir.mkdir(parents=True, exist_ok=True)
-    target = outdir / spec.name
-    tmp = Path(tempfile.mkdtemp(prefix=f".{spec.name}.", dir=outdir))
-    try:
+
+    def fill(tmp):
         for fname, text in files.items():
             (tmp / fname).write_text(text, encoding="utf-8", newline="\n")
-        if target.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{spec.name}.old.", dir=outdir))
-            os.rename(target, old / spec.name)
-            os.rename(tmp, target)
-            shutil.rmtree(old)
-        else:
-            os.rename(tmp, target)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+
+    target = Path(outdir) / spec.name
+    atomic_dir(target, fill)
     return target

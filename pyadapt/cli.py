@@ -6,37 +6,16 @@ from __future__ import annotations
 
 import argparse
 import os
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 
+from modelgen.atomic import atomic_dir
 from modelgen.errors import SpecError
 
 from .experiment import ExperimentError
 
 
 DEFAULT_REPRODUCE_OUT = "out/reproduce"
-
-
-def _atomic_dir(target: Path, fill):
-    """Run fill(tmpdir) and move the result to `target` only when it completes."""
-    target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
-    try:
-        value = fill(tmp)
-        if target.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old.", dir=target.parent))
-            os.rename(target, old / "x")
-            os.rename(tmp, target)
-            shutil.rmtree(old)
-        else:
-            os.rename(tmp, target)
-        return value
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
 
 
 def cmd_simulate(args) -> int:
@@ -50,7 +29,7 @@ def cmd_simulate(args) -> int:
         write_outputs(tmp, exp, result, metrics)
         return metrics
 
-    metrics = _atomic_dir(out, fill)
+    metrics = atomic_dir(out, fill)
     peak = ", ".join("—" if v is None else f"{v:.4f}" for v in metrics["peak_error"])
     print(f"{exp.label()}: peak error [{peak}] rad, diverged={metrics['diverged']} -> {out}")
     return 0
@@ -63,12 +42,12 @@ def cmd_reproduce(args) -> int:
     if args.experiments:
         from .lab import reproduce_experiments
         out = Path(args.out if args.out != DEFAULT_REPRODUCE_OUT else "out/experiments")
-        records = _atomic_dir(out, lambda tmp: reproduce_experiments(
+        records = atomic_dir(out, lambda tmp: reproduce_experiments(
             tmp, backend=args.backend, quick=args.quick, workers=args.workers,
             progress=not args.no_progress))
         print(f"{len(records)} lab-twin runs -> {out / 'report.md'}")
         return 0
-    results = _atomic_dir(out, lambda tmp: reproduce(tmp, quick=args.quick, workers=args.workers,
+    results = atomic_dir(out, lambda tmp: reproduce(tmp, quick=args.quick, workers=args.workers,
                                                       progress=not args.no_progress,
                                                       backend=args.backend))
     paper = [c for c in results["cases"] if c["group"] == "paper"]

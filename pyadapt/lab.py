@@ -12,10 +12,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import time
 from dataclasses import dataclass, field
-from multiprocessing import Pool
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +25,7 @@ from .labtwin import LabTwin, TwinConfig
 from .lee_khalil import LeeKhalil, LeeKhalilConfig
 from .metrics import highpass_rms
 from .model import load_robot
+from .reproduce import run_parallel
 from .trajectories import Warshaw
 
 TS = 2e-3
@@ -398,25 +397,11 @@ def reproduce_experiments(out, backend="python", quick=False, workers=None, prog
     runs = paper_runs(duration)
     if not quick:
         runs += sensitivity_runs()
-    workers = workers or min(2, os.cpu_count() or 1)
     if backend == "c":
         from .native import load_model_lib
         load_model_lib("carleton")
     t0 = time.perf_counter()
-    results = []
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=len(runs), desc="experiments", unit="run")
-    with Pool(workers) as pool:
-        for item in pool.imap_unordered(_job, [(r, backend) for r in runs]):
-            results.append(item)
-            if bar:
-                bar.update(1)
-    if bar:
-        bar.close()
-    order = {r.id: i for i, r in enumerate(runs)}
-    results.sort(key=lambda it: order[it[0].id])
+    results = run_parallel(_job, [(r, backend) for r in runs], workers, progress, "experiments")
     total = time.perf_counter() - t0
     records = [m for _, _, m, _ in results]
     (out / "experiments.json").write_text(json.dumps(

@@ -81,7 +81,7 @@ def load_model_lib(name: str, real: str = "double", generated: Path | None = Non
         ffi = cffi.FFI()
         r = f"{name}_real"
         bench_cdef = "\n".join(
-            [f"void pa_timer_overhead_ns(long n, long long ns[]);"]
+            ["void pa_timer_overhead_ns(long n, long long ns[]);"]
             + [f"long {name}_{c}_bench({name}_{c} *c, long steps, const {r} y[], const {r} ref[], "
                f"long long ns[]);" for c in ("lk", "craig", "ekf")])
         ffi.cdef(_cdef(name, real, headers) + "\n" + bench_cdef)

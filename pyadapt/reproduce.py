@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .experiment import Experiment, run_experiment
+from .experiment import Experiment, c_supported, run_experiment
 
 # Paper numbers: peak tracking error per link (rad); None where the simulation diverged.
 PAPER = {
@@ -174,29 +174,32 @@ def _run_case(args):
     t0 = time.perf_counter()
     # the C core implements the sampled mode of the output-feedback controllers; continuous
     # cases and the baselines always run in Python
-    from .experiment import c_supported
     exp = case.experiment()
     use = backend if case.mode == "sampled" and c_supported(exp) else "python"
     result, metrics = run_experiment(exp, backend=use)
     return case, result, metrics, time.perf_counter() - t0
 
 
-def run_cases(cases, workers=None, progress=True, backend="python"):
+def run_parallel(job, items, workers=None, progress=True, desc="runs"):
+    """job((case, backend)) for every (case, backend) item on a process pool (2 workers by
+    default) with a progress bar. Each job returns a tuple whose first element is its case;
+    the results come back in the items' order."""
     workers = workers or min(2, os.cpu_count() or 1)
-    out = []
+    bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=len(cases), desc="reproduce", unit="case")
+        bar = tqdm(total=len(items), desc=desc, unit="run")
+    out = []
     with Pool(workers) as pool:
-        for item in pool.imap_unordered(_run_case, [(c, backend) for c in cases]):
-            out.append(item)
-            if progress:
+        for result in pool.imap_unordered(job, items):
+            out.append(result)
+            if bar:
                 bar.update(1)
-                bar.set_postfix_str(item[0].id)
-    if progress:
+                bar.set_postfix_str(result[0].id)
+    if bar:
         bar.close()
-    order = {c.id: i for i, c in enumerate(cases)}
-    return sorted(out, key=lambda item: order[item[0].id])
+    order = {case.id: i for i, (case, _) in enumerate(items)}
+    return sorted(out, key=lambda result: order[result[0].id])
 
 
 def case_record(case: Case, metrics: dict, seconds: float, noise_rms) -> dict:
@@ -318,22 +321,18 @@ def bracket_section(records, tolerance=0.15):
     return L
 
 
-def _pick(by_id, key):
-    return by_id.get(key)
-
-
 def claims_section(by_id):
     """The paper's qualitative claims, each stated with our numbers."""
     L = ["## The paper's qualitative claims, with our numbers", ""]
     for mode in MODES:
-        g1 = _pick(by_id, f"lee-khalil-g1-clean-{mode}")
-        g50 = _pick(by_id, f"lee-khalil-g50-clean-{mode}")
-        lkn = _pick(by_id, f"lee-khalil-g1-noise-{mode}")
-        crn = _pick(by_id, f"craig-g1-noise-{mode}")
-        ekn = _pick(by_id, f"ekf-noise-{mode}")
-        ek = _pick(by_id, f"ekf-clean-{mode}")
-        cr = _pick(by_id, f"craig-g1-clean-{mode}")
-        g50n = _pick(by_id, f"lee-khalil-g50-noise-{mode}")
+        g1 = by_id.get(f"lee-khalil-g1-clean-{mode}")
+        g50 = by_id.get(f"lee-khalil-g50-clean-{mode}")
+        lkn = by_id.get(f"lee-khalil-g1-noise-{mode}")
+        crn = by_id.get(f"craig-g1-noise-{mode}")
+        ekn = by_id.get(f"ekf-noise-{mode}")
+        ek = by_id.get(f"ekf-clean-{mode}")
+        cr = by_id.get(f"craig-g1-clean-{mode}")
+        g50n = by_id.get(f"lee-khalil-g50-noise-{mode}")
         if not all((g1, g50, lkn, crn, ekn, ek, cr, g50n)):
             continue
         L.append(f"### {mode} mode")
@@ -366,7 +365,7 @@ def claims_section(by_id):
                  + ", ".join(f"{k} {_fmt(v, 1)} s" for k, v in conv.items())
                  + " (— = not within 2% by the end of the run).")
         thn = g50n["final_theta"]
-        L.append(f"- Lee–Khalil Γ = 50I with noise degrades: "
+        L.append("- Lee–Khalil Γ = 50I with noise degrades: "
                  + (f"it **diverges** at t = {g50n['diverged_at']:.2f} s." if g50n["diverged"]
                     else f"it does **not** diverge in {g50n['duration']:.0f} s; peak "
                     f"{_fmt(g50n['peak_error'])} rad, final θ̂ = {_fmt(thn, 3)} (true [1, 2]), "
@@ -427,7 +426,8 @@ def reproduce(out, quick=False, workers=None, progress=True, backend="python") -
     if backend == "c":  # build the C extensions once, before the workers need them
         from .native import load_model_lib
         load_model_lib("planar2")
-    runs = run_cases(with_twins(cases), workers, progress, backend)
+    runs = run_parallel(_run_case, [(c, backend) for c in with_twins(cases)], workers, progress,
+                        "reproduce")
     total = time.perf_counter() - t0
     noise_rms = torque_noise(runs)
     records = [case_record(c, m, s, noise_rms[c.id]) for c, _, m, s in runs if c.group != "twin"]

@@ -56,10 +56,6 @@ class SimResult:
         return self.q - self.q_des
 
 
-def _forward(model, theta, q, qd, T):
-    return model.forward_dynamics(q, qd, T, theta)
-
-
 class _Loop:
     """One closed loop's pieces; `sampled_step` and `continuous_step` advance one sample."""
 
@@ -82,7 +78,8 @@ class _Loop:
 
     def plant_rhs(self, T):
         n, model, theta = self.n, self.model, self.theta
-        return lambda _t, s: np.concatenate([s[n:], _forward(model, theta, s[:n], s[n:], T)])
+        return lambda _t, s: np.concatenate(
+            [s[n:], model.forward_dynamics(s[:n], s[n:], T, theta)])
 
     def sampled_step(self, k, q, qd, y):
         c, n = self.c, self.n
@@ -92,7 +89,7 @@ class _Loop:
         if not np.all(np.isfinite(T)):
             raise FloatingPointError("non-finite torque")
         if c.needs_acceleration:
-            meas.qdd = _forward(self.model, self.theta, q, qd, T)
+            meas.qdd = self.model.forward_dynamics(q, qd, T, self.theta)
         c.advance(meas, ref, T, self.cfg.Ts)
         s = np.concatenate([q, qd])
         rhs = self.plant_rhs(T)
@@ -116,7 +113,7 @@ class _Loop:
                 yy = self.sensor.measure(qq) if noise is None else qq + noise
                 meas = self._meas(yy, vv)
                 TT = self._torque(zz, meas, r)
-                acc = _forward(self.model, self.theta, qq, vv, TT)
+                acc = self.model.forward_dynamics(qq, vv, TT, self.theta)
                 meas.qdd = acc
                 return np.concatenate([vv, acc, c.derivative(zz, meas, r, TT)])
 

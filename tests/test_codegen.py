@@ -1,7 +1,6 @@
 """Generated C: strict compilation, C == symbolic model, golden files, determinism."""
 import json
 import os
-import shutil
 import subprocess
 import sys
 

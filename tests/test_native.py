@@ -202,7 +202,7 @@ def test_closed_loop_under_asan_and_ubsan_matches_reference(controller, tmp_path
             + np.concatenate([rq, rqd, rqdd], axis=1).tobytes() + noise.tobytes())
     (tmp_path / "in.bin").write_bytes(blob)
     (tmp_path / "driver.c").write_text(DRIVER)
-    reset = (f"FN(lk_reset)(&c, q0, ref)" if kind == "lk" else f"FN({kind}_reset)(&c, q0)")
+    reset = ("FN(lk_reset)(&c, q0, ref)" if kind == "lk" else f"FN({kind}_reset)(&c, q0)")
     exe = tmp_path / "driver"
     subprocess.run(["gcc", "-std=c99", "-g", "-O1", "-fsanitize=address,undefined",
                     "-fno-sanitize-recover=all", "-fno-omit-frame-pointer",
