@@ -71,6 +71,41 @@ typedef struct {
 typedef int (*pa_deriv_fn)(const void *ctx, const pa_inputs *in, const pa_real T[],
                            const pa_real z[], pa_real dz[]);
 
+/* sum_k x[k] y[k] with four partial sums (instruction-level parallelism for the long rows of
+ * the EKF covariance; bounded by n) */
+static pa_real dot(int n, const pa_real x[], const pa_real y[])
+{
+    pa_real s0 = PA_R(0.0), s1 = PA_R(0.0), s2 = PA_R(0.0), s3 = PA_R(0.0);
+    int k = 0;
+    for (; k + 3 < n; k += 4) {
+        s0 += x[k] * y[k];
+        s1 += x[k + 1] * y[k + 1];
+        s2 += x[k + 2] * y[k + 2];
+        s3 += x[k + 3] * y[k + 3];
+    }
+    for (; k < n; ++k) s0 += x[k] * y[k];
+    return (s0 + s1) + (s2 + s3);
+}
+
+/* Is the symmetric NX x NX matrix A positive definite? Cholesky on a copy (work), with dot. */
+static int positive_definite(const pa_real A[], pa_real work[])
+{
+    int i, j;
+    memcpy(work, A, sizeof(pa_real) * PA_NX * PA_NX);
+    for (j = 0; j < PA_NX; ++j) {
+        pa_real *lj = work + j * PA_NX;
+        const pa_real s = lj[j] - dot(j, lj, lj);
+        pa_real inv;
+        if (!(s > 0) || !isfinite(s)) return 0;
+        inv = PA_R(1.0) / PA_SQRT(s);
+        for (i = j + 1; i < PA_NX; ++i) {
+            pa_real *li = work + i * PA_NX;
+            li[j] = (li[j] - dot(j, li, lj)) * inv;
+        }
+    }
+    return 1;
+}
+
 static int rk4(pa_deriv_fn f, const void *ctx, const pa_inputs *in, const pa_real T[],
                const pa_real z[], int n, pa_real h, pa_real out[])
 {
@@ -380,8 +415,10 @@ static void ekf_torque(const void *vcfg, const pa_inputs *in, const pa_real z[],
 }
 
 /* Eqs. (25)-(26) on z = [x_hat, P]. Uses the structure F = [[0, I, 0], [Fa], [0, 0, 0]] (Fa is
- * N x NX), Gw Q Gw^T = blockdiag(0, M^-1 Q1 M^-T, Q2), H = [I 0 0] and the symmetry of P: only
- * the upper triangle of dP is computed, in O(N NX^2) instead of O(NX^3). */
+ * N x NX), Gw Q Gw^T = blockdiag(0, M^-1 Q1 M^-T, Q2), H = [I 0 0] and the symmetry of P
+ * (P[a][i] = P[i][a], so every product runs along contiguous rows): the upper triangle of
+ * dP = F P + (F P)^T - P H^T R^-1 H P + Gw Q Gw^T is computed in O(N NX^2) instead of
+ * O(NX^3) and mirrored. */
 static int ekf_deriv(const void *vcfg, const pa_inputs *in, const pa_real T[], const pa_real z[],
                      pa_real dz[])
 {
@@ -389,38 +426,46 @@ static int ekf_deriv(const void *vcfg, const pa_inputs *in, const pa_real T[], c
     const pa_real *x = z, *P = z + PA_NX;
     pa_real *dx = dz, *dP = dz + PA_NX;
     pa_real f[PA_NX], F[PA_NX * PA_NX], Minv[PA_N * PA_N], FP[PA_N * PA_NX], innov[PA_N];
-    int a, b, i, k;
+    pa_real rinv[PA_N], c[PA_N];
+    int a, b, i;
     PA_EKF_MODEL(x, T, f, F, Minv);                             /* Eqs. (18), (19), (21) */
     if (!all_finite(f, PA_NX)) return -1;
-    for (i = 0; i < PA_N; ++i) innov[i] = (in->y[i] - x[i]) / cfg->R[i];   /* R^-1 (y - H x) */
-    for (a = 0; a < PA_NX; ++a) {                               /* Eq. (25): f + P H^T R^-1 (.) */
-        pa_real s = f[a];
-        for (i = 0; i < PA_N; ++i) s += P[a * PA_NX + i] * innov[i];
-        dx[a] = s;
+    for (i = 0; i < PA_N; ++i) {
+        rinv[i] = PA_R(1.0) / cfg->R[i];
+        innov[i] = (in->y[i] - x[i]) * rinv[i];                 /* R^-1 (y - H x) */
     }
-    for (i = 0; i < PA_N; ++i)                                  /* FP rows N..2N: Fa P */
-        for (b = 0; b < PA_NX; ++b) {
+    for (a = 0; a < PA_NX; ++a) dx[a] = f[a];                   /* Eq. (25): f + P H^T R^-1 (.) */
+    for (i = 0; i < PA_N; ++i)
+        for (a = 0; a < PA_NX; ++a) dx[a] += P[i * PA_NX + a] * innov[i];
+    for (i = 0; i < PA_N; ++i)                                  /* FP = Fa P (rows N..2N of F P) */
+        for (b = 0; b < PA_NX; ++b)                             /* (Fa P)[i][b] = Fa[i] . P[b] */
+            FP[i * PA_NX + b] = dot(PA_NX, F + (PA_N + i) * PA_NX, P + b * PA_NX);
+    for (a = 0; a < PA_NX; ++a) {
+        pa_real *row = dP + a * PA_NX;
+        /* (F P)[a][b]: rows 0..N are P[N + a][b], rows N..2N are FP, the rest zero */
+        if (a < PA_N)
+            for (b = a; b < PA_NX; ++b) row[b] = P[(PA_N + a) * PA_NX + b];
+        else if (a < 2 * PA_N)
+            for (b = a; b < PA_NX; ++b) row[b] = FP[(a - PA_N) * PA_NX + b];
+        else
+            for (b = a; b < PA_NX; ++b) row[b] = PA_R(0.0);
+        /* (F P)^T[a][b] = (F P)[b][a]: P[N + b][a] = P[a][N + b] for b < N, FP[b - N][a] */
+        for (b = a; b < PA_N; ++b) row[b] += P[a * PA_NX + PA_N + b];
+        for (b = a > PA_N ? a : PA_N; b < 2 * PA_N; ++b) row[b] += FP[(b - PA_N) * PA_NX + a];
+        for (i = 0; i < PA_N; ++i) c[i] = P[a * PA_NX + i] * rinv[i];
+        for (b = a; b < PA_NX; ++b) {                           /* - P H^T R^-1 H P */
             pa_real s = PA_R(0.0);
-            for (k = 0; k < PA_NX; ++k) s += F[(PA_N + i) * PA_NX + k] * P[k * PA_NX + b];
-            FP[i * PA_NX + b] = s;
+            for (i = 0; i < PA_N; ++i) s += c[i] * P[i * PA_NX + b];   /* rows of H P */
+            row[b] -= s;
         }
-    for (a = 0; a < PA_NX; ++a)
-        for (b = a; b < PA_NX; ++b) {
-            pa_real fp_ab, fp_ba, s;
-            /* (F P)[a][b]: rows 0..N are P[N + a][b], rows N..2N are FP, the rest zero */
-            fp_ab = a < PA_N ? P[(PA_N + a) * PA_NX + b] : (a < 2 * PA_N ? FP[(a - PA_N) * PA_NX + b] : PA_R(0.0));
-            fp_ba = b < PA_N ? P[(PA_N + b) * PA_NX + a] : (b < 2 * PA_N ? FP[(b - PA_N) * PA_NX + a] : PA_R(0.0));
-            s = fp_ab + fp_ba;
-            for (i = 0; i < PA_N; ++i)                          /* - P H^T R^-1 H P */
-                s -= P[a * PA_NX + i] * P[b * PA_NX + i] / cfg->R[i];
-            if (a >= PA_N && a < 2 * PA_N && b < 2 * PA_N)      /* M^-1 Q1 M^-T block */
+        if (a >= PA_N && a < 2 * PA_N)                          /* M^-1 Q1 M^-T block */
+            for (b = a; b < 2 * PA_N; ++b)
                 for (i = 0; i < PA_N; ++i)
-                    s += Minv[(a - PA_N) * PA_N + i] * cfg->Q1[i] * Minv[(b - PA_N) * PA_N + i];
-            if (a >= 2 * PA_N && a == b)                        /* Q2 block */
-                s += cfg->Q2[a - 2 * PA_N];
-            dP[a * PA_NX + b] = s;
-            dP[b * PA_NX + a] = s;
-        }
+                    row[b] += Minv[(a - PA_N) * PA_N + i] * cfg->Q1[i] * Minv[(b - PA_N) * PA_N + i];
+        if (a >= 2 * PA_N) row[a] += cfg->Q2[a - 2 * PA_N];     /* Q2 block */
+    }
+    for (a = 0; a < PA_NX; ++a)
+        for (b = a + 1; b < PA_NX; ++b) dP[b * PA_NX + a] = dP[a * PA_NX + b];
     return 0;
 }
 
@@ -471,8 +516,7 @@ int PA_FN(ekf_step)(PA_FN(ekf) *c, const pa_real y[], const pa_real q_d[], const
             P[a * PA_NX + b] = m;
             P[b * PA_NX + a] = m;
         }
-    memcpy(L, P, sizeof L);                                     /* positive definite? */
-    if (pa_cholesky(PA_NX, L) != 0) {
+    if (!positive_definite(P, L)) {                             /* positive definite? */
         c->cov_events++;                                        /* counted and reported */
         status = PA_WARN_COVARIANCE;
     }

@@ -46,22 +46,26 @@ static int pa_cholesky(int n, pa_real A[])
  * pa_cholesky (reciprocal diagonal). */
 static void pa_cholesky_solve(int n, const pa_real L[], int m, pa_real B[])
 {
+    /* row operations, columns innermost (contiguous); each element sees the same operations
+     * in the same order as a column-by-column solve */
     int i, k, c;
-    for (c = 0; c < m; ++c) {
-        for (i = 0; i < n; ++i) {            /* forward: L y = b */
-            pa_real s = B[i * m + c];
-            for (k = 0; k < i; ++k) {
-                s -= L[i * n + k] * B[k * m + c];
-            }
-            B[i * m + c] = s * L[i * n + i];
+    for (i = 0; i < n; ++i) {                /* forward: L y = b */
+        pa_real *bi = B + i * m;
+        for (k = 0; k < i; ++k) {
+            const pa_real l = L[i * n + k];
+            const pa_real *bk = B + k * m;
+            for (c = 0; c < m; ++c) bi[c] -= l * bk[c];
         }
-        for (i = n - 1; i >= 0; --i) {       /* backward: L^T x = y */
-            pa_real s = B[i * m + c];
-            for (k = i + 1; k < n; ++k) {
-                s -= L[k * n + i] * B[k * m + c];
-            }
-            B[i * m + c] = s * L[i * n + i];
+        for (c = 0; c < m; ++c) bi[c] *= L[i * n + i];
+    }
+    for (i = n - 1; i >= 0; --i) {           /* backward: L^T x = y */
+        pa_real *bi = B + i * m;
+        for (k = i + 1; k < n; ++k) {
+            const pa_real l = L[k * n + i];
+            const pa_real *bk = B + k * m;
+            for (c = 0; c < m; ++c) bi[c] -= l * bk[c];
         }
+        for (c = 0; c < m; ++c) bi[c] *= L[i * n + i];
     }
 }
 

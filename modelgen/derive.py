@@ -40,6 +40,30 @@ class Derivation:
     dr_dq: sp.Matrix    # n x n, d/dq [M a + C(q, qd) qd + G]
     dr_dqd: sp.Matrix   # n x n, d/dqd of the same
     Y_ekf: sp.Matrix    # n x p, Y(q, qd, qd, a) = d/dtheta of the same
+    inverse_dynamics: sp.Matrix = None   # M a + C qd + G at the true theta, in (q, qd, a)
+    backend = "sympy"
+
+    @property
+    def tau(self):
+        return tuple(sp.Symbol(f"tau_{i}") for i in range(self.n))
+
+    @property
+    def bias(self):
+        """h = C(q, qd) qd + G(q), the velocity and gravity torques of Eq. (19)."""
+        return (self.C * sp.Matrix(self.qd) + self.G).applyfunc(sp.expand)
+
+    @property
+    def friction(self):
+        return sp.zeros(self.n, 1)
+
+    @property
+    def ekf_J(self):
+        return self.dr_dq.row_join(self.dr_dqd).row_join(self.Y_ekf)
+
+    @property
+    def Mdot(self):
+        return sum((self.M.diff(qi) * qdi for qi, qdi in zip(self.q, self.qd)),
+                   sp.zeros(self.n, self.n))
 
     @property
     def n(self):
@@ -86,8 +110,9 @@ def christoffel(M: sp.Matrix, q, qd) -> sp.Matrix:
 
 def derive(spec: Spec) -> Derivation:
     """Derive M, C, G, Y and the EKF pieces for a spec; raises SpecError if not linear in theta."""
-    if spec.kind != "mass-matrix":
-        raise SpecError(spec.path, "model.kind", f"derivation for {spec.kind!r} is not available")
+    if spec.kind in ("serial", "urdf"):
+        from .rnea import derive_serial
+        return derive_serial(spec)
     names = spec.joints
     q = tuple(sp.Symbol(j, real=True) for j in names)
     qd = tuple(sp.Symbol(f"{j}_dot", real=True) for j in names)
@@ -115,5 +140,7 @@ def derive(spec: Spec) -> Derivation:
     dr_dq = r.jacobian(q).applyfunc(sp.expand)
     dr_dqd = r.jacobian(qd).applyfunc(sp.expand)
     Y_ekf = Y.subs(dict(zip(v, qd)), simultaneous=True).applyfunc(sp.expand)
+    true = {t: sp.Float(p.true) for t, p in zip(theta, spec.parameters)}
+    tid = r.subs(true).applyfunc(sp.expand)
     return Derivation(spec=spec, q=q, qd=qd, v=v, a=a, theta=theta, M=M, C=C, G=G, V=V, Y=Y,
-                      dr_dq=dr_dq, dr_dqd=dr_dqd, Y_ekf=Y_ekf)
+                      dr_dq=dr_dq, dr_dqd=dr_dqd, Y_ekf=Y_ekf, inverse_dynamics=tid)

@@ -13,6 +13,7 @@ import sympy as sp
 
 from . import __version__
 from .atomic import atomic_dir
+from .casadi_c import CasadiBlock, sx_key
 from .cprint import CPrinter
 from .emit_control import control_header, control_source
 from .emit_build import cmake_lists, makefile
@@ -59,12 +60,17 @@ class Block:
             (self.early_lines if k < len(early) else self.late_lines).append(line)
 
 
+def _key(s):
+    """Printer symbol-map key: SymPy symbols themselves, CasADi SX symbols by name."""
+    return s if isinstance(s, sp.Basic) else sx_key(s)
+
+
 def _arg_map(groups: dict) -> dict:
     """Symbol -> C text for the given {C array name: symbol tuple} inputs."""
     out = {}
     for array, (symbols, offset) in groups.items():
         for i, s in enumerate(symbols):
-            out[s] = f"{array}[{offset + i}]"
+            out[_key(s)] = f"{array}[{offset + i}]"
     return out
 
 
@@ -86,6 +92,10 @@ class ModelEmitter:
         self.ops = {}
 
     # --- helpers -------------------------------------------------------------------------
+    def _block(self, pr, early, late=(), late_symbols=()):
+        cls = CasadiBlock if self.d.backend == "casadi" else Block
+        return cls(pr, self.real, early, late, late_symbols=late_symbols)
+
     def _printer(self, groups):
         return CPrinter(self.name, _arg_map(groups))
 
@@ -102,11 +112,13 @@ class ModelEmitter:
         d, n = self.d, self.d.n
         sm = {}
         for i, s in enumerate(d.q):
-            sm[s] = f"x[{i}]"
+            sm[_key(s)] = f"x[{i}]"
         for i, s in enumerate(d.qd):
-            sm[s] = f"x[{n + i}]"
+            sm[_key(s)] = f"x[{n + i}]"
         for i, s in enumerate(d.theta):
-            sm[s] = f"x[{2 * n + i}]"
+            sm[_key(s)] = f"x[{2 * n + i}]"
+        for i, s in enumerate(d.tau):
+            sm[_key(s)] = f"tau[{i}]"
         sm.update(extra or {})
         return CPrinter(self.name, sm)
 
@@ -130,7 +142,7 @@ class ModelEmitter:
     def mass_matrix(self):
         d, r = self.d, self.real
         pr = self._printer({"q": (d.q, 0), "theta": (d.theta, 0)})
-        b = Block(pr, r, self._matrix_assignments("M", d.M, triangle="upper"))
+        b = self._block(pr, self._matrix_assignments("M", d.M, triangle="upper"))
         body = b.early_lines + self._symmetric_copy("M", d.n)
         return self._function("mass_matrix",
                               f"const {r} q[], const {r} theta[], {r} M[]",
@@ -139,7 +151,7 @@ class ModelEmitter:
     def coriolis_matrix(self):
         d, r = self.d, self.real
         pr = self._printer({"q": (d.q, 0), "qd": (d.qd, 0), "theta": (d.theta, 0)})
-        b = Block(pr, r, self._matrix_assignments("C", d.C))
+        b = self._block(pr, self._matrix_assignments("C", d.C))
         return self._function("coriolis_matrix",
                               f"const {r} q[], const {r} qd[], const {r} theta[], {r} C[]",
                               ["q", "qd", "theta"], b.early_lines, ops=pr.ops)
@@ -147,33 +159,27 @@ class ModelEmitter:
     def gravity(self):
         d, r = self.d, self.real
         pr = self._printer({"q": (d.q, 0), "theta": (d.theta, 0)})
-        b = Block(pr, r, self._matrix_assignments("g", d.G))
+        b = self._block(pr, self._matrix_assignments("g", d.G))
         return self._function("gravity", f"const {r} q[], const {r} theta[], {r} g[]",
                               ["q", "theta"], b.early_lines, ops=pr.ops)
 
     def regressor(self):
         d, r = self.d, self.real
         pr = self._printer({"q": (d.q, 0), "qd": (d.qd, 0), "v": (d.v, 0), "a": (d.a, 0)})
-        b = Block(pr, r, self._matrix_assignments("Y", d.Y))
+        b = self._block(pr, self._matrix_assignments("Y", d.Y))
         return self._function(
             "regressor",
             f"const {r} q[], const {r} qd[], const {r} v[], const {r} a[], {r} Y[]",
             ["q", "qd", "v", "a"], b.early_lines, ops=pr.ops)
 
-    def _bias(self):
-        """h = C(q, qd) qd + G(q), the velocity and gravity torques of Eq. (19)."""
-        d = self.d
-        return (d.C * sp.Matrix(d.qd) + d.G).applyfunc(sp.expand)
-
     def ekf_f(self):
         d, r, N = self.d, self.real, self.NAME
         n = d.n
         pr = self._x_printer()
-        h = self._bias()
+        h = d.bias
         early = self._matrix_assignments("L", d.M, triangle="lower")
-        early += [(f"qdd[{i}]", sp.Symbol(f"tau_{i}") - h[i]) for i in range(n)]
-        pr.symbol_map.update({sp.Symbol(f"tau_{i}"): f"tau[{i}]" for i in range(n)})
-        b = Block(pr, r, early)
+        early += [(f"qdd[{i}]", d.tau[i] - h[i]) for i in range(n)]
+        b = self._block(pr, early)
         body = [f"    {r} L[{N}_N * {N}_N];", f"    {r} qdd[{N}_N];", "    int i;"]
         body += b.early_lines
         body += [
@@ -193,21 +199,29 @@ class ModelEmitter:
                               ["x", "tau"], body,
                               ops=pr.ops, extra_ops=cholesky_ops(n) + cholesky_solve_ops(n, 1))
 
+    def inverse_dynamics(self):
+        """tau = M qdd + C qd + G (+ friction) at the spec's true parameters, numbers folded."""
+        d, r = self.d, self.real
+        pr = self._printer({"q": (d.q, 0), "qd": (d.qd, 0), "qdd": (d.a, 0)})
+        b = self._block(pr, self._matrix_assignments("tau", d.inverse_dynamics))
+        return self._function(
+            "inverse_dynamics", f"const {r} q[], const {r} qd[], const {r} qdd[], {r} tau[]",
+            ["q", "qd", "qdd"], b.early_lines, ops=pr.ops)
+
     def _ekf_body(self, kernel, signature, args, all_outputs):
         """F = df/dx (and, for ekf_model, f and M^-1) with one factorisation of M."""
         d, r, N = self.d, self.real, self.NAME
         n, p = d.n, d.p
         nx = 2 * n + p
-        qdd_syms = {a: f"qdd[{i}]" for i, a in enumerate(d.a)}
+        qdd_syms = {_key(a): f"qdd[{i}]" for i, a in enumerate(d.a)}
         pr = self._x_printer(qdd_syms)
-        pr.symbol_map.update({sp.Symbol(f"tau_{i}"): f"tau[{i}]" for i in range(n)})
-        h = self._bias()
+        h = d.bias
         early = self._matrix_assignments("L", d.M, triangle="lower")
-        early += [(f"qdd[{i}]", sp.Symbol(f"tau_{i}") - h[i]) for i in range(n)]
+        early += [(f"qdd[{i}]", d.tau[i] - h[i]) for i in range(n)]
         # J = d r / d[q, qd, theta] at a = qdd; then d qdd / dx = -M^-1 J
-        J = d.dr_dq.row_join(d.dr_dqd).row_join(d.Y_ekf)
+        J = d.ekf_J
         late = [(f"J[{i * nx + j}]", -J[i, j]) for i in range(n) for j in range(nx)]
-        b = Block(pr, r, early, late, late_symbols=d.a)
+        b = self._block(pr, early, late, late_symbols=d.a)
         nan_fill = [f"        for (i = 0; i < {N}_NX * {N}_NX; ++i) F[i] = (({r})NAN);"]
         if all_outputs:
             nan_fill += [f"        for (i = 0; i < {N}_NX; ++i) f[i] = (({r})NAN);",
@@ -257,7 +271,7 @@ class ModelEmitter:
         d, r, N = self.d, self.real, self.NAME
         n = d.n
         pr = self._x_printer()
-        b = Block(pr, r, self._matrix_assignments("L", d.M, triangle="lower"))
+        b = self._block(pr, self._matrix_assignments("L", d.M, triangle="lower"))
         body = [f"    {r} L[{N}_N * {N}_N];", f"    {r} Minv[{N}_N * {N}_N];", "    int i, j;"]
         body += b.early_lines
         body += [
@@ -281,7 +295,7 @@ class ModelEmitter:
     # --- files ---------------------------------------------------------------------------
     def source(self):
         funcs = [self.mass_matrix(), self.coriolis_matrix(), self.gravity(), self.regressor(),
-                 self.ekf_f(), self.ekf_jacobian(), self.ekf_noise_input(), self.ekf_model()]
+                 self.inverse_dynamics(), self.ekf_f(), self.ekf_jacobian(), self.ekf_noise_input(), self.ekf_model()]
         N = self.NAME
         pre = [
             f'#include "{self.name}_model.h"',
@@ -346,6 +360,8 @@ class ModelEmitter:
             f"void {nm}_gravity(const {r} q[], const {r} theta[], {r} g[]);",
             "/* Slotine-Li regressor: Y*theta = M(q) a + C(q, qd) v + G(q); Y is N x P */",
             f"void {nm}_regressor(const {r} q[], const {r} qd[], const {r} v[], const {r} a[], {r} Y[]);",
+            "/* Inverse dynamics at the spec's true parameters (numbers folded into the code) */",
+            f"void {nm}_inverse_dynamics(const {r} q[], const {r} qd[], const {r} qdd[], {r} tau[]);",
             "/* EKF model on x = [q, qd, theta] (Eqs. 18-21): f, F = df/dx (NX x NX) and the noise",
             " * input matrix Gw (NX x NW). M is factorised by Cholesky; if it is not positive",
             " * definite at x, every output element is NaN. */",

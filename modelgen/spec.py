@@ -75,6 +75,9 @@ class Spec:
     # kind = "mass-matrix": parsed SymPy expressions in joint, parameter and constant symbols
     mass_matrix: tuple[tuple[sp.Expr, ...], ...] = field(default=())
     potential: sp.Expr = sp.Integer(0)
+    # kinds "serial" and "urdf": the kinematic chain and the parameter set (modelgen.params)
+    chain: object = None
+    parameter_set: object = None
 
     @property
     def n(self) -> int:
@@ -204,16 +207,10 @@ def _load_mass_matrix_model(path, model: dict, joints, symbols) -> dict:
     return {"mass_matrix": tuple(matrix), "potential": potential}
 
 
-def _load_unsupported(kind):
-    def loader(path, model, joints, symbols):
-        raise SpecError(path, "model.kind", f"kind {kind!r} is not supported yet by this version")
-    return loader
-
-
 _MODEL_LOADERS = {
     "mass-matrix": _load_mass_matrix_model,
-    "serial": _load_unsupported("serial"),
-    "urdf": _load_unsupported("urdf"),
+    "serial": None,   # modelgen.serial_spec.load_serial_model
+    "urdf": None,     # modelgen.serial_spec.load_urdf_model
 }
 
 
@@ -249,6 +246,16 @@ def _load_parameters(path, table) -> tuple[Parameter, ...]:
     return tuple(params)
 
 
+def _joint_names(path, joints) -> tuple:
+    if not isinstance(joints, list) or not joints:
+        raise SpecError(path, "joints", "expected a non-empty list of joint names")
+    joints = tuple(_identifier(path, f"joints[{i}]", j) for i, j in enumerate(joints))
+    if len(set(joints)) != len(joints):
+        dup = next(j for j in joints if joints.count(j) > 1)
+        raise SpecError(path, "joints", f"duplicate joint name {dup!r}")
+    return joints
+
+
 def load_spec(path) -> Spec:
     """Load and validate a robot spec; raises SpecError on any problem."""
     path = Path(path)
@@ -267,9 +274,23 @@ def load_spec(path) -> Spec:
     if not data:
         raise SpecError(path, None, "empty spec (expected keys name, joints, model, parameters)")
     _unknown_keys(path, "", data, TOP_LEVEL_KEYS)
-    for required in ("name", "joints", "model", "parameters"):
+    for required in ("name", "model"):
         if required not in data:
             raise SpecError(path, required, "missing required key")
+    model = data["model"]
+    if not isinstance(model, dict):
+        raise SpecError(path, "model", "expected a table")
+    if "kind" not in model:
+        raise SpecError(path, "model.kind", "missing required key")
+    kind = model["kind"]
+    if not isinstance(kind, str) or kind not in _MODEL_LOADERS:
+        raise SpecError(path, "model.kind",
+                        f"unknown kind {kind!r} (expected one of {', '.join(_MODEL_LOADERS)})")
+    required = ("joints", "parameters") if kind == "mass-matrix" else \
+        (("joints",) if kind == "serial" else ())
+    for key in required:
+        if key not in data:
+            raise SpecError(path, key, "missing required key")
 
     name = data["name"]
     if not isinstance(name, str) or not NAME_RE.match(name):
@@ -281,15 +302,9 @@ def load_spec(path) -> Spec:
     if not isinstance(description, str):
         raise SpecError(path, "description", "expected a string")
 
-    joints = data["joints"]
-    if not isinstance(joints, list) or not joints:
-        raise SpecError(path, "joints", "expected a non-empty list of joint names")
-    joints = tuple(_identifier(path, f"joints[{i}]", j) for i, j in enumerate(joints))
-    if len(set(joints)) != len(joints):
-        dup = next(j for j in joints if joints.count(j) > 1)
-        raise SpecError(path, "joints", f"duplicate joint name {dup!r}")
-
-    parameters = _load_parameters(path, data["parameters"])
+    joints = None
+    if "joints" in data:
+        joints = _joint_names(path, data["joints"])
     constants_raw = data.get("constants", {})
     if not isinstance(constants_raw, dict):
         raise SpecError(path, "constants", "expected a table of name = number")
@@ -298,6 +313,14 @@ def load_spec(path) -> Spec:
         _identifier(path, f"constants.{cname}", cname)
         constants[cname] = _finite_number(path, f"constants.{cname}", value)
 
+    model_fields = {}
+    if kind == "mass-matrix":
+        parameters = _load_parameters(path, data["parameters"])
+    else:
+        from .serial_spec import load_serial_model
+
+        model_fields, joints, parameters = load_serial_model(
+            path, kind, model, joints, constants, data.get("parameters", {}))
     names = {}
     for section, group in (("joints", joints), ("parameters", [p.name for p in parameters]),
                            ("constants", list(constants))):
@@ -307,19 +330,11 @@ def load_spec(path) -> Spec:
                                 f"name {item!r} is already used in {names[item]}")
             names[item] = section
 
-    model = data["model"]
-    if not isinstance(model, dict):
-        raise SpecError(path, "model", "expected a table")
-    if "kind" not in model:
-        raise SpecError(path, "model.kind", "missing required key")
-    kind = model["kind"]
-    if not isinstance(kind, str) or kind not in _MODEL_LOADERS:
-        raise SpecError(path, "model.kind",
-                        f"unknown kind {kind!r} (expected one of {', '.join(_MODEL_LOADERS)})")
-    symbols = {j: sp.Symbol(j, real=True) for j in joints}
-    symbols.update({p.name: sp.Symbol(p.name, real=True) for p in parameters})
-    symbols.update({c: sp.Symbol(c, real=True) for c in constants})
-    model_fields = _MODEL_LOADERS[kind](path, model, joints, symbols)
+    if kind == "mass-matrix":
+        symbols = {j: sp.Symbol(j, real=True) for j in joints}
+        symbols.update({p.name: sp.Symbol(p.name, real=True) for p in parameters})
+        symbols.update({c: sp.Symbol(c, real=True) for c in constants})
+        model_fields = _load_mass_matrix_model(path, model, joints, symbols)
 
     torque_limit = None
     limits = data.get("limits", {})
@@ -335,7 +350,13 @@ def load_spec(path) -> Spec:
         bad = [t for t in torque_limit if t <= 0]
         if bad:
             raise SpecError(path, "limits.torque", f"limits must be positive, got {bad[0]}")
+    elif model_fields.get("chain") is not None:
+        efforts = [b.effort for b in model_fields["chain"].bodies]
+        if all(e is not None for e in efforts):   # URDF <limit effort>
+            torque_limit = tuple(efforts)
 
+    digest = hashlib.sha256(raw_bytes)
+    digest.update(model_fields.pop("source_bytes", b""))   # the URDF, for kind "urdf"
     return Spec(path=path, name=name, description=description, joints=joints, kind=kind,
                 parameters=parameters, constants=constants, torque_limit=torque_limit,
-                sha256=hashlib.sha256(raw_bytes).hexdigest(), **model_fields)
+                sha256=digest.hexdigest(), **model_fields)

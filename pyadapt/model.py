@@ -24,12 +24,22 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 ROBOTS_DIR = REPO_ROOT / "robots"
 
 
-def _lambdify(args, matrix: sp.Matrix):
+def _lambdify(args, matrix):
+    """A numeric function of the scalar arguments: SymPy expressions are lambdified into
+    `math` code; CasADi SX graphs (serial robots) become a CasADi Function."""
     rows, cols = matrix.shape
-    fn = sp.lambdify(args, list(matrix), modules="math", cse=True)
+    if isinstance(matrix, sp.MatrixBase):
+        fn = sp.lambdify(args, list(matrix), modules="math", cse=True)
+
+        def evaluate(*values):
+            return np.array(fn(*values), dtype=float).reshape(rows, cols)
+        return evaluate
+    import casadi as cs
+
+    cfn = cs.Function("f", [cs.vertcat(*args)], [cs.densify(matrix)])
 
     def evaluate(*values):
-        return np.array(fn(*values), dtype=float).reshape(rows, cols)
+        return np.array(cfn(np.array(values, dtype=float))).reshape(rows, cols)
     return evaluate
 
 
@@ -53,12 +63,10 @@ class RobotModel:
         self._C = _lambdify(q + qd + th, deriv.C)
         self._G = _lambdify(q + th, deriv.G)
         self._Y = _lambdify(q + qd + v + a, deriv.Y)
-        mdot = sum((deriv.M.diff(qi) * qdi for qi, qdi in zip(q, qd)), sp.zeros(self.n, self.n))
-        self._Mdot = _lambdify(q + qd + th, mdot)
-        bias = deriv.C * sp.Matrix(qd) + deriv.G
-        self._bias = _lambdify(q + qd + th, bias)
-        jac = deriv.dr_dq.row_join(deriv.dr_dqd).row_join(deriv.Y_ekf)
-        self._J = _lambdify(q + qd + th + a, jac)
+        self._Mdot = _lambdify(q + qd + th, deriv.Mdot)
+        self._bias = _lambdify(q + qd + th, deriv.bias)
+        self._friction = _lambdify(qd + th, deriv.friction)
+        self._J = _lambdify(q + qd + th + a, deriv.ekf_J)
 
     @classmethod
     def from_spec(cls, path) -> "RobotModel":
@@ -85,11 +93,17 @@ class RobotModel:
         return self._Mdot(*q, *qd, *theta)
 
     def bias(self, q, qd, theta):
-        """h = C(q, qd) qd + G(q)."""
+        """h = C(q, qd) qd + G(q) (+ friction)."""
         return self._bias(*q, *qd, *theta)[:, 0]
 
-    def inverse_dynamics(self, q, qd, qdd, theta):
-        """Eq. (1): T = M qdd + C qd + G."""
+    def friction(self, qd, theta):
+        """Joint friction torques fv qd + fc sign(qd) (serial robots with friction columns)."""
+        return self._friction(*qd, *theta)[:, 0]
+
+    def inverse_dynamics(self, q, qd, qdd, theta=None):
+        """Eq. (1): T = M qdd + C qd + G (+ friction of serial robots); theta defaults to the
+        true parameters."""
+        theta = self.theta_true if theta is None else theta
         return self.mass_matrix(q, theta) @ qdd + self.bias(q, qd, theta)
 
     def forward_dynamics(self, q, qd, tau, theta):

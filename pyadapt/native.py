@@ -21,7 +21,9 @@ import numpy as np
 REPO_ROOT = Path(__file__).resolve().parents[1]
 GENERATED = REPO_ROOT / "generated"
 CSRC = REPO_ROOT / "csrc"
-CFLAGS = ["-std=c99", "-O2"]  # the strict-warning build of the generated C is tested separately
+# -O3 vectorises the EKF covariance loops; PYADAPT_CFLAGS overrides the optimisation flags (the
+# strict-warning build of the generated C is tested separately)
+CFLAGS = ["-std=c99", *os.environ.get("PYADAPT_CFLAGS", "-O3").split()]
 
 _PROTOTYPE = re.compile(r"^(?:void|int) [a-z0-9_]+\(.*\);$")
 _DEFINE = re.compile(r"^#define ([A-Z0-9_]+) (\d+)\b")
@@ -150,6 +152,10 @@ class ModelKernels:
 
     def regressor(self, q, qd, v, a):
         return self._call("regressor", (self.n, self.p), q, qd, v, a)
+
+    def inverse_dynamics(self, q, qd, qdd):
+        """M qdd + C qd + G (+ friction) at the spec's true parameters (folded into the C)."""
+        return self._call("inverse_dynamics", (self.n,), q, qd, qdd)
 
     def ekf_f(self, x, tau):
         return self._call("ekf_f", (self.nx,), x, tau)

@@ -305,9 +305,44 @@ class Warshaw(_PrefilteredCommand):
         return np.zeros(exponents.size), exponents, coeffs
 
 
+class Sines(_PrefilteredCommand):
+    """Prefiltered sinusoids about a rest pose, one per joint (serial-robot experiments).
+
+    Command for joint ``i``::
+
+        u_i(t) = y0_i + amplitude_i * sin(omega_i * t)
+
+    applied from ``t = 0`` to the prefilter Eq. (4) at rest at ``y0``, so ``q_d(0) = y0``,
+    ``q_d_dot(0) = 0`` and the reference is smooth (C^1 with a continuous second derivative:
+    the command itself is continuous). Default frequencies are distinct per joint
+    (``0.5 + 0.15 i`` rad/s) so that the joints are excited independently.
+    """
+
+    def __init__(self, n, amplitude=0.3, omega=None, y0=0.0):
+        super().__init__(n, y0)
+        self.amplitude = _as_joint_vector(amplitude, self.n, "amplitude")
+        default = [0.5 + 0.15 * i for i in range(self.n)]
+        self.omega = _as_joint_vector(default if omega is None else omega, self.n, "omega")
+        if np.any(self.omega <= 0):
+            raise ValueError("omega must be positive for every joint")
+
+    def command(self, t):
+        t = np.asarray(t, dtype=float)
+        return self.y0 + self.amplitude * np.sin(self.omega * t[..., None])
+
+    def _components(self, t_max):
+        # y0 as a step at t = 0, sin(w t) = Re(-j e^{j w t}) per joint
+        exponents = np.concatenate(([0.0], 1j * self.omega))
+        coeffs = np.zeros((self.n + 1, self.n), dtype=complex)
+        coeffs[0] = self.y0
+        coeffs[1 + np.arange(self.n), np.arange(self.n)] = -1j * self.amplitude
+        return np.zeros(exponents.size), exponents, coeffs
+
+
 _KINDS = {
     "square": (SquareWave, {"amplitude", "period", "phase", "joints", "y0"}),
     "warshaw": (Warshaw, {"omega", "y0"}),
+    "sines": (Sines, {"amplitude", "omega", "y0"}),
 }
 
 
@@ -339,4 +374,4 @@ def make_trajectory(cfg: dict, n: int) -> Trajectory:
         if n != 2:
             raise ValueError(f"trajectory kind 'warshaw' needs n = 2 joints, got n={n!r}")
         return Warshaw(**params)
-    return SquareWave(n, **params)
+    return cls(n, **params)

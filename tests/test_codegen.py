@@ -15,8 +15,8 @@ from pyadapt.native import ModelKernels
 GENERATED = REPO_ROOT / "generated"
 STRICT = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-Wdouble-promotion",
           "-Wfloat-equal"]
-KERNELS = ["mass_matrix", "coriolis_matrix", "gravity", "regressor", "ekf_f", "ekf_jacobian",
-           "ekf_noise_input"]
+KERNELS = ["mass_matrix", "coriolis_matrix", "gravity", "regressor", "inverse_dynamics",
+           "ekf_f", "ekf_jacobian", "ekf_noise_input"]
 
 
 @pytest.mark.parametrize("name", BUNDLED)
@@ -31,12 +31,14 @@ def test_strict_compile(name, real, tmp_path):
 def _kernel_args(model, rng):
     q = rng.uniform(-np.pi, np.pi, model.n)
     qd, v, a = rng.normal(0, 2, (3, model.n))
-    th = model.theta_true * rng.uniform(0.5, 2.0, model.p)
+    # grouped base parameters of serial robots keep M positive definite only near the truth
+    spread = 0.05 if model.spec.kind in ("serial", "urdf") else 0.5
+    th = model.theta_true * rng.uniform(1 - spread, 1 + 2 * spread, model.p)
     x = np.concatenate([q, qd, th])
     tau = rng.normal(0, 3, model.n)
     return {"mass_matrix": (q, th), "coriolis_matrix": (q, qd, th), "gravity": (q, th),
-            "regressor": (q, qd, v, a), "ekf_f": (x, tau), "ekf_jacobian": (x, tau),
-            "ekf_noise_input": (x,)}
+            "regressor": (q, qd, v, a), "inverse_dynamics": (q, qd, a), "ekf_f": (x, tau),
+            "ekf_jacobian": (x, tau), "ekf_noise_input": (x,)}
 
 
 @pytest.mark.parametrize("name", BUNDLED)

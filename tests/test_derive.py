@@ -4,7 +4,7 @@ import pytest
 import sympy as sp
 
 import modelgen
-from conftest import random_states
+from conftest import perturbed_theta, random_states
 from pyadapt.model import ROBOTS_DIR, load_robot
 
 cos, sin = sp.cos, sp.sin
@@ -56,7 +56,7 @@ def test_regressor_identity(robot):
         theta = robot.theta_true * rng.uniform(0.5, 2.0, robot.p)
         lhs = robot.regressor(q, qd, v, a) @ theta
         rhs = (robot.mass_matrix(q, theta) @ a + robot.coriolis_matrix(q, qd, theta) @ v
-               + robot.gravity(q, theta))
+               + robot.gravity(q, theta) + robot.friction(qd, theta))
         np.testing.assert_allclose(lhs, rhs, rtol=1e-12, atol=1e-12)
 
 
@@ -77,13 +77,14 @@ def test_mass_matrix_positive_definite_and_symmetric(robot):
     for q, _, _, _ in random_states(robot, 200, seed=3):
         M = robot.mass_matrix(q, robot.theta_true)
         np.testing.assert_array_equal(M, M.T)
-        assert np.linalg.eigvalsh(M).min() > 0.1
+        ev = np.linalg.eigvalsh(M)
+        assert ev.min() > 1e-3 * ev.max() > 0   # well conditioned, not just positive
 
 
 def test_ekf_jacobian_matches_central_differences(robot):
     rng = np.random.default_rng(4)
     for q, qd, _, _ in random_states(robot, 100, seed=5):
-        x = np.concatenate([q, qd, robot.theta_true * rng.uniform(0.7, 1.5, robot.p)])
+        x = np.concatenate([q, qd, perturbed_theta(robot, rng)])
         tau = rng.normal(0, 2, robot.n)
         F = robot.ekf_jacobian(x, tau)
         Ffd = np.zeros_like(F)
@@ -107,7 +108,8 @@ def test_ekf_f_is_eq18_19_and_noise_input_is_eq21(robot):
         Minv = np.linalg.inv(M)
         f = robot.ekf_f(x, tau)
         np.testing.assert_allclose(f[:n], qd)
-        qdd = Minv @ (tau - robot.coriolis_matrix(q, qd, th) @ qd - robot.gravity(q, th))
+        qdd = Minv @ (tau - robot.coriolis_matrix(q, qd, th) @ qd - robot.gravity(q, th)
+                      - robot.friction(qd, th))
         np.testing.assert_allclose(f[n:2 * n], qdd, rtol=1e-10, atol=1e-12)
         np.testing.assert_array_equal(f[2 * n:], 0)
         expected = np.block([[np.zeros((n, n)), np.zeros((n, p))],
