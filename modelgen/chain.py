@@ -159,9 +159,12 @@ def chain_from_urdf(path, key_file, urdf_file, root: str, tip: str, gravity, loc
     into the model."""
     import yourdfpy
 
-    where = f"{key_file} ({urdf_file})"
     if not urdf_file.is_file():
-        raise SpecError(path, key_file, f"URDF file {str(urdf_file)!r} not found")
+        what = "is not a file" if urdf_file.exists() else "not found"
+        raise SpecError(path, key_file, f"URDF file {str(urdf_file)!r} {what}")
+    # yourdfpy silently "recovers" from malformed XML (logging to stderr) and fails with
+    # KeyError/AttributeError on missing names: check the file strictly first
+    _check_urdf_xml(path, key_file, urdf_file)
     try:
         robot = yourdfpy.URDF.load(str(urdf_file), build_scene_graph=False, load_meshes=False,
                                    build_collision_scene_graph=False,
@@ -228,8 +231,16 @@ def chain_from_urdf(path, key_file, urdf_file, root: str, tip: str, gravity, loc
             if link.inertial.mass is None or link.inertial.inertia is None:
                 raise SpecError(path, key_file, f"{urdf_file.name}: link {link_name!r}: "
                                 "<inertial> needs <mass> and <inertia>")
-            Ic = Ri @ np.asarray(link.inertial.inertia, float) @ Ri.T
-            local = pi_from_inertial(float(link.inertial.mass), pi_, Ic)
+            mass, inertia = float(link.inertial.mass), np.asarray(link.inertial.inertia, float)
+            if not (math.isfinite(mass) and np.all(np.isfinite(inertia))
+                    and np.all(np.isfinite(pi_))):
+                raise SpecError(path, key_file, f"{urdf_file.name}: link {link_name!r}: "
+                                "<inertial> has a non-finite value")
+            if mass < 0:
+                raise SpecError(path, key_file, f"{urdf_file.name}: link {link_name!r}: "
+                                f"negative mass {mass}")
+            Ic = Ri @ inertia @ Ri.T
+            local = pi_from_inertial(mass, pi_, Ic)
             total += transform_pi(local, R, p)
         for j in children[link_name]:
             if j.name in on_path:
@@ -240,8 +251,7 @@ def chain_from_urdf(path, key_file, urdf_file, root: str, tip: str, gravity, loc
                     raise SpecError(path, "model.lock", f"{urdf_file.name}: joint {j.name!r} "
                                     f"({j.type}) hangs off the chain {root!r}..{tip!r}; lock "
                                     f"it (model.lock.{j.name} = position) or choose another tip")
-                axis = np.asarray(j.axis if j.axis is not None else [1, 0, 0], float)
-                axis = axis / np.linalg.norm(axis)
+                axis = _unit_axis(path, key_file, urdf_file, j)
                 val = float(lock[j.name])
                 if j.type == "prismatic":
                     pj = pj + Rj @ (axis * val)
@@ -269,10 +279,7 @@ def chain_from_urdf(path, key_file, urdf_file, root: str, tip: str, gravity, loc
         if j.type == "fixed":
             carry_R, carry_p = R, p
             continue
-        axis = np.asarray(j.axis if j.axis is not None else [1, 0, 0], float)
-        if not np.all(np.isfinite(axis)) or np.linalg.norm(axis) < 1e-12:
-            raise SpecError(path, key_file, f"{urdf_file.name}: joint {j.name!r} has a zero axis")
-        axis = snap(axis / np.linalg.norm(axis))
+        axis = snap(_unit_axis(path, key_file, urdf_file, j))
         # inertia of the child link plus every link rigidly attached to it up to the next
         # moving joint on the path (fixed path joints included)
         pi = np.zeros(10)
@@ -300,6 +307,51 @@ def chain_from_urdf(path, key_file, urdf_file, root: str, tip: str, gravity, loc
         carry_R, carry_p = np.eye(3), np.zeros(3)
         k += 1
     return Chain(bodies=tuple(bodies), gravity=tuple(float(g) for g in gravity)), names
+
+
+def _check_urdf_xml(path, key_file, urdf_file):
+    """Well-formed XML with a <robot> root whose <link>s and <joint>s have unique names and
+    whose joints name a type, a parent and a child link."""
+    from lxml import etree
+
+    name = urdf_file.name
+    try:
+        root = etree.parse(str(urdf_file), etree.XMLParser(resolve_entities=False)).getroot()
+    except etree.XMLSyntaxError as exc:
+        raise SpecError(path, key_file, f"{name}: not well-formed XML: {exc.msg}") from None
+    if root.tag != "robot":
+        raise SpecError(path, key_file, f"{name}: the root element is <{root.tag}>, expected "
+                        "<robot>")
+    for tag in ("link", "joint"):
+        seen = set()
+        for elem in root.findall(tag):
+            elem_name = elem.get("name")
+            if not elem_name:
+                raise SpecError(path, key_file, f"{name}: a <{tag}> (line {elem.sourceline}) "
+                                "has no name")
+            if elem_name in seen:
+                raise SpecError(path, key_file, f"{name}: duplicate {tag} name {elem_name!r}")
+            seen.add(elem_name)
+            if tag == "joint":
+                if not elem.get("type"):
+                    raise SpecError(path, key_file, f"{name}: joint {elem_name!r} has no type")
+                for end in ("parent", "child"):
+                    sub = elem.find(end)
+                    if sub is None or not sub.get("link"):
+                        raise SpecError(path, key_file, f"{name}: joint {elem_name!r} needs "
+                                        f"<{end} link=\"...\"/>")
+
+
+def _unit_axis(path, key_file, urdf_file, j):
+    """The joint's <axis> (URDF default [1, 0, 0]) normalised; three finite, not all zero."""
+    axis = np.asarray(j.axis if j.axis is not None else [1, 0, 0], float).ravel()
+    if axis.shape != (3,) or not np.all(np.isfinite(axis)):
+        raise SpecError(path, key_file, f"{urdf_file.name}: joint {j.name!r}: <axis xyz> must be "
+                        f"three finite numbers, got {axis.tolist()}")
+    norm = float(np.linalg.norm(axis))
+    if norm < 1e-12:
+        raise SpecError(path, key_file, f"{urdf_file.name}: joint {j.name!r} has a zero axis")
+    return axis / norm
 
 
 def _rodrigues(axis, angle):

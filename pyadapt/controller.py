@@ -51,6 +51,21 @@ def per_item(value, k):
     return np.broadcast_to(np.asarray(value, float), (k,)).copy()
 
 
+def parameter_scale(theta0, enabled: bool):
+    """Per-parameter scale s_i = max(|theta0_i|, 1e-2 max_j |theta0_j|)^2 (ones when disabled).
+
+    With base parameters of serial robots spanning several decades, one adaptation gain (or
+    one parameter-noise intensity) for all would make the small ones (wrist inertias) race
+    and the large ones crawl: theta_i' = gamma_i Y_i^T s with Y_i ~ torque / theta_i moves every
+    parameter at the same *relative* rate when gamma_i ~ theta_i^2. The controller only knows
+    its initial estimates, so the scale is taken from theta0."""
+    theta0 = np.asarray(theta0, float)
+    if not enabled:
+        return np.ones_like(theta0)
+    floor = 1e-2 * max(float(np.abs(theta0).max()), 1e-12)
+    return np.maximum(np.abs(theta0), floor) ** 2
+
+
 def saturate(T, limit):
     """Component-wise saturation to +-limit (limit None: no saturation)."""
     if limit is None:

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controller import Controller, per_item
+from .controller import Controller, parameter_scale, per_item
 
 
 @dataclass
@@ -41,6 +41,7 @@ class CraigConfig:
     delta: float = 0.1              # reset margin of Eq. (16) (unstated)
     position: str = "observer"      # q in M^, C^, G^, Y: "observer" (q_hat) or "measured" (y)
     full_state: bool = False
+    scale_by_initial: bool = False  # Gamma_i = gamma_i * theta0_i^2 (controller.parameter_scale)
 
 
 def parameter_reset(theta, lower, upper, delta):
@@ -55,12 +56,13 @@ class Craig(Controller):
     def __init__(self, model, config: CraigConfig = CraigConfig(), theta0=None):
         self.cfg = config
         n, p = model.n, model.p
-        self.gamma = per_item(config.gamma, p)
+        self.theta0 = model.theta_initial if theta0 is None else np.asarray(theta0, float)
+        self.gamma = per_item(config.gamma, p) * parameter_scale(self.theta0,
+                                                                 config.scale_by_initial)
         self.kp, self.kv = per_item(config.kp, n), per_item(config.kd, n)
         self.psi = per_item(config.psi, n)
         self.K1, self.K2 = per_item(config.K1, n), per_item(config.K2, n)
         self.lower, self.upper = model.bounds[:, 0], model.bounds[:, 1]
-        self.theta0 = model.theta_initial if theta0 is None else np.asarray(theta0, float)
         if config.position not in ("observer", "measured"):
             raise ValueError(f"craig.position must be 'observer' or 'measured', "
                              f"got {config.position!r}")

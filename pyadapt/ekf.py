@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controller import Controller, per_item
+from .controller import Controller, parameter_scale, per_item
 
 
 @dataclass
@@ -33,6 +33,7 @@ class EKFConfig:
     P0: list | None = None          # default: 1e-4 for q and qd, 1e-2 for theta (Sec. 5.1)
     R_kind: str = "intensity"       # "intensity" or "variance" (per sample: intensity R * Ts)
     Ts: float = 1e-3                # used only to convert a per-sample variance
+    scale_by_initial: bool = False  # Q2_i and P0 of theta_i times theta0_i^2 (parameter_scale)
 
 
 class EKF(Controller):
@@ -46,11 +47,14 @@ class EKF(Controller):
             raise ValueError(f"ekf.R_kind must be 'intensity' or 'variance', got {config.R_kind!r}")
         R = per_item(config.R, n) * (config.Ts if config.R_kind == "variance" else 1.0)
         self.R_inv = 1.0 / R
-        self.Q = np.diag(np.concatenate([per_item(config.Q1, n), per_item(config.Q2, p)]))
+        self.theta0 = model.theta_initial if theta0 is None else np.asarray(theta0, float)
+        scale = parameter_scale(self.theta0, config.scale_by_initial)
+        self.Q = np.diag(np.concatenate([per_item(config.Q1, n), per_item(config.Q2, p) * scale]))
         self.nx = 2 * n + p
         P0 = config.P0 if config.P0 is not None else [1e-4] * (2 * n) + [1e-2] * p
-        self.P0 = np.diag(per_item(P0, self.nx))
-        self.theta0 = model.theta_initial if theta0 is None else np.asarray(theta0, float)
+        P0 = per_item(P0, self.nx)
+        P0[2 * n:] *= scale
+        self.P0 = np.diag(P0)
         super().__init__(model)
 
     def initial_state(self, y0=None, ref0=None):

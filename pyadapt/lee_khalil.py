@@ -36,7 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controller import Controller, Measurement, Reference, per_item, saturate
+from .controller import Controller, Measurement, Reference, parameter_scale, per_item, saturate
 
 
 @dataclass
@@ -51,6 +51,7 @@ class LeeKhalilConfig:
     saturation: float | list = 150.0  # T^s level, Nm (unstated)
     delta: float = 0.05              # projection margin (unstated; keeps theta_hat >= a - delta > 0)
     full_state: bool = False         # baseline: true e, de/dt instead of the observer
+    scale_by_initial: bool = False   # Gamma_i = gamma_i * theta0_i^2 (controller.parameter_scale)
 
 
 def projection(theta, phi, gamma, lower, upper, delta):
@@ -69,12 +70,13 @@ class LeeKhalil(Controller):
     def __init__(self, model, config: LeeKhalilConfig = LeeKhalilConfig(), theta0=None):
         self.cfg = config
         n, p = model.n, model.p
-        self.gamma = per_item(config.gamma, p)
+        self.theta0 = model.theta_initial if theta0 is None else np.asarray(theta0, float)
+        self.gamma = per_item(config.gamma, p) * parameter_scale(self.theta0,
+                                                                 config.scale_by_initial)
         self.kp, self.kd = per_item(config.kp, n), per_item(config.kd, n)
         self.L1, self.L2 = per_item(config.L1, n), per_item(config.L2, n)
         self.sat = per_item(config.saturation, n)
         self.lower, self.upper = model.bounds[:, 0], model.bounds[:, 1]
-        self.theta0 = model.theta_initial if theta0 is None else np.asarray(theta0, float)
         self.needs_velocity = config.full_state
         super().__init__(model)
 

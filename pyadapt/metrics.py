@@ -70,7 +70,11 @@ def run_metrics(result, model, cutoff_hz=TORQUE_HF_CUTOFF_HZ) -> dict:
         "peak_error_time": result.t[e.argmax(axis=0)].tolist() if e.size else [None] * n,
         "rms_error": np.sqrt(np.mean(result.error ** 2, axis=0)).tolist() if e.size else [None] * n,
         "final_theta": th[-1].tolist() if th.size else None,
-        "final_theta_rel_error": ((th[-1] - theta_true) / theta_true).tolist() if th.size else None,
+        # relative where the true value is non-zero, absolute otherwise (base parameters of
+        # serial robots can be exactly 0)
+        "final_theta_rel_error": np.where(theta_true != 0, (th[-1] - theta_true)
+                                          / np.where(theta_true != 0, theta_true, 1.0),
+                                          th[-1] - theta_true).tolist() if th.size else None,
         "theta_2pct_time": convergence_time(result.t, th, theta_true, 0.02),
         "torque_peak": np.abs(result.torque).max(axis=0).tolist() if e.size else [None] * n,
         "torque_ripple_rms": median_residual_rms(result.torque).tolist(),
