@@ -45,3 +45,29 @@ void pa_timer_overhead_ns(long n, long long ns[])
 PA_DEFINE_BENCH(lk)
 PA_DEFINE_BENCH(craig)
 PA_DEFINE_BENCH(ekf)
+
+/* Inverse dynamics timed in C: `calls` calls over `count` recorded (q, qd, qdd) rows (cycled);
+ * returns the total ns. checksum accumulates tau so the calls cannot be optimised away. */
+long long PA_FN(inverse_dynamics_bench)(long calls, long count, const pa_real q[],
+                                        const pa_real qd[], const pa_real qdd[],
+                                        pa_real *checksum)
+{
+    pa_real tau[PA_N], acc = 0;
+    long k;
+    long long t0;
+    t0 = pa_now_ns();
+    for (k = 0; k < calls; ++k) {
+        const long r = (k % count) * PA_N;
+        PA_FN(inverse_dynamics)(q + r, qd + r, qdd + r, tau);
+        acc += tau[0];
+    }
+    t0 = pa_now_ns() - t0;
+    *checksum = acc;
+    return t0;
+}
+
+/* Same arguments as the inverse dynamics kernel, no work: the cost of a call from Python. */
+void PA_FN(noop_kernel)(const pa_real q[], const pa_real qd[], const pa_real qdd[], pa_real tau[])
+{
+    (void)q; (void)qd; (void)qdd; (void)tau;
+}

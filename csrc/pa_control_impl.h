@@ -191,7 +191,7 @@ static void lk_law(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_re
                    pa_real T[], pa_real Y[], pa_real *lam_out)
 {
     const pa_real *e = z, *edot = z + PA_N, *theta = z + 2 * PA_N;
-    pa_real q_hat[PA_N], qdot_r[PA_N], norm2 = PA_R(0.0), lam;
+    pa_real q_hat[PA_N], qdot_r[PA_N], known[PA_N], norm2 = PA_R(0.0), lam;
     int i, j;
     for (i = 0; i < PA_N; ++i) norm2 += e[i] * e[i];
     lam = cfg->lambda0 / (PA_R(1.0) + PA_SQRT(norm2));        /* lambda = lambda0/(1 + |e|) */
@@ -200,8 +200,9 @@ static void lk_law(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_re
         qdot_r[i] = in->qd_d[i] + edot[i] - lam * e[i];       /* qdot_r = qdot - lambda e */
     }
     PA_REGRESSOR(q_hat, qdot_r, in->qd_d, in->qdd_d, Y);      /* M qdd_d + C(q, qdot_r) qd_d + G */
+    PA_REGRESSOR_OFFSET(q_hat, qdot_r, in->qd_d, in->qdd_d, known);  /* 0 unless listed */
     for (i = 0; i < PA_N; ++i) {
-        pa_real s = PA_R(0.0);
+        pa_real s = known[i];
         for (j = 0; j < PA_P; ++j) s += Y[i * PA_P + j] * theta[j];
         T[i] = s - cfg->kd[i] * edot[i] - cfg->kp[i] * e[i];
         if (T[i] > cfg->saturation[i]) T[i] = cfg->saturation[i];          /* T^s */

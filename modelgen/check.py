@@ -28,10 +28,59 @@ def _zero_matrix(mat: sp.Matrix) -> bool:
     return all(sp.simplify(sp.expand(e)) == 0 for e in mat)
 
 
+def _numeric_checks(d, samples, seed) -> list[CheckResult]:
+    """Serial robots (CasADi graphs): the same properties at seeded random states, plus the
+    full column rank of the stacked regressor (theta identifiable)."""
+    from pyadapt.model import RobotModel
+
+    model = RobotModel(d)
+    n, p = model.n, model.p
+    rng = np.random.default_rng(seed)
+    th = model.theta_true
+    worst = {"sym": 0.0, "lin": 0.0, "pd": np.inf, "skew": 0.0, "reg": 0.0}
+    rows = []
+    for _ in range(samples):
+        q = rng.uniform(-np.pi, np.pi, n)
+        qd, v, a = rng.normal(0, 2, (3, n))
+        M = model.mass_matrix(q, th)
+        scale = max(1.0, np.abs(M).max())
+        worst["sym"] = max(worst["sym"], np.abs(M - M.T).max())
+        t1, t2 = rng.normal(size=(2, p))
+        lin = model.mass_matrix(q, t1 + t2) - model.mass_matrix(q, t1) - model.mass_matrix(q, t2)
+        worst["lin"] = max(worst["lin"], np.abs(lin).max() / scale,
+                           np.abs(model.mass_matrix(q, 0 * th)).max())
+        worst["pd"] = min(worst["pd"], np.linalg.eigvalsh(M).min())
+        N = model.mass_matrix_dot(q, qd, th) - 2 * model.coriolis_matrix(q, qd, th)
+        worst["skew"] = max(worst["skew"], np.abs(N + N.T).max() / scale)
+        Y = model.regressor(q, qd, v, a)
+        rhs = M @ a + model.coriolis_matrix(q, qd, th) @ v + model.gravity(q, th) \
+            + model.friction(qd, th)
+        worst["reg"] = max(worst["reg"], np.abs(Y @ th - rhs).max() / max(1.0, np.abs(rhs).max()))
+        rows.append(model.regressor(q, qd, qd, a))
+    sv = np.linalg.svd(np.vstack(rows), compute_uv=False)
+    rank = int(np.sum(sv > 1e-10 * sv[0]))
+    tol = 1e-10
+    return [
+        CheckResult("M symmetric", worst["sym"] == 0.0, f"max |M - M^T| = {worst['sym']:.1e}"),
+        CheckResult("M linear in theta", worst["lin"] < tol,
+                    f"max relative |M(t1 + t2) - M(t1) - M(t2)|, |M(0)| = {worst['lin']:.1e}"),
+        CheckResult("M positive definite at true theta", bool(worst["pd"] > 0),
+                    f"min eigenvalue {worst['pd']:.6g} over {samples} seeded samples"),
+        CheckResult("Mdot - 2C skew-symmetric", worst["skew"] < tol,
+                    f"max relative |N + N^T| = {worst['skew']:.1e} (Mdot by AD)"),
+        CheckResult("Y theta = M a + C v + G + friction", worst["reg"] < tol,
+                    f"max relative residual {worst['reg']:.1e}"),
+        CheckResult("theta identifiable (regressor full column rank)", rank == p,
+                    f"rank {rank} of {p}, singular values {sv[-1]:.3g} .. {sv[0]:.3g}"),
+    ]
+
+
 def run_checks(deriv: Derivation, samples: int = 200, seed: int = 0) -> list[CheckResult]:
     from pyadapt.model import RobotModel
 
     d = deriv
+    if d.backend == "casadi":
+        return _numeric_checks(d, samples, seed)
     n = d.n
     results = []
     results.append(CheckResult("M symmetric", _zero_matrix(d.M - d.M.T), "symbolic"))

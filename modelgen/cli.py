@@ -43,6 +43,12 @@ def cmd_build(args) -> int:
         target = build(spec, out, files=files)
         print(f"{spec.name}: n={spec.n} p={spec.p} -> {target} "
               f"({len(files)} files, generated in {seconds:.2f} s)")
+        rank = spec.parameter_set.rank if spec.parameter_set is not None else {}
+        if rank:
+            print(f"  base parameters: {rank['base']} of {rank['standard']} standard "
+                  f"(greedy QR on {rank['samples']} seeded states, tolerance {rank['tolerance']:g}:"
+                  f" smallest kept residual {rank['min_kept_residual']:.2g}, largest dropped "
+                  f"{rank['max_dropped_residual']:.1g}); map in model.json")
     return 0
 
 

@@ -57,6 +57,11 @@ class Derivation:
         return sp.zeros(self.n, 1)
 
     @property
+    def Y0(self):
+        """theta-free part of M a + C v + G: zero here (linearity is enforced above)."""
+        return sp.zeros(self.n, 1)
+
+    @property
     def ekf_J(self):
         return self.dr_dq.row_join(self.dr_dqd).row_join(self.Y_ekf)
 

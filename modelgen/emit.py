@@ -199,6 +199,17 @@ class ModelEmitter:
                               ["x", "tau"], body,
                               ops=pr.ops, extra_ops=cholesky_ops(n) + cholesky_solve_ops(n, 1))
 
+    def regressor_offset(self):
+        """tau0 with Y theta + tau0 = M a + C v + G (+ friction): the torque of the link
+        quantities that are numbers (a `parameters = [list]` spec); zero otherwise."""
+        d, r = self.d, self.real
+        pr = self._printer({"q": (d.q, 0), "qd": (d.qd, 0), "v": (d.v, 0), "a": (d.a, 0)})
+        b = self._block(pr, self._matrix_assignments("tau0", d.Y0))
+        return self._function(
+            "regressor_offset",
+            f"const {r} q[], const {r} qd[], const {r} v[], const {r} a[], {r} tau0[]",
+            ["q", "qd", "v", "a"], b.early_lines, ops=pr.ops)
+
     def inverse_dynamics(self):
         """tau = M qdd + C qd + G (+ friction) at the spec's true parameters, numbers folded."""
         d, r = self.d, self.real
@@ -295,7 +306,7 @@ class ModelEmitter:
     # --- files ---------------------------------------------------------------------------
     def source(self):
         funcs = [self.mass_matrix(), self.coriolis_matrix(), self.gravity(), self.regressor(),
-                 self.inverse_dynamics(), self.ekf_f(), self.ekf_jacobian(), self.ekf_noise_input(), self.ekf_model()]
+                 self.regressor_offset(), self.inverse_dynamics(), self.ekf_f(), self.ekf_jacobian(), self.ekf_noise_input(), self.ekf_model()]
         N = self.NAME
         pre = [
             f'#include "{self.name}_model.h"',
@@ -360,6 +371,9 @@ class ModelEmitter:
             f"void {nm}_gravity(const {r} q[], const {r} theta[], {r} g[]);",
             "/* Slotine-Li regressor: Y*theta = M(q) a + C(q, qd) v + G(q); Y is N x P */",
             f"void {nm}_regressor(const {r} q[], const {r} qd[], const {r} v[], const {r} a[], {r} Y[]);",
+            "/* tau0 = M a + C v + G - Y theta: the share of link quantities that are numbers in a",
+            " * `parameters = [list]` spec (identically zero otherwise) */",
+            f"void {nm}_regressor_offset(const {r} q[], const {r} qd[], const {r} v[], const {r} a[], {r} tau0[]);",
             "/* Inverse dynamics at the spec's true parameters (numbers folded into the code) */",
             f"void {nm}_inverse_dynamics(const {r} q[], const {r} qd[], const {r} qdd[], {r} tau[]);",
             "/* EKF model on x = [q, qd, theta] (Eqs. 18-21): f, F = df/dx (NX x NX) and the noise",
@@ -398,6 +412,17 @@ def model_json(spec: Spec, deriv: Derivation, ops: dict) -> str:
         "torque_limit": list(spec.torque_limit) if spec.torque_limit else None,
         "ops": dict(ops),
     }
+    pset = spec.parameter_set
+    if pset is not None:   # serial robots: theta in terms of the standard link quantities
+        rank = {k: v for k, v in pset.rank.items() if "residual" not in k}  # machine-dependent
+        data["parameter_set"] = {
+            "mode": pset.mode, "extras": list(pset.extras),
+            "standard_order": "m, mx, my, mz, ixx, ixy, iyy, ixz, iyz, izz (about the link "
+                              "frame origin, in link-frame axes: DH frame i or the URDF "
+                              "child link), then ia, fv, fc",
+            "rank": rank or None,
+            "map": [{"name": g["name"], "terms": g["terms"]} for g in pset.report()],
+        }
     return json.dumps(data, indent=2, sort_keys=False) + "\n"
 
 

@@ -169,6 +169,7 @@ typedef {r} pa_real;
 #define PA_CORIOLIS {nm}_coriolis_matrix
 #define PA_GRAVITY {nm}_gravity
 #define PA_REGRESSOR {nm}_regressor
+#define PA_REGRESSOR_OFFSET {nm}_regressor_offset
 #define PA_EKF_F {nm}_ekf_f
 #define PA_EKF_MODEL {nm}_ekf_model
 #include "pa_linalg.h"

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .chain import EXTRA_NAMES, STANDARD_NAMES, Chain
+from .chain import STANDARD_NAMES, Chain
 from .errors import SpecError
 
 RANK_TOL = 1e-7        # relative residual below which a column is dependent

@@ -23,7 +23,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import casadi as cs
-import numpy as np
 
 from .chain import Chain
 
@@ -211,6 +210,7 @@ class SerialDerivation:
     Y: cs.SX
     bias: cs.SX           # C qd + G + friction(qd)
     friction: cs.SX       # fv qd + fc sign(qd) (zero without friction columns)
+    Y0: cs.SX             # theta-free part: Y theta + Y0 = M a + C v + G + friction (list mode)
     dr_dq: cs.SX
     dr_dqd: cs.SX
     Y_ekf: cs.SX
@@ -278,7 +278,11 @@ def derive_serial(spec) -> SerialDerivation:
     Cv = 0.5 * (cs.jtimes(Mv, qv, qdv) + cs.jtimes(Mqd, qv, vv)
                 - cs.gradient(cs.dot(qdv, Mv), qv))
     th = _sx(theta)
-    Y = cs.jacobian(Mx + Cv + G + friction, th)
+    tau_reg = Mx + Cv + G + friction
+    Y = cs.jacobian(tau_reg, th)
+    # with parameters = [list], the unlisted link quantities are numbers: their share of the
+    # torque is Y0 (zero for "standard" and "base", where every slot is in theta or zero)
+    Y0 = cs.substitute(tau_reg, th, cs.SX.zeros(th.shape[0]))
     r = dyn(list(a), vel=list(qd))
     bias = cs.substitute(r, av, cs.SX.zeros(n))
     dr_dq = cs.jacobian(r, qv)
@@ -286,7 +290,7 @@ def derive_serial(spec) -> SerialDerivation:
     Y_ekf = cs.jacobian(r, th)
     true_params, true_extras = pset.link_values([p.true for p in spec.parameters])
     tid = _sx(rnea(chain, q, list(qd), list(a), true_params, gravity=True, extras=true_extras))
-    out = dict(M=M, C=C, G=G, Y=Y, bias=bias, friction=friction, dr_dq=dr_dq, dr_dqd=dr_dqd, Y_ekf=Y_ekf,
+    out = dict(M=M, C=C, G=G, Y=Y, Y0=Y0, bias=bias, friction=friction, dr_dq=dr_dq, dr_dqd=dr_dqd, Y_ekf=Y_ekf,
                inverse_dynamics=tid)
     out = {k: cs.cse(val) for k, val in out.items()}
     return SerialDerivation(spec=spec, q=q, qd=qd, v=v, a=a, theta=theta, tau=tau, **out)

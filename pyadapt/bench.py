@@ -174,3 +174,157 @@ def float_study(epsilons=(1e-3, 5e-4, 4e-4, 3e-4), seconds=20.0, Ts=1e-3):
                                             / np.abs(d.error).max(axis=0) - 1).tolist()
         rows.append(row)
     return rows
+
+
+# --- serial robots (UR5, Panda): the targets of the serial-robot issue ------------------------
+SERIAL_ROBOTS = ("ur5", "panda")
+SERIAL_TARGETS = {"panda_build_s": 60.0, "panda_ekf_step_us": 100.0, "ur5_id_flops": 500}
+
+
+def experiment_setup(robot: str, controller: str):
+    """(model, controller, trajectory, Ts) of experiments/<robot>_<controller>.toml."""
+    from .experiment import load_experiment
+    from .model import REPO_ROOT
+    from .trajectories import make_trajectory
+
+    exp = load_experiment(REPO_ROOT / "experiments" / f"{robot}_{controller.replace('-', '_')}.toml")
+    model = exp.model()
+    return model, exp.make_controller(model), make_trajectory(exp.trajectory, model.n), exp.Ts
+
+
+def build_times(robot="panda", repeats=3):
+    """Wall time of `modelgen build` for one spec (load + base parameters + derivation + C for
+    the model and the three controllers + atomic write), in a fresh process each time so no
+    cache helps; median and spread over `repeats`."""
+    import subprocess
+    import sys
+    import tempfile
+
+    from .model import ROBOTS_DIR
+
+    code = ("import time, sys; t0 = time.perf_counter(); from modelgen.cli import main; "
+            "rc = main(['build', sys.argv[1], '--out', sys.argv[2]]); "
+            "print(time.perf_counter() - t0); sys.exit(rc)")
+    seconds = []
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory() as out:
+            run = subprocess.run([sys.executable, "-c", code, str(ROBOTS_DIR / f"{robot}.toml"),
+                                  out], capture_output=True, text=True, check=True)
+            seconds.append(float(run.stdout.strip().splitlines()[-1]))
+    return {"robot": robot, "median_s": float(np.median(seconds)), "min_s": min(seconds),
+            "max_s": max(seconds), "repeats": repeats}
+
+
+def serial_step_times(robot, controller, steps=20_000):
+    """Per-step C times of an experiment-file controller, replaying its own closed loop."""
+    from .controller import Reference
+    from .native import NativeController
+
+    model, ctrl, traj, Ts = experiment_setup(robot, controller)
+    t = np.arange(steps + 1) * Ts
+    rq, rqd, rqdd = traj.evaluate(t)
+    ref = np.concatenate([rq, rqd, rqdd], axis=1)
+    lsb = PositionSensor("quantize", bits=18).lsb
+    native = NativeController(model, ctrl, Ts)
+    native.reset(rq[0], Reference(rq[0], rqd[0], rqdd[0]))
+    done, q, _, _, _ = native.simulate(model.theta_true, ref, None, lsb, rq[0], steps, 1, 10.0,
+                                       log_state=False)
+    y = lsb * np.round(q / lsb)
+    native.reset(rq[0], Reference(rq[0], rqd[0], rqdd[0]))
+    ns = native.bench(y, ref[:done])
+    return {"robot": robot, "controller": controller, "real": "double", **_stats(ns)}
+
+
+def inverse_dynamics_comparison(robot="ur5", calls=200_000, repeats=7):
+    """Generated inverse dynamics (numeric parameters) vs Pinocchio's rnea on the same URDF.
+
+    Both are timed from Python per call over the same random states; each one's per-call
+    overhead is measured separately and stated: for the generated C a cffi call of a no-op C
+    function with the same four array arguments, for Pinocchio rnea on an empty model (the
+    boost.python argument conversion). The C kernel is also timed in a C loop."""
+    import timeit
+
+    from .native import GENERATED, load_model_lib
+
+    try:
+        import pinocchio as pin
+    except ImportError:
+        return {"robot": robot, "skipped": "Pinocchio (pip package `pin`) is not installed"}
+    model = load_robot(robot)
+    ffi, lib = load_model_lib(robot)
+    urdf = model.spec.path.parent / "urdf" / f"{robot}_robot.urdf"
+    if not urdf.is_file():
+        urdf = model.spec.path.parent / "urdf" / f"{robot}.urdf"
+    pmodel = pin.buildModelFromUrdf(str(urdf))
+    pdata = pmodel.createData()
+    empty = pin.Model()
+    edata = empty.createData()
+    z0 = np.zeros(0)
+    rng = np.random.default_rng(0)
+    count = 1000
+    Q, V, A = (rng.uniform(-1, 1, (count, model.n)) for _ in range(3))
+    q, v, a = Q[0].copy(), V[0].copy(), A[0].copy()
+    tau = np.zeros(model.n)
+    ptr = lambda x: ffi.cast("double *", ffi.from_buffer(x))  # noqa: E731
+    pq, pv, pa, pt = ptr(q), ptr(v), ptr(a), ptr(tau)
+    ours_fn = getattr(lib, f"{robot}_inverse_dynamics")
+    noop_fn = getattr(lib, f"{robot}_noop_kernel")
+    n_call = calls // 10
+
+    def per_call(stmt):
+        return min(timeit.repeat(stmt, number=n_call, repeat=repeats)) / n_call * 1e9
+
+    ours = per_call(lambda: ours_fn(pq, pv, pa, pt))
+    ours_overhead = per_call(lambda: noop_fn(pq, pv, pa, pt))
+    theirs = per_call(lambda: pin.rnea(pmodel, pdata, q, v, a))
+    theirs_overhead = per_call(lambda: pin.rnea(empty, edata, z0, z0, z0))
+    chk = ffi.new("double *")
+    bufs = [np.ascontiguousarray(x.ravel()) for x in (Q, V, A)]
+    in_c = min(getattr(lib, f"{robot}_inverse_dynamics_bench")(
+        calls, count, *(ptr(b) for b in bufs), chk) for _ in range(repeats)) / calls
+    ops = json.loads((GENERATED / robot / "model.json").read_text())["ops"]["inverse_dynamics"]
+    # same numbers? (the comparison is only meaningful if both compute the same thing)
+    ours_fn(pq, pv, pa, pt)
+    agree = float(np.abs(tau - pin.rnea(pmodel, pdata, q, v, a)).max())
+    return {"robot": robot, "flops": ops, "generated_ns": ours, "generated_overhead_ns":
+            ours_overhead, "pinocchio_ns": theirs, "pinocchio_overhead_ns": theirs_overhead,
+            "generated_net_ns": ours - ours_overhead, "pinocchio_net_ns": theirs - theirs_overhead,
+            "generated_in_c_loop_ns": in_c, "max_abs_difference": agree}
+
+
+def run_serial_bench(steps=20_000, build_repeats=3, progress=True):
+    out = {"build": build_times("panda", build_repeats), "steps": []}
+    jobs = [(r, c) for r in SERIAL_ROBOTS for c in CONTROLLERS]
+    for robot, ctrl in _progress(jobs, progress, "serial step times"):
+        out["steps"].append(serial_step_times(robot, ctrl, steps))
+    out["inverse_dynamics"] = inverse_dynamics_comparison("ur5")
+    out["targets"] = dict(SERIAL_TARGETS)
+    return out
+
+
+def format_serial_table(result) -> str:
+    b = result["build"]
+    t = result["targets"]
+    lines = [f"modelgen build panda (base parameters, model + 3 controllers): median "
+             f"{b['median_s']:.2f} s (min {b['min_s']:.2f}, max {b['max_s']:.2f}, "
+             f"{b['repeats']} runs; target <= {t['panda_build_s']:g} s)", "",
+             "| robot | controller | median us | p99 us | max us |", "|---|---|---:|---:|---:|"]
+    for s in result["steps"]:
+        lines.append(f"| {s['robot']} | {s['controller']} | {s['median_ns'] / 1e3:.1f} | "
+                     f"{s['p99_ns'] / 1e3:.1f} | {s['max_ns'] / 1e3:.1f} |")
+    lines.append(f"(target: panda ekf median <= {t['panda_ekf_step_us']:g} us)")
+    d = result["inverse_dynamics"]
+    if "skipped" in d:
+        lines += ["", f"inverse dynamics comparison skipped: {d['skipped']}"]
+    else:
+        lines += ["", f"{d['robot']} inverse dynamics, numeric parameters: {d['flops']} flops "
+                  f"(target <= {t['ur5_id_flops']})",
+                  "| per call from Python | generated C (cffi) | Pinocchio rnea |",
+                  "|---|---:|---:|",
+                  f"| raw | {d['generated_ns']:.0f} ns | {d['pinocchio_ns']:.0f} ns |",
+                  f"| call overhead (no-op / empty model) | {d['generated_overhead_ns']:.0f} ns | "
+                  f"{d['pinocchio_overhead_ns']:.0f} ns |",
+                  f"| net | {d['generated_net_ns']:.0f} ns | {d['pinocchio_net_ns']:.0f} ns |",
+                  f"generated kernel in a C loop: {d['generated_in_c_loop_ns']:.0f} ns per call; "
+                  f"max |tau difference| {d['max_abs_difference']:.1e}"]
+    return "\n".join(lines)

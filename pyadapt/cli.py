@@ -57,7 +57,15 @@ def cmd_reproduce(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import dumps, format_table, run_bench
+    from .bench import dumps, format_serial_table, format_table, run_bench, run_serial_bench
+
+    if args.serial:
+        if args.steps < 1000:
+            raise ExperimentError("--steps", None, "need at least 1000 steps")
+        result = run_serial_bench(steps=min(args.steps, 20_000),
+                                  progress=not (args.no_progress or args.json))
+        print(dumps(result) if args.json else format_serial_table(result))
+        return 0
 
     if args.steps < 1000 or args.python_seconds <= 0:
         raise ExperimentError("--steps/--python-seconds", None,
@@ -98,6 +106,9 @@ def main(argv=None) -> int:
                    help="simulated seconds of the Python run (its time is scaled to 100 s)")
     b.add_argument("--robot", action="append", choices=["planar2", "carleton"],
                    help="robot(s) to benchmark (default: both)")
+    b.add_argument("--serial", action="store_true",
+                   help="the serial robots instead: Panda build time, UR5/Panda step times "
+                        "(experiment files), UR5 inverse dynamics vs Pinocchio rnea")
     b.add_argument("--no-progress", action="store_true")
     b.set_defaults(func=cmd_bench)
     args = parser.parse_args(argv)

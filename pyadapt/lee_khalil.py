@@ -99,7 +99,8 @@ class LeeKhalil(Controller):
         q_hat = ref.q + e
         qdot_r = ref.qd + edot - lam * e
         Yr = self.model.regressor(q_hat, qdot_r, ref.qd, ref.qdd)
-        T = Yr @ theta - self.kd * edot - self.kp * e
+        known = self.model.regressor_offset(q_hat, qdot_r, ref.qd, ref.qdd)  # 0 unless listed
+        T = Yr @ theta + known - self.kd * edot - self.kp * e
         return saturate(T, self.sat), Yr, e, edot, lam, q_hat
 
     def torque(self, z, meas, ref):

@@ -63,6 +63,7 @@ class RobotModel:
         self._C = _lambdify(q + qd + th, deriv.C)
         self._G = _lambdify(q + th, deriv.G)
         self._Y = _lambdify(q + qd + v + a, deriv.Y)
+        self._Y0 = _lambdify(q + qd + v + a, deriv.Y0)
         self._Mdot = _lambdify(q + qd + th, deriv.Mdot)
         self._bias = _lambdify(q + qd + th, deriv.bias)
         self._friction = _lambdify(qd + th, deriv.friction)
@@ -87,6 +88,11 @@ class RobotModel:
     def regressor(self, q, qd, v, a):
         """Slotine-Li regressor: Y theta = M(q) a + C(q, qd) v + G(q)."""
         return self._Y(*q, *qd, *v, *a)
+
+    def regressor_offset(self, q, qd, v, a):
+        """tau0 = M a + C v + G - Y theta: the torque of link quantities that are numbers
+        (serial robots with `parameters = [list]`); zero for every other spec."""
+        return self._Y0(*q, *qd, *v, *a)[:, 0]
 
     def mass_matrix_dot(self, q, qd, theta):
         """dM/dt along qd."""

@@ -85,7 +85,11 @@ def load_model_lib(name: str, real: str = "double", generated: Path | None = Non
         bench_cdef = "\n".join(
             ["void pa_timer_overhead_ns(long n, long long ns[]);"]
             + [f"long {name}_{c}_bench({name}_{c} *c, long steps, const {r} y[], const {r} ref[], "
-               f"long long ns[]);" for c in ("lk", "craig", "ekf")])
+               f"long long ns[]);" for c in ("lk", "craig", "ekf")]
+            + [f"long long {name}_inverse_dynamics_bench(long calls, long count, const {r} q[], "
+               f"const {r} qd[], const {r} qdd[], {r} *checksum);",
+               f"void {name}_noop_kernel(const {r} q[], const {r} qd[], const {r} qdd[], "
+               f"{r} tau[]);"])
         ffi.cdef(_cdef(name, real, headers) + "\n" + bench_cdef)
         macros = [(f"{N}_REAL_FLOAT", None)] if real == "float" else []
         # the extension also carries the step-time harness (hosted builds only)
@@ -152,6 +156,9 @@ class ModelKernels:
 
     def regressor(self, q, qd, v, a):
         return self._call("regressor", (self.n, self.p), q, qd, v, a)
+
+    def regressor_offset(self, q, qd, v, a):
+        return self._call("regressor_offset", (self.n,), q, qd, v, a)
 
     def inverse_dynamics(self, q, qd, qdd):
         """M qdd + C qd + G (+ friction) at the spec's true parameters (folded into the C)."""

@@ -15,7 +15,8 @@ from pyadapt.native import ModelKernels
 GENERATED = REPO_ROOT / "generated"
 STRICT = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-Wdouble-promotion",
           "-Wfloat-equal"]
-KERNELS = ["mass_matrix", "coriolis_matrix", "gravity", "regressor", "inverse_dynamics",
+KERNELS = ["mass_matrix", "coriolis_matrix", "gravity", "regressor", "regressor_offset",
+           "inverse_dynamics",
            "ekf_f", "ekf_jacobian", "ekf_noise_input"]
 
 
@@ -37,7 +38,8 @@ def _kernel_args(model, rng):
     x = np.concatenate([q, qd, th])
     tau = rng.normal(0, 3, model.n)
     return {"mass_matrix": (q, th), "coriolis_matrix": (q, qd, th), "gravity": (q, th),
-            "regressor": (q, qd, v, a), "inverse_dynamics": (q, qd, a), "ekf_f": (x, tau),
+            "regressor": (q, qd, v, a), "regressor_offset": (q, qd, v, a),
+            "inverse_dynamics": (q, qd, a), "ekf_f": (x, tau),
             "ekf_jacobian": (x, tau), "ekf_noise_input": (x,)}
 
 
@@ -122,7 +124,9 @@ def test_stamp_and_model_json(name):
     assert [p["initial"] for p in meta["parameters"]] == [p.initial for p in spec.parameters]
     assert [p["bounds"] for p in meta["parameters"]] == [list(p.bounds) for p in spec.parameters]
     assert set(meta["ops"]) == set(KERNELS) | {"ekf_model"}
-    assert all(isinstance(v, int) and v > 0 for k, v in meta["ops"].items() if k != "gravity")
+    assert all(isinstance(v, int) and v >= 0 for v in meta["ops"].values())
+    # gravity (horizontal planar2) and regressor_offset (no listed parameters) may be empty
+    assert all(v > 0 for k, v in meta["ops"].items() if k not in ("gravity", "regressor_offset"))
     total = sum(meta["ops"].values())
     for f in (GENERATED / name).glob("*.[ch]"):
         head = f.read_text().split("*/")[0]

@@ -26,6 +26,7 @@ typedef arm3_real pa_real;
 #define PA_CORIOLIS arm3_coriolis_matrix
 #define PA_GRAVITY arm3_gravity
 #define PA_REGRESSOR arm3_regressor
+#define PA_REGRESSOR_OFFSET arm3_regressor_offset
 #define PA_EKF_F arm3_ekf_f
 #define PA_EKF_MODEL arm3_ekf_model
 #include "pa_linalg.h"

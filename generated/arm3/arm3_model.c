@@ -696,6 +696,21 @@ void arm3_regressor(const arm3_real q[], const arm3_real qd[], const arm3_real v
     }
 }
 
+void arm3_regressor_offset(const arm3_real q[], const arm3_real qd[], const arm3_real v[], const arm3_real a[], arm3_real tau0[])
+{
+    (void)q;
+    (void)qd;
+    (void)v;
+    (void)a;
+    {
+        arm3_real w[1];
+        w[0] = ARM3_R(0.0);
+        tau0[0] = w[0];
+        tau0[1] = w[0];
+        tau0[2] = w[0];
+    }
+}
+
 void arm3_inverse_dynamics(const arm3_real q[], const arm3_real qd[], const arm3_real qdd[], arm3_real tau[])
 {
     {

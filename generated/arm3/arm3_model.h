@@ -44,6 +44,9 @@ void arm3_coriolis_matrix(const arm3_real q[], const arm3_real qd[], const arm3_
 void arm3_gravity(const arm3_real q[], const arm3_real theta[], arm3_real g[]);
 /* Slotine-Li regressor: Y*theta = M(q) a + C(q, qd) v + G(q); Y is N x P */
 void arm3_regressor(const arm3_real q[], const arm3_real qd[], const arm3_real v[], const arm3_real a[], arm3_real Y[]);
+/* tau0 = M a + C v + G - Y theta: the share of link quantities that are numbers in a
+ * `parameters = [list]` spec (identically zero otherwise) */
+void arm3_regressor_offset(const arm3_real q[], const arm3_real qd[], const arm3_real v[], const arm3_real a[], arm3_real tau0[]);
 /* Inverse dynamics at the spec's true parameters (numbers folded into the code) */
 void arm3_inverse_dynamics(const arm3_real q[], const arm3_real qd[], const arm3_real qdd[], arm3_real tau[]);
 /* EKF model on x = [q, qd, theta] (Eqs. 18-21): f, F = df/dx (NX x NX) and the noise

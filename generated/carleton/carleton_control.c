@@ -26,6 +26,7 @@ typedef carleton_real pa_real;
 #define PA_CORIOLIS carleton_coriolis_matrix
 #define PA_GRAVITY carleton_gravity
 #define PA_REGRESSOR carleton_regressor
+#define PA_REGRESSOR_OFFSET carleton_regressor_offset
 #define PA_EKF_F carleton_ekf_f
 #define PA_EKF_MODEL carleton_ekf_model
 #include "pa_linalg.h"

@@ -54,6 +54,16 @@ void carleton_regressor(const carleton_real q[], const carleton_real qd[], const
     Y[5] = ((a[0]*t1) - (qd[0]*t2*v[0]));
 }
 
+void carleton_regressor_offset(const carleton_real q[], const carleton_real qd[], const carleton_real v[], const carleton_real a[], carleton_real tau0[])
+{
+    (void)q;
+    (void)qd;
+    (void)v;
+    (void)a;
+    tau0[0] = CARLETON_R(0.0);
+    tau0[1] = CARLETON_R(0.0);
+}
+
 void carleton_inverse_dynamics(const carleton_real q[], const carleton_real qd[], const carleton_real qdd[], carleton_real tau[])
 {
     const carleton_real t0 = (q[0] - q[1]);

@@ -44,6 +44,9 @@ void carleton_coriolis_matrix(const carleton_real q[], const carleton_real qd[],
 void carleton_gravity(const carleton_real q[], const carleton_real theta[], carleton_real g[]);
 /* Slotine-Li regressor: Y*theta = M(q) a + C(q, qd) v + G(q); Y is N x P */
 void carleton_regressor(const carleton_real q[], const carleton_real qd[], const carleton_real v[], const carleton_real a[], carleton_real Y[]);
+/* tau0 = M a + C v + G - Y theta: the share of link quantities that are numbers in a
+ * `parameters = [list]` spec (identically zero otherwise) */
+void carleton_regressor_offset(const carleton_real q[], const carleton_real qd[], const carleton_real v[], const carleton_real a[], carleton_real tau0[]);
 /* Inverse dynamics at the spec's true parameters (numbers folded into the code) */
 void carleton_inverse_dynamics(const carleton_real q[], const carleton_real qd[], const carleton_real qdd[], carleton_real tau[]);
 /* EKF model on x = [q, qd, theta] (Eqs. 18-21): f, F = df/dx (NX x NX) and the noise

@@ -26,6 +26,7 @@ typedef panda_real pa_real;
 #define PA_CORIOLIS panda_coriolis_matrix
 #define PA_GRAVITY panda_gravity
 #define PA_REGRESSOR panda_regressor
+#define PA_REGRESSOR_OFFSET panda_regressor_offset
 #define PA_EKF_F panda_ekf_f
 #define PA_EKF_MODEL panda_ekf_model
 #include "pa_linalg.h"

@@ -12991,6 +12991,25 @@ void panda_regressor(const panda_real q[], const panda_real qd[], const panda_re
     }
 }
 
+void panda_regressor_offset(const panda_real q[], const panda_real qd[], const panda_real v[], const panda_real a[], panda_real tau0[])
+{
+    (void)q;
+    (void)qd;
+    (void)v;
+    (void)a;
+    {
+        panda_real w[1];
+        w[0] = PANDA_R(0.0);
+        tau0[0] = w[0];
+        tau0[1] = w[0];
+        tau0[2] = w[0];
+        tau0[3] = w[0];
+        tau0[4] = w[0];
+        tau0[5] = w[0];
+        tau0[6] = w[0];
+    }
+}
+
 void panda_inverse_dynamics(const panda_real q[], const panda_real qd[], const panda_real qdd[], panda_real tau[])
 {
     {

@@ -44,6 +44,9 @@ void panda_coriolis_matrix(const panda_real q[], const panda_real qd[], const pa
 void panda_gravity(const panda_real q[], const panda_real theta[], panda_real g[]);
 /* Slotine-Li regressor: Y*theta = M(q) a + C(q, qd) v + G(q); Y is N x P */
 void panda_regressor(const panda_real q[], const panda_real qd[], const panda_real v[], const panda_real a[], panda_real Y[]);
+/* tau0 = M a + C v + G - Y theta: the share of link quantities that are numbers in a
+ * `parameters = [list]` spec (identically zero otherwise) */
+void panda_regressor_offset(const panda_real q[], const panda_real qd[], const panda_real v[], const panda_real a[], panda_real tau0[]);
 /* Inverse dynamics at the spec's true parameters (numbers folded into the code) */
 void panda_inverse_dynamics(const panda_real q[], const panda_real qd[], const panda_real qdd[], panda_real tau[]);
 /* EKF model on x = [q, qd, theta] (Eqs. 18-21): f, F = df/dx (NX x NX) and the noise

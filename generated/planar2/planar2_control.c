@@ -26,6 +26,7 @@ typedef planar2_real pa_real;
 #define PA_CORIOLIS planar2_coriolis_matrix
 #define PA_GRAVITY planar2_gravity
 #define PA_REGRESSOR planar2_regressor
+#define PA_REGRESSOR_OFFSET planar2_regressor_offset
 #define PA_EKF_F planar2_ekf_f
 #define PA_EKF_MODEL planar2_ekf_model
 #include "pa_linalg.h"

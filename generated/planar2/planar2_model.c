@@ -58,6 +58,16 @@ void planar2_regressor(const planar2_real q[], const planar2_real qd[], const pl
     Y[3] = (a[0] + a[1] + (a[0]*t1) + (qd[0]*t4));
 }
 
+void planar2_regressor_offset(const planar2_real q[], const planar2_real qd[], const planar2_real v[], const planar2_real a[], planar2_real tau0[])
+{
+    (void)q;
+    (void)qd;
+    (void)v;
+    (void)a;
+    tau0[0] = PLANAR2_R(0.0);
+    tau0[1] = PLANAR2_R(0.0);
+}
+
 void planar2_inverse_dynamics(const planar2_real q[], const planar2_real qd[], const planar2_real qdd[], planar2_real tau[])
 {
     const planar2_real t0 = (PLANAR2_R(2.0)*qdd[1]);

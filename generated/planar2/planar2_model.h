@@ -44,6 +44,9 @@ void planar2_coriolis_matrix(const planar2_real q[], const planar2_real qd[], co
 void planar2_gravity(const planar2_real q[], const planar2_real theta[], planar2_real g[]);
 /* Slotine-Li regressor: Y*theta = M(q) a + C(q, qd) v + G(q); Y is N x P */
 void planar2_regressor(const planar2_real q[], const planar2_real qd[], const planar2_real v[], const planar2_real a[], planar2_real Y[]);
+/* tau0 = M a + C v + G - Y theta: the share of link quantities that are numbers in a
+ * `parameters = [list]` spec (identically zero otherwise) */
+void planar2_regressor_offset(const planar2_real q[], const planar2_real qd[], const planar2_real v[], const planar2_real a[], planar2_real tau0[]);
 /* Inverse dynamics at the spec's true parameters (numbers folded into the code) */
 void planar2_inverse_dynamics(const planar2_real q[], const planar2_real qd[], const planar2_real qdd[], planar2_real tau[]);
 /* EKF model on x = [q, qd, theta] (Eqs. 18-21): f, F = df/dx (NX x NX) and the noise

@@ -26,6 +26,7 @@ typedef ur5_real pa_real;
 #define PA_CORIOLIS ur5_coriolis_matrix
 #define PA_GRAVITY ur5_gravity
 #define PA_REGRESSOR ur5_regressor
+#define PA_REGRESSOR_OFFSET ur5_regressor_offset
 #define PA_EKF_F ur5_ekf_f
 #define PA_EKF_MODEL ur5_ekf_model
 #include "pa_linalg.h"

@@ -7762,6 +7762,24 @@ void ur5_regressor(const ur5_real q[], const ur5_real qd[], const ur5_real v[], 
     }
 }
 
+void ur5_regressor_offset(const ur5_real q[], const ur5_real qd[], const ur5_real v[], const ur5_real a[], ur5_real tau0[])
+{
+    (void)q;
+    (void)qd;
+    (void)v;
+    (void)a;
+    {
+        ur5_real w[1];
+        w[0] = UR5_R(0.0);
+        tau0[0] = w[0];
+        tau0[1] = w[0];
+        tau0[2] = w[0];
+        tau0[3] = w[0];
+        tau0[4] = w[0];
+        tau0[5] = w[0];
+    }
+}
+
 void ur5_inverse_dynamics(const ur5_real q[], const ur5_real qd[], const ur5_real qdd[], ur5_real tau[])
 {
     {

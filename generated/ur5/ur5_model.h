@@ -44,6 +44,9 @@ void ur5_coriolis_matrix(const ur5_real q[], const ur5_real qd[], const ur5_real
 void ur5_gravity(const ur5_real q[], const ur5_real theta[], ur5_real g[]);
 /* Slotine-Li regressor: Y*theta = M(q) a + C(q, qd) v + G(q); Y is N x P */
 void ur5_regressor(const ur5_real q[], const ur5_real qd[], const ur5_real v[], const ur5_real a[], ur5_real Y[]);
+/* tau0 = M a + C v + G - Y theta: the share of link quantities that are numbers in a
+ * `parameters = [list]` spec (identically zero otherwise) */
+void ur5_regressor_offset(const ur5_real q[], const ur5_real qd[], const ur5_real v[], const ur5_real a[], ur5_real tau0[]);
 /* Inverse dynamics at the spec's true parameters (numbers folded into the code) */
 void ur5_inverse_dynamics(const ur5_real q[], const ur5_real qd[], const ur5_real qdd[], ur5_real tau[]);
 /* EKF model on x = [q, qd, theta] (Eqs. 18-21): f, F = df/dx (NX x NX) and the noise
