@@ -40,8 +40,19 @@ def run_figures(result, model, outdir, title="") -> list[Path]:
     files.append(_save(fig, out / "tracking_error.png"))
 
     fig, ax = plt.subplots(figsize=(7, 3.2))
-    _per_joint(ax, t, result.theta_hat - model.theta_true, "error", model.parameter_names)
-    ax.set(xlabel="time (s)", ylabel="theta_hat - theta", title=f"Parameter estimation error {title}")
+    err = result.theta_hat - model.theta_true
+    if model.p <= 8:
+        _per_joint(ax, t, err, "error", model.parameter_names)
+        ax.set(ylabel="theta_hat - theta")
+    else:   # dozens of base parameters: each one's error scaled by |theta|, and the total
+        scale = np.maximum(np.abs(model.theta_true), 1e-2 * np.abs(model.theta_true).max())
+        ax.plot(t, err / scale, lw=0.5, color="0.6")
+        ax.plot(t, np.linalg.norm(err, axis=1) / np.linalg.norm(model.theta_true), "k", lw=1.5,
+                label="|theta_hat - theta| / |theta|")
+        ax.legend(loc="best", fontsize=8)
+        ax.grid(alpha=0.3)
+        ax.set(ylabel=f"relative error ({model.p} parameters, grey)")
+    ax.set(xlabel="time (s)", title=f"Parameter estimation error {title}")
     files.append(_save(fig, out / "parameters.png"))
 
     fig, ax = plt.subplots(figsize=(7, 3.2))
