@@ -35,17 +35,15 @@ class CasadiBlock:
     def _lines(self, assignments, wname):
         targets = [t for t, _ in assignments]
         exprs = cs.densify(cs.cse(cs.vertcat(*[cs.SX(e) for _, e in assignments])))
-        symbols = [s for s in cs.symvar(exprs)]
+        symbols = cs.symvar(exprs)
         fn = cs.Function("k", symbols, [exprs], {"live_variables": True})
         pr = self.printer
         R, macro = self.real, pr.macro
         inputs = [pr.symbol_map[sx_key(s)] for s in symbols]
         body = []
         ops = 0
-        w = f"{wname}"
-
         def wv(k):
-            return f"{w}[{k}]"
+            return f"{wname}[{k}]"
         for k in range(fn.n_instructions()):
             op = fn.instruction_id(k)
             out = fn.instruction_output(k)
@@ -88,5 +86,5 @@ class CasadiBlock:
                 raise NotImplementedError(f"CasADi operation {op} has no C translation")
         pr.ops += ops
         size = max(fn.sz_w(), 1)
-        return ["    {", f"        {R} {w}[{size}];"] + [f"        {line}" for line in body] + \
+        return ["    {", f"        {R} {wname}[{size}];"] + [f"        {line}" for line in body] + \
             ["    }"]

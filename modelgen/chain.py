@@ -150,10 +150,9 @@ def _homogeneous(T):
 
 
 def chain_from_urdf(path, key_file, urdf_file, root: str, tip: str, gravity, lock: dict,
-                    joint_names=None) -> tuple[Chain, list]:
-    """Parse a URDF with yourdfpy and reduce the root..tip path to a Chain.
-
-    Returns (chain, joint names). Raises SpecError (naming the URDF file) for a missing file,
+                    joint_names=None) -> Chain:
+    """Parse a URDF with yourdfpy and reduce the root..tip path to a Chain (body joint names:
+    `joint_names`, else the URDF's). Raises SpecError (naming the URDF file) for a missing file,
     unknown root/tip, a kinematic loop, an unsupported joint type on the path, a moving joint
     hanging off the path that is not locked, or a link without <inertial> that carries mass
     into the model."""
@@ -226,22 +225,20 @@ def chain_from_urdf(path, key_file, urdf_file, root: str, tip: str, gravity, loc
             raise SpecError(path, key_file, f"{urdf_file.name}: link {link_name!r} has no "
                             "<inertial> (mass, origin and inertia are required for every link "
                             "that moves)")
-        else:
-            Ri, pi_ = _homogeneous(link.inertial.origin)
-            if link.inertial.mass is None or link.inertial.inertia is None:
-                raise SpecError(path, key_file, f"{urdf_file.name}: link {link_name!r}: "
-                                "<inertial> needs <mass> and <inertia>")
-            mass, inertia = float(link.inertial.mass), np.asarray(link.inertial.inertia, float)
-            if not (math.isfinite(mass) and np.all(np.isfinite(inertia))
-                    and np.all(np.isfinite(pi_))):
-                raise SpecError(path, key_file, f"{urdf_file.name}: link {link_name!r}: "
-                                "<inertial> has a non-finite value")
-            if mass < 0:
-                raise SpecError(path, key_file, f"{urdf_file.name}: link {link_name!r}: "
-                                f"negative mass {mass}")
-            Ic = Ri @ inertia @ Ri.T
-            local = pi_from_inertial(mass, pi_, Ic)
-            total += transform_pi(local, R, p)
+        Ri, pi_ = _homogeneous(link.inertial.origin)
+        if link.inertial.mass is None or link.inertial.inertia is None:
+            raise SpecError(path, key_file, f"{urdf_file.name}: link {link_name!r}: "
+                            "<inertial> needs <mass> and <inertia>")
+        mass, inertia = float(link.inertial.mass), np.asarray(link.inertial.inertia, float)
+        if not (math.isfinite(mass) and np.all(np.isfinite(inertia))
+                and np.all(np.isfinite(pi_))):
+            raise SpecError(path, key_file, f"{urdf_file.name}: link {link_name!r}: "
+                            "<inertial> has a non-finite value")
+        if mass < 0:
+            raise SpecError(path, key_file, f"{urdf_file.name}: link {link_name!r}: "
+                            f"negative mass {mass}")
+        local = pi_from_inertial(mass, pi_, Ri @ inertia @ Ri.T)
+        total += transform_pi(local, R, p)
         for j in children[link_name]:
             if j.name in on_path:
                 continue
@@ -263,7 +260,6 @@ def chain_from_urdf(path, key_file, urdf_file, root: str, tip: str, gravity, loc
         return total
 
     bodies = []
-    names = []
     carry_R, carry_p = np.eye(3), np.zeros(3)   # fixed joints on the path accumulate here
     moving = [j for j in path_joints if j.type != "fixed"]
     if not moving:
@@ -271,8 +267,7 @@ def chain_from_urdf(path, key_file, urdf_file, root: str, tip: str, gravity, loc
     if joint_names is not None and len(joint_names) != len(moving):
         raise SpecError(path, "joints", f"{len(joint_names)} joint names given but the chain "
                         f"{root!r}..{tip!r} has {len(moving)} moving joints")
-    k = 0
-    for idx, j in enumerate(path_joints):
+    for j in path_joints:
         Rj, pj = _homogeneous(j.origin)
         R = carry_R @ Rj
         p = carry_R @ pj + carry_p
@@ -299,14 +294,12 @@ def chain_from_urdf(path, key_file, urdf_file, root: str, tip: str, gravity, loc
         if j.dynamics is not None:
             extras["fv"] = float(j.dynamics.damping or 0.0)
             extras["fc"] = float(j.dynamics.friction or 0.0)
-        name = joint_names[k] if joint_names is not None else j.name
+        name = joint_names[len(bodies)] if joint_names is not None else j.name
         bodies.append(Body(joint=name, type="prismatic" if j.type == "prismatic" else "revolute",
                            R=_tuple(snap(R)), p=_tuple(snap(p, 1e-15)), axis=_tuple(axis),
                            pi=_tuple(pi), extras=extras, effort=effort))
-        names.append(name)
         carry_R, carry_p = np.eye(3), np.zeros(3)
-        k += 1
-    return Chain(bodies=tuple(bodies), gravity=tuple(float(g) for g in gravity)), names
+    return Chain(bodies=tuple(bodies), gravity=tuple(float(g) for g in gravity))
 
 
 def _check_urdf_xml(path, key_file, urdf_file):

@@ -421,7 +421,7 @@ def model_json(spec: Spec, deriv: Derivation, ops: dict) -> str:
                               "frame origin, in link-frame axes: DH frame i or the URDF "
                               "child link), then ia, fv, fc",
             "rank": rank or None,
-            "map": [{"name": g["name"], "terms": g["terms"]} for g in pset.report()],
+            "map": pset.report(),
         }
     return json.dumps(data, indent=2, sort_keys=False) + "\n"
 

@@ -116,7 +116,7 @@ def _joint_rotation(axis, c, s):
             R[i][j], R[j][i] = neg(mul(sg, s)), mul(sg, s)
             return R
     x, y, z = ax
-    t = 1.0 - c if _is_num(c) else (1.0 - c)
+    t = 1.0 - c
     K = [[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]
     KK = [[sum(K[i][m] * K[m][j] for m in range(3)) for j in range(3)] for i in range(3)]
     return [[add(add(1.0 if i == j else 0.0, mul(K[i][j], s)), mul(KK[i][j], t))
@@ -215,6 +215,7 @@ class SerialDerivation:
     dr_dqd: cs.SX
     Y_ekf: cs.SX
     inverse_dynamics: cs.SX   # at the true parameters (numbers folded), in (q, qd, a)
+    Mdot: cs.SX           # dM/dt along qd (by AD)
     backend = "casadi"
 
     @property
@@ -228,11 +229,6 @@ class SerialDerivation:
     @property
     def ekf_J(self):
         return cs.horzcat(self.dr_dq, self.dr_dqd, self.Y_ekf)
-
-    @property
-    def Mdot(self):
-        n = self.n
-        return cs.reshape(cs.jtimes(cs.vec(self.M), _sx(self.q), _sx(self.qd)), n, n)
 
 
 def _symbols(prefix, names):
@@ -290,8 +286,8 @@ def derive_serial(spec) -> SerialDerivation:
     Y_ekf = cs.jacobian(r, th)
     true_params, true_extras = pset.link_values([p.true for p in spec.parameters])
     tid = _sx(rnea(chain, q, list(qd), list(a), true_params, gravity=True, extras=true_extras))
-    out = dict(M=M, C=C, G=G, Y=Y, Y0=Y0, bias=bias, friction=friction, dr_dq=dr_dq, dr_dqd=dr_dqd, Y_ekf=Y_ekf,
-               inverse_dynamics=tid)
+    out = dict(M=M, C=C, G=G, Y=Y, Y0=Y0, bias=bias, friction=friction, dr_dq=dr_dq,
+               dr_dqd=dr_dqd, Y_ekf=Y_ekf, inverse_dynamics=tid, Mdot=Mdot)
     out = {k: cs.cse(val) for k, val in out.items()}
     return SerialDerivation(spec=spec, q=q, qd=qd, v=v, a=a, theta=theta, tau=tau, **out)
 

@@ -28,11 +28,15 @@ from __future__ import annotations
 
 import math
 import re
+from dataclasses import replace
 from pathlib import Path
 
-from .chain import chain_from_dh, chain_from_urdf
+import sympy as sp
+
+from .chain import EXTRA_NAMES, chain_from_dh, chain_from_urdf
 from .errors import SpecError
 from .params import build_parameter_set
+from .spec import Parameter, _finite_number, _identifier, _unknown_keys, parse_expression
 
 EXTRAS = {"rotor_inertia": "ia", "viscous": "fv", "coulomb": "fc"}
 COMMON_KEYS = {"kind", "gravity", "parameters", "extras", "initial", "bounds"}
@@ -44,9 +48,6 @@ BOUND_FLOOR = 1e-2     # relative to the largest |true|: the floor of a bound's 
 
 
 def _number(path, key, value, constants) -> float:
-    from .spec import parse_expression
-    import sympy as sp
-
     if isinstance(value, bool):
         raise SpecError(path, key, f"expected a number, got {value!r}")
     if isinstance(value, (int, float)):
@@ -69,13 +70,6 @@ def _vector(path, key, value, size, constants):
     return [_number(path, f"{key}[{i}]", v, constants) for i, v in enumerate(value)]
 
 
-def _unknown(path, prefix, table, allowed):
-    extra = sorted(set(table) - allowed)
-    if extra:
-        raise SpecError(path, f"{prefix}.{extra[0]}",
-                        f"unknown key (allowed: {', '.join(sorted(allowed))})")
-
-
 def _extras(path, model):
     value = model.get("extras", [])
     if not isinstance(value, list):
@@ -88,7 +82,7 @@ def _extras(path, model):
         if EXTRAS[e] in out:
             raise SpecError(path, f"model.extras[{i}]", f"{e!r} is listed twice")
         out.append(EXTRAS[e])
-    return tuple(q for q in ("ia", "fv", "fc") if q in out)
+    return tuple(q for q in EXTRA_NAMES if q in out)
 
 
 def _load_dh(path, model, joints, constants):
@@ -104,7 +98,7 @@ def _load_dh(path, model, joints, constants):
     parsed = []
     for i, link in enumerate(links):
         key = f"model.links[{i}]"
-        _unknown(path, key, link, LINK_KEYS)
+        _unknown_keys(path, key, link, LINK_KEYS)
         kind = link.get("type", "revolute")
         if kind not in ("revolute", "prismatic"):
             raise SpecError(path, f"{key}.type", f"expected \"revolute\" or \"prismatic\", got "
@@ -132,8 +126,6 @@ _SANITIZE = re.compile(r"[^A-Za-z0-9_]")
 
 
 def _load_urdf(path, model, joints, constants):
-    from .spec import _identifier
-
     for req in ("file", "root", "tip"):
         if req not in model:
             raise SpecError(path, f"model.{req}", "missing required key")
@@ -146,25 +138,22 @@ def _load_urdf(path, model, joints, constants):
     lock = {k: _number(path, f"model.lock.{k}", v, constants) for k, v in lock.items()}
     gravity = _vector(path, "model.gravity", model.get("gravity", [0.0, 0.0, -9.81]), 3,
                       constants)
-    chain, names = chain_from_urdf(path, "model.file", urdf_file, model["root"], model["tip"],
-                                   gravity, lock, joint_names=joints)
+    chain = chain_from_urdf(path, "model.file", urdf_file, model["root"], model["tip"],
+                            gravity, lock, joint_names=joints)
     if joints is None:
-        joints = tuple(_identifier(path, f"joints (from {urdf_file.name})", _SANITIZE.sub("_", n))
-                       for n in names)
+        joints = tuple(_identifier(path, f"joints (from {urdf_file.name})",
+                                   _SANITIZE.sub("_", b.joint)) for b in chain.bodies)
         if len(set(joints)) != len(joints):
             raise SpecError(path, "joints", f"joint names from {urdf_file.name} collide after "
                             "sanitising; give `joints` explicitly")
-        chain = type(chain)(bodies=tuple(type(b)(**{**b.__dict__, "joint": j})
-                                         for b, j in zip(chain.bodies, joints)),
-                            gravity=chain.gravity)
+        chain = replace(chain, bodies=tuple(replace(b, joint=j)
+                                            for b, j in zip(chain.bodies, joints)))
     return chain, joints, urdf_file.read_bytes()
 
 
 def load_serial_model(path, kind, model, joints, constants, overrides):
     """Returns (Spec model fields, joints, parameters)."""
-    from .spec import Parameter, _finite_number
-
-    _unknown(path, "model", model, SERIAL_KEYS if kind == "serial" else URDF_KEYS)
+    _unknown_keys(path, "model", model, SERIAL_KEYS if kind == "serial" else URDF_KEYS)
     loader = _load_dh if kind == "serial" else _load_urdf
     chain, joints, source = loader(path, model, joints, constants)
     extras = _extras(path, model)
@@ -201,7 +190,7 @@ def load_serial_model(path, kind, model, joints, constants, overrides):
                             f"{', '.join(pset.names)})")
         if not isinstance(entry, dict):
             raise SpecError(path, key, "expected a table with keys initial, bounds")
-        _unknown(path, key, entry, {"initial", "bounds", "description"})
+        _unknown_keys(path, key, entry, {"initial", "bounds", "description"})
         i = index[nm]
         if "initial" in entry:
             initial[i] = _finite_number(path, f"{key}.initial", entry["initial"])

@@ -2,8 +2,8 @@
 
 A spec is a TOML file. `load_spec` parses it, validates every key and returns a `Spec`.
 Every problem raises `SpecError` naming the file, the key and what is wrong; nothing is
-written anywhere by loading. The model kinds dispatch through `_MODEL_LOADERS`, so the
-`serial` and `urdf` kinds slot in beside `mass-matrix`.
+written anywhere by loading. The model kinds are listed in `MODEL_KINDS`; the `[model]` of
+kinds "serial" and "urdf" is loaded by `modelgen.serial_spec`.
 """
 from __future__ import annotations
 
@@ -207,11 +207,7 @@ def _load_mass_matrix_model(path, model: dict, joints, symbols) -> dict:
     return {"mass_matrix": tuple(matrix), "potential": potential}
 
 
-_MODEL_LOADERS = {
-    "mass-matrix": _load_mass_matrix_model,
-    "serial": None,   # modelgen.serial_spec.load_serial_model
-    "urdf": None,     # modelgen.serial_spec.load_urdf_model
-}
+MODEL_KINDS = ("mass-matrix", "serial", "urdf")
 
 
 def _load_parameters(path, table) -> tuple[Parameter, ...]:
@@ -283,9 +279,9 @@ def load_spec(path) -> Spec:
     if "kind" not in model:
         raise SpecError(path, "model.kind", "missing required key")
     kind = model["kind"]
-    if not isinstance(kind, str) or kind not in _MODEL_LOADERS:
+    if not isinstance(kind, str) or kind not in MODEL_KINDS:
         raise SpecError(path, "model.kind",
-                        f"unknown kind {kind!r} (expected one of {', '.join(_MODEL_LOADERS)})")
+                        f"unknown kind {kind!r} (expected one of {', '.join(MODEL_KINDS)})")
     required = ("joints", "parameters") if kind == "mass-matrix" else \
         (("joints",) if kind == "serial" else ())
     for key in required:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import time
+import tomllib
 
 import numpy as np
 
@@ -50,15 +51,17 @@ def _stats(ns):
             "max_ns": float(ns.max()), "samples": int(ns.size)}
 
 
-def step_times(robot, controller, real="double", steps=1_000_000):
+def step_times(robot, controller, real="double", steps=1_000_000, setup=None, bits=12):
+    """Per-step C times, replaying the controller's own closed loop (`setup`: paper_setup or
+    experiment_setup; positions quantised to `bits`)."""
     from .controller import Reference
     from .native import NativeController
 
-    model, ctrl, traj, Ts = paper_setup(robot, controller)
+    model, ctrl, traj, Ts = (setup or paper_setup)(robot, controller)
     t = np.arange(steps + 1) * Ts
     rq, rqd, rqdd = traj.evaluate(t)
     ref = np.concatenate([rq, rqd, rqdd], axis=1)
-    lsb = PositionSensor("quantize").lsb
+    lsb = PositionSensor("quantize", bits=bits).lsb
     native = NativeController(model, ctrl, Ts, real)
     native.reset(rq[0], Reference(rq[0], rqd[0], rqdd[0]))
     done, q, _, _, _ = native.simulate(model.theta_true, ref, None, lsb, rq[0], steps, 1, 10.0,
@@ -215,26 +218,6 @@ def build_times(robot="panda", repeats=3):
             "max_s": max(seconds), "repeats": repeats}
 
 
-def serial_step_times(robot, controller, steps=20_000):
-    """Per-step C times of an experiment-file controller, replaying its own closed loop."""
-    from .controller import Reference
-    from .native import NativeController
-
-    model, ctrl, traj, Ts = experiment_setup(robot, controller)
-    t = np.arange(steps + 1) * Ts
-    rq, rqd, rqdd = traj.evaluate(t)
-    ref = np.concatenate([rq, rqd, rqdd], axis=1)
-    lsb = PositionSensor("quantize", bits=18).lsb
-    native = NativeController(model, ctrl, Ts)
-    native.reset(rq[0], Reference(rq[0], rqd[0], rqdd[0]))
-    done, q, _, _, _ = native.simulate(model.theta_true, ref, None, lsb, rq[0], steps, 1, 10.0,
-                                       log_state=False)
-    y = lsb * np.round(q / lsb)
-    native.reset(rq[0], Reference(rq[0], rqd[0], rqdd[0]))
-    ns = native.bench(y, ref[:done])
-    return {"robot": robot, "controller": controller, "real": "double", **_stats(ns)}
-
-
 def inverse_dynamics_comparison(robot="ur5", calls=200_000, repeats=7):
     """Generated inverse dynamics (numeric parameters) vs Pinocchio's rnea on the same URDF.
 
@@ -252,9 +235,8 @@ def inverse_dynamics_comparison(robot="ur5", calls=200_000, repeats=7):
         return {"robot": robot, "skipped": "Pinocchio (pip package `pin`) is not installed"}
     model = load_robot(robot)
     ffi, lib = load_model_lib(robot)
-    urdf = model.spec.path.parent / "urdf" / f"{robot}_robot.urdf"
-    if not urdf.is_file():
-        urdf = model.spec.path.parent / "urdf" / f"{robot}.urdf"
+    spec_path = model.spec.path   # the spec's [model] file, relative to the spec
+    urdf = spec_path.parent / tomllib.loads(spec_path.read_text())["model"]["file"]
     pmodel = pin.buildModelFromUrdf(str(urdf))
     pdata = pmodel.createData()
     empty = pin.Model()
@@ -296,7 +278,8 @@ def run_serial_bench(steps=20_000, build_repeats=3, progress=True):
     out = {"build": build_times("panda", build_repeats), "steps": []}
     jobs = [(r, c) for r in SERIAL_ROBOTS for c in CONTROLLERS]
     for robot, ctrl in _progress(jobs, progress, "serial step times"):
-        out["steps"].append(serial_step_times(robot, ctrl, steps))
+        out["steps"].append(step_times(robot, ctrl, "double", steps, setup=experiment_setup,
+                                       bits=18))
     out["inverse_dynamics"] = inverse_dynamics_comparison("ur5")
     out["targets"] = dict(SERIAL_TARGETS)
     return out

@@ -43,6 +43,15 @@ def _lambdify(args, matrix):
     return evaluate
 
 
+def _is_zero(matrix) -> bool:
+    """Structurally zero (SymPy matrix or CasADi SX)."""
+    if isinstance(matrix, sp.MatrixBase):
+        return matrix.is_zero_matrix is True
+    import casadi as cs
+
+    return bool(cs.densify(cs.cse(matrix)).is_zero())
+
+
 class RobotModel:
     """Numeric M, C, G, Y and EKF pieces of one robot. Arrays in, numpy arrays out."""
 
@@ -63,7 +72,9 @@ class RobotModel:
         self._C = _lambdify(q + qd + th, deriv.C)
         self._G = _lambdify(q + th, deriv.G)
         self._Y = _lambdify(q + qd + v + a, deriv.Y)
-        self._Y0 = _lambdify(q + qd + v + a, deriv.Y0)
+        # list-mode serial specs only; otherwise identically zero and skipped (Lee-Khalil's
+        # control law asks for it at every evaluation)
+        self._Y0 = None if _is_zero(deriv.Y0) else _lambdify(q + qd + v + a, deriv.Y0)
         self._Mdot = _lambdify(q + qd + th, deriv.Mdot)
         self._bias = _lambdify(q + qd + th, deriv.bias)
         self._friction = _lambdify(qd + th, deriv.friction)
@@ -92,6 +103,8 @@ class RobotModel:
     def regressor_offset(self, q, qd, v, a):
         """tau0 = M a + C v + G - Y theta: the torque of link quantities that are numbers
         (serial robots with `parameters = [list]`); zero for every other spec."""
+        if self._Y0 is None:
+            return np.zeros(self.n)
         return self._Y0(*q, *qd, *v, *a)[:, 0]
 
     def mass_matrix_dot(self, q, qd, theta):

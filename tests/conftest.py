@@ -35,3 +35,28 @@ def perturbed_theta(model, rng):
     only near the truth."""
     spread = (0.95, 1.1) if model.spec.kind in ("serial", "urdf") else (0.7, 1.5)
     return model.theta_true * rng.uniform(*spread, model.p)
+
+
+def rel(x, ref):
+    """max |x - ref| / max(1, max |ref|)."""
+    x, ref = np.asarray(x, float), np.asarray(ref, float)
+    return float(np.abs(x - ref).max() / max(1.0, np.abs(ref).max()))
+
+
+class Worst:
+    """Largest relative error per check over all states; asserted once at the end of a test
+    against `tol` (or a per-check tolerance given to verify)."""
+
+    def __init__(self, label="", tol=1e-9):
+        self.label, self.tol, self.errors = label, tol, {}
+
+    def __call__(self, check, x, ref):
+        self.errors[check] = max(self.errors.get(check, 0.0), rel(x, ref))
+
+    def verify(self, tolerances=None):
+        tolerances = tolerances or {}
+        report = ", ".join(f"{c} {e:.1e}" for c, e in self.errors.items())
+        print(f"\n[{self.label}] {report}")
+        bad = {c: e for c, e in self.errors.items() if e > tolerances.get(c, self.tol)}
+        assert not bad, f"{self.label}: errors above tolerance: {bad} (all: {report})"
+        return self.errors

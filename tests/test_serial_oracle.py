@@ -22,6 +22,7 @@ import numpy as np
 import pinocchio as pin  # the `pin` package, in the test extra
 import pytest
 
+from conftest import Worst, rel
 from pyadapt.model import load_robot
 from pyadapt.native import ModelKernels
 
@@ -146,28 +147,6 @@ def dh_transform(a, alpha, d, theta):
     T = pin.SE3(Rz, np.zeros(3)) * pin.SE3(np.eye(3), np.array([0.0, 0.0, d])) \
         * pin.SE3(np.eye(3), np.array([a, 0.0, 0.0])) * pin.SE3(Rx, np.zeros(3))
     return T
-
-
-def rel(x, ref):
-    """max |x - ref| / max(1, max |ref|)."""
-    x, ref = np.asarray(x, float), np.asarray(ref, float)
-    return float(np.abs(x - ref).max() / max(1.0, np.abs(ref).max()))
-
-
-class Worst:
-    """Largest relative error per check over all states; asserted once at the end."""
-
-    def __init__(self):
-        self.errors = {}
-
-    def __call__(self, check, x, ref):
-        self.errors[check] = max(self.errors.get(check, 0.0), rel(x, ref))
-
-    def verify(self, tolerances):
-        report = ", ".join(f"{c} {e:.1e}" for c, e in self.errors.items())
-        bad = {c: e for c, e in self.errors.items() if e > tolerances.get(c, TOL)}
-        assert not bad, f"relative errors above tolerance: {bad} (all: {report})"
-        return self.errors
 
 
 @pytest.fixture(scope="module", params=SERIAL)

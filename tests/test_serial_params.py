@@ -42,6 +42,7 @@ import pinocchio as pin
 import pytest
 
 import modelgen
+from conftest import Worst, rel
 from pyadapt.model import REPO_ROOT, RobotModel
 
 ROBOTS = Path(__file__).resolve().parents[1] / "robots"
@@ -53,28 +54,6 @@ ALL_EXTRAS = ["rotor_inertia", "viscous", "coulomb"]
 
 
 # --- helpers ------------------------------------------------------------------------------------
-def rel(x, ref):
-    x, ref = np.asarray(x, float), np.asarray(ref, float)
-    return float(np.abs(x - ref).max() / max(1.0, np.abs(ref).max()))
-
-
-class Worst:
-    """Largest relative error per check; asserted once at the end of a test."""
-
-    def __init__(self, label):
-        self.label, self.errors = label, {}
-
-    def __call__(self, check, x, ref):
-        self.errors[check] = max(self.errors.get(check, 0.0), rel(x, ref))
-
-    def verify(self, tolerances=None):
-        tolerances = tolerances or {}
-        report = ", ".join(f"{c} {e:.1e}" for c, e in self.errors.items())
-        print(f"\n[{self.label}] {report}")
-        bad = {c: e for c, e in self.errors.items() if e > tolerances.get(c, TOL)}
-        assert not bad, f"{self.label}: errors above tolerance: {bad} (all: {report})"
-
-
 def Rx(t):
     c, s = math.cos(t), math.sin(t)
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
