@@ -87,7 +87,9 @@ static pa_real dot(int n, const pa_real x[], const pa_real y[])
     return (s0 + s1) + (s2 + s3);
 }
 
-/* Is the symmetric NX x NX matrix A positive definite? Cholesky on a copy (work), with dot. */
+/* Is the symmetric NX x NX matrix A positive definite? Cholesky on a copy (work), with dot.
+ * Not pa_cholesky: its loops are the ones the generated kernels' op counts are stated for, and
+ * for NX up to ~60 the four partial sums here halve the time of the EKF's check of P. */
 static int positive_definite(const pa_real A[], pa_real work[])
 {
     int i, j;
