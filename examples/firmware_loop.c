@@ -128,7 +128,7 @@ static int configure(ctrl_kind kind, const pa_real theta0[], const pa_real lower
         memset(&cfg, 0, sizeof cfg);
         fill(cfg.gamma, NP, PA_R(0.3));
         fill(cfg.kp, NJ, PA_R(36.0));
-        fill(cfg.kd, NJ, PA_R(12.0));
+        fill(cfg.kv, NJ, PA_R(12.0));
         fill(cfg.L1, NJ, PA_R(1.0));
         fill(cfg.L2, NJ, PA_R(1.0));
         fill(cfg.saturation, NJ, PA_R(8.5));
@@ -136,6 +136,8 @@ static int configure(ctrl_kind kind, const pa_real theta0[], const pa_real lower
         memcpy(cfg.lower, lower, sizeof cfg.lower);
         memcpy(cfg.upper, upper, sizeof cfg.upper);
         memcpy(cfg.theta0, theta0, sizeof cfg.theta0);
+        fill(cfg.y_jump, NJ, PA_R(0.5));    /* measurement gate (csrc/pa_step.h) */
+        cfg.reinit_after = 1250;            /* 2.5 s of rejections before re-init */
         cfg.lambda0 = PA_R(0.5);
         cfg.epsilon = PA_R(0.01);
         cfg.delta = PA_R(0.05);
@@ -155,6 +157,8 @@ static int configure(ctrl_kind kind, const pa_real theta0[], const pa_real lower
         memcpy(cfg.lower, lower, sizeof cfg.lower);
         memcpy(cfg.upper, upper, sizeof cfg.upper);
         memcpy(cfg.theta0, theta0, sizeof cfg.theta0);
+        fill(cfg.y_jump, NJ, PA_R(0.5));
+        cfg.reinit_after = 1250;
         cfg.delta = PA_R(0.1);
         cfg.Ts = Ts;
         cfg.position_measured = 0;
@@ -170,7 +174,11 @@ static int configure(ctrl_kind kind, const pa_real theta0[], const pa_real lower
         fill(cfg.Q2, NP, PA_R(0.001));
         fill(cfg.P0, 2 * NJ + NP, PA_R(0.1));
         memcpy(cfg.torque_limit, torque_limit, sizeof cfg.torque_limit);
+        memcpy(cfg.lower, lower, sizeof cfg.lower);
+        memcpy(cfg.upper, upper, sizeof cfg.upper);
         memcpy(cfg.theta0, theta0, sizeof cfg.theta0);
+        fill(cfg.y_jump, NJ, PA_R(0.5));
+        cfg.reinit_after = 1250;
         cfg.Ts = Ts;
         return FN(ekf_init)(&ctrl.ekf, &cfg);
     }

@@ -13,7 +13,7 @@ import casadi as cs
 
 _BINARY = {cs.OP_ADD: "+", cs.OP_SUB: "-", cs.OP_MUL: "*", cs.OP_DIV: "/"}
 _UNARY_FN = {cs.OP_SIN: "SIN", cs.OP_COS: "COS", cs.OP_TAN: "TAN", cs.OP_EXP: "EXP",
-             cs.OP_LOG: "LOG", cs.OP_SQRT: "SQRT"}
+             cs.OP_LOG: "LOG", cs.OP_SQRT: "SQRT", cs.OP_TANH: "TANH"}
 
 
 def sx_key(s) -> str:

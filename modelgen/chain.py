@@ -47,6 +47,7 @@ class Body:
 class Chain:
     bodies: tuple
     gravity: tuple                  # gravity vector in the root frame
+    coulomb_velocity: float = 0.0   # v_s > 0: Coulomb friction fc tanh(qd / v_s), else fc sign(qd)
 
     @property
     def n(self):

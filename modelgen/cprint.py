@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import sympy as sp
 
-FUNCTIONS = {sp.sin: "SIN", sp.cos: "COS", sp.tan: "TAN", sp.exp: "EXP", sp.log: "LOG"}
+FUNCTIONS = {sp.sin: "SIN", sp.cos: "COS", sp.tan: "TAN", sp.tanh: "TANH", sp.exp: "EXP",
+             sp.log: "LOG"}
 
 
 class CPrinter:

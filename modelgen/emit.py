@@ -163,6 +163,15 @@ class ModelEmitter:
         return self._function("gravity", f"const {r} q[], const {r} theta[], {r} g[]",
                               ["q", "theta"], b.early_lines, ops=pr.ops)
 
+    def bias(self):
+        """h = C(q, qd) qd + G(q) (+ friction): every torque of Eq. (1) but M qdd."""
+        d, r = self.d, self.real
+        pr = self._printer({"q": (d.q, 0), "qd": (d.qd, 0), "theta": (d.theta, 0)})
+        b = self._block(pr, self._matrix_assignments("h", d.bias))
+        return self._function("bias",
+                              f"const {r} q[], const {r} qd[], const {r} theta[], {r} h[]",
+                              ["q", "qd", "theta"], b.early_lines, ops=pr.ops)
+
     def regressor(self):
         d, r = self.d, self.real
         pr = self._printer({"q": (d.q, 0), "qd": (d.qd, 0), "v": (d.v, 0), "a": (d.a, 0)})
@@ -305,8 +314,9 @@ class ModelEmitter:
 
     # --- files ---------------------------------------------------------------------------
     def source(self):
-        funcs = [self.mass_matrix(), self.coriolis_matrix(), self.gravity(), self.regressor(),
-                 self.regressor_offset(), self.inverse_dynamics(), self.ekf_f(), self.ekf_jacobian(), self.ekf_noise_input(), self.ekf_model()]
+        funcs = [self.mass_matrix(), self.coriolis_matrix(), self.gravity(), self.bias(),
+                 self.regressor(), self.regressor_offset(), self.inverse_dynamics(), self.ekf_f(),
+                 self.ekf_jacobian(), self.ekf_noise_input(), self.ekf_model()]
         N = self.NAME
         pre = [
             f'#include "{self.name}_model.h"',
@@ -346,6 +356,7 @@ class ModelEmitter:
             f"#define {N}_SIN sinf",
             f"#define {N}_COS cosf",
             f"#define {N}_TAN tanf",
+            f"#define {N}_TANH tanhf",
             f"#define {N}_EXP expf",
             f"#define {N}_LOG logf",
             f"#define {N}_SQRT sqrtf",
@@ -357,6 +368,7 @@ class ModelEmitter:
             f"#define {N}_SIN sin",
             f"#define {N}_COS cos",
             f"#define {N}_TAN tan",
+            f"#define {N}_TANH tanh",
             f"#define {N}_EXP exp",
             f"#define {N}_LOG log",
             f"#define {N}_SQRT sqrt",
@@ -369,6 +381,8 @@ class ModelEmitter:
             "/* Christoffel form: Mdot - 2C is skew-symmetric */",
             f"void {nm}_coriolis_matrix(const {r} q[], const {r} qd[], const {r} theta[], {r} C[]);",
             f"void {nm}_gravity(const {r} q[], const {r} theta[], {r} g[]);",
+            "/* h = C(q, qd) qd + G(q) + friction(qd): with M, the model torque of every law */",
+            f"void {nm}_bias(const {r} q[], const {r} qd[], const {r} theta[], {r} h[]);",
             "/* Slotine-Li regressor: Y*theta = M(q) a + C(q, qd) v + G(q); Y is N x P */",
             f"void {nm}_regressor(const {r} q[], const {r} qd[], const {r} v[], const {r} a[], {r} Y[]);",
             "/* tau0 = M a + C v + G - Y theta: the share of link quantities that are numbers in a",

@@ -21,51 +21,64 @@ def control_header(spec: Spec) -> str:
     nm, r = spec.name, f"{spec.name}_real"
     n, p = spec.n, spec.p
     nx = 2 * n + p
+    gate = [
+        ("y_min", n, "plausible measurement range [y_min, y_max] (y_min == y_max: none)"),
+        ("y_max", n, "rad or m"),
+        ("y_jump", n, "largest accepted |y - predicted position| (<= 0: no check)"),
+        ("y_stuck", n, "stuck: y unchanged while q_d moved more than this (<= 0: no check)"),
+    ]
     lk = _fields(r, [
-        ("gamma", p, "adaptation gain Gamma = diag(gamma), Eq. (10)"),
-        ("kp", n, "Kp"), ("kd", n, "Kd"),
-        ("L1", n, "observer L1 = diag(L1), Eq. (11)"), ("L2", n, "observer L2, Eq. (12)"),
-        ("saturation", n, "T^s level of Eq. (12), Nm"),
+        ("gamma", p, "adaptation gain Gamma = diag(gamma) >= 0, Eq. (10)"),
+        ("kp", n, "Kp >= 0 of Eq. (9)"), ("kv", n, "Kd >= 0 of Eq. (9)"),
+        ("L1", n, "observer L1 = diag(L1) > 0, Eq. (11)"), ("L2", n, "observer L2 > 0, Eq. (12)"),
+        ("saturation", n, "T^s level of Eq. (12) > 0, Nm or N"),
         ("torque_limit", n, "actuator saturation, <= 0: none"),
-        ("lower", p, "projection bounds a_i, Eq. (10)"), ("upper", p, "b_i"),
-        ("theta0", p, "initial estimate"),
+        ("lower", p, "projection bounds a_i < b_i, Eq. (10)"), ("upper", p, "b_i"),
+        ("theta0", p, "initial estimate, inside [a_i, b_i]"),
+        *gate,
         ("lambda0", 0, "lambda = lambda0 / (1 + |e|), lambda0 > 0"),
-        ("epsilon", 0, "high-gain observer parameter eps"),
+        ("epsilon", 0, "high-gain observer parameter eps > 0, s"),
         ("delta", 0, "projection margin delta > 0"),
-        ("Ts", 0, "sample time, s"),
+        ("Ts", 0, "sample time > 0, s"),
     ])
     craig = _fields(r, [
-        ("gamma", p, "adaptation gain, Eq. (15)"),
-        ("kp", n, "Kp of Eq. (14)"), ("kv", n, "Kv of Eq. (14)"),
-        ("psi", n, "Psi of E1 = E' + Psi E"),
-        ("K1", n, "observer gains, Eq. (17)"), ("K2", n, "observer gains, Eq. (17)"),
+        ("gamma", p, "adaptation gain >= 0, Eq. (15)"),
+        ("kp", n, "Kp >= 0 of Eq. (14)"), ("kv", n, "Kv >= 0 of Eq. (14)"),
+        ("psi", n, "Psi >= 0 of E1 = E' + Psi E"),
+        ("K1", n, "observer gains >= 0, Eq. (17)"), ("K2", n, "observer gains >= 0, Eq. (17)"),
         ("torque_limit", n, "actuator saturation, <= 0: none"),
-        ("lower", p, "reset bounds a_i, Eq. (16)"), ("upper", p, "b_i"),
-        ("theta0", p, "initial estimate"),
+        ("lower", p, "reset bounds a_i < b_i, Eq. (16)"), ("upper", p, "b_i"),
+        ("theta0", p, "initial estimate, inside [a_i, b_i]"),
+        *gate,
         ("delta", 0, "reset margin delta > 0"),
-        ("Ts", 0, "sample time, s"),
+        ("Ts", 0, "sample time > 0, s"),
     ])
     ekf = _fields(r, [
-        ("kp", n, "Kp of Eq. (14)"), ("kv", n, "Kv of Eq. (14)"),
-        ("R", n, "measurement-noise intensity (diagonal), Eqs. (25)-(26)"),
-        ("Q1", n, "input-disturbance intensity (diagonal)"),
-        ("Q2", p, "parameter-variation intensity (diagonal)"),
-        ("P0", nx, "initial covariance (diagonal)"),
+        ("kp", n, "Kp >= 0 of Eq. (14)"), ("kv", n, "Kv >= 0 of Eq. (14)"),
+        ("R", n, "measurement-noise intensity > 0 (diagonal), Eqs. (25)-(26)"),
+        ("Q1", n, "input-disturbance intensity >= 0 (diagonal)"),
+        ("Q2", p, "parameter-variation intensity >= 0 (diagonal)"),
+        ("P0", nx, "initial covariance > 0 (diagonal)"),
         ("torque_limit", n, "actuator saturation, <= 0: none"),
-        ("theta0", p, "initial estimate"),
-        ("Ts", 0, "sample time, s"),
+        ("lower", p, "parameter bounds: theta_hat is clipped to [lower, upper]"),
+        ("upper", p, "upper bounds"),
+        ("theta0", p, "initial estimate, inside [lower, upper]"),
+        *gate,
+        ("gate_chi2", 0, "innovation gate nu^T S^-1 nu <= gate_chi2 (<= 0: off)"),
+        ("Ts", 0, "sample time > 0, s"),
     ])
     step_args = (f"const {r} y[], const {r} q_d[], const {r} qd_d[], const {r} qdd_d[], "
                  f"{r} tau[]")
     sim_args = (f"long steps, int substeps, const {r} theta[], const {r} ref[], "
-                f"const {r} noise[], {r} lsb, const {r} q0[], {r} divergence, {r} log_q[], "
-                f"{r} log_qd[], {r} log_tau[], {r} log_z[]")
+                f"const {r} noise[], {r} lsb, const {r} fault[], const unsigned char hold[], "
+                f"const {r} q0[], {r} divergence, {r} log_q[], {r} log_qd[], {r} log_tau[], "
+                f"{r} log_z[], int log_status[]")
     N = nm.upper()
     return f"""#ifndef {N}_CONTROL_H
 #define {N}_CONTROL_H
 
 /* Sampled-data steps of the paper's three controllers for {nm} (n = {n}, p = {p}).
- * Semantics: csrc/pa_control_impl.h; status codes: csrc/pa_status.h. All structs are fixed-size
+ * Semantics and fault rules: csrc/pa_step.h; status codes: csrc/pa_status.h. All structs are fixed-size
  * and caller-owned; nothing is allocated. Call *_init once (it validates the config and resets),
  * *_reset(y0, ...) with the first measurement, then *_step once per sample. The state vector z
  * is readable for logging: Lee-Khalil z = [e_hat, edot_hat, theta_hat], Craig z = [q_hat,
@@ -75,8 +88,21 @@ def control_header(spec: Spec) -> str:
 #include "pa_status.h"
 
 /* cffi:begin */
+/* Measurement gate and fault recovery state, the same in every controller (csrc/pa_step.h). */
+typedef struct {{
+    {r} y_last[{n}];            /* last accepted measurement (the gravity hold position) */
+    {r} theta_good[{p}];        /* theta at the start of the last normal step */
+    {r} y_raw[{n}];             /* the previous raw sample (stuck-sensor check) */
+    {r} ref_at_change[{n}];     /* q_d when y_i last changed */
+    unsigned long reject_run[{n}];  /* consecutive rejected samples per joint */
+    unsigned long fail_run;     /* consecutive steps whose state update failed */
+    unsigned long outliers;     /* samples with a rejected joint (PA_WARN_OUTLIER) */
+    unsigned long recoveries;   /* re-initialisations from the measurement */
+}} {nm}_guard;
+
 typedef struct {{
 {lk}
+    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init */
 }} {nm}_lk_config;
 
 typedef struct {{
@@ -84,32 +110,38 @@ typedef struct {{
     {r} z[{2 * n + p}];
     {r} gain1[{n}];             /* L1 / eps, set by init (Eq. 11) */
     {r} gain2[{n}];             /* L2 / eps^2, set by init (Eq. 12) */
+    {nm}_guard guard;
     unsigned long steps;
     unsigned long errors;
 }} {nm}_lk;
 
 typedef struct {{
 {craig}
+    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init */
     int position_measured;      /* 1: measured y instead of q_hat in M, C, G, Y */
 }} {nm}_craig_config;
 
 typedef struct {{
     {nm}_craig_config cfg;
     {r} z[{2 * n + p}];
+    {nm}_guard guard;
     unsigned long steps;
     unsigned long errors;
 }} {nm}_craig;
 
 typedef struct {{
 {ekf}
+    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init */
 }} {nm}_ekf_config;
 
 typedef struct {{
     {nm}_ekf_config cfg;
     {r} z[{nx + nx * nx}];
+    {nm}_guard guard;
     unsigned long steps;
     unsigned long errors;
     unsigned long cov_events;   /* steps after which P was not positive definite */
+    unsigned long cov_run;      /* of them in a row */
 }} {nm}_ekf;
 
 /* The spec's true parameters, initial estimates, bounds and actuator limits (<= 0: none). */
@@ -128,7 +160,7 @@ int {nm}_ekf_step({nm}_ekf *c, {step_args});
 
 /* Plant of Eq. (1) at theta: `substeps` RK4 steps of length h with the torque held. */
 void {nm}_plant_step({r} q[], {r} qd[], const {r} tau[], const {r} theta[], {r} h, int substeps);
-/* Closed loop in sampled mode (see closed_loop in csrc/pa_control_impl.h). */
+/* Closed loop in sampled mode with sensor faults (see closed_loop in csrc/pa_closed_loop.h). */
 long {nm}_lk_simulate({nm}_lk *c, {sim_args});
 long {nm}_craig_simulate({nm}_craig *c, {sim_args});
 long {nm}_ekf_simulate({nm}_ekf *c, {sim_args});
@@ -168,6 +200,7 @@ typedef {r} pa_real;
 #define PA_MASS_MATRIX {nm}_mass_matrix
 #define PA_CORIOLIS {nm}_coriolis_matrix
 #define PA_GRAVITY {nm}_gravity
+#define PA_BIAS {nm}_bias
 #define PA_REGRESSOR {nm}_regressor
 #define PA_REGRESSOR_OFFSET {nm}_regressor_offset
 #define PA_EKF_F {nm}_ekf_f

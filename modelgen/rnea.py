@@ -9,7 +9,9 @@ geometry never reach the graph) or SX nodes:
             adds 2 w_i x a qd + a qdd), acc_0 = -gravity;
   body:     F_i = m acc_i + wd_i x h + w_i x (w_i x h),  N_i = I wd_i + w_i x I w_i + h x acc_i;
   backward: f_i = F_i + R_c f_c,  n_i = N_i + R_c n_c + p_c x R_c f_c,  tau_i = a . n_i (. f_i);
-  plus rotor inertia ia qdd, viscous fv qd and Coulomb fc sign(qd) per joint.
+  plus rotor inertia ia qdd, viscous fv qd and Coulomb fc sign(qd) per joint (fc tanh(qd/v_s)
+  with the spec's `coulomb_velocity` v_s > 0: a smooth form whose derivative the EKF can use and
+  which does not chatter on an observer's velocity estimate).
 
 From it, by automatic differentiation on the graph:
   M(q) = d tau(q, 0, a; g = 0) / da                   (the unit-acceleration columns)
@@ -25,6 +27,12 @@ from dataclasses import dataclass
 import casadi as cs
 
 from .chain import Chain
+
+
+def coulomb(chain: Chain, qd):
+    """sign(qd), or tanh(qd / v_s) where the chain has a Coulomb velocity scale v_s > 0."""
+    vs = chain.coulomb_velocity
+    return cs.tanh(qd / vs) if vs > 0 else cs.sign(qd)
 
 
 # --- scalar helpers: floats fold, SX builds the graph -------------------------------------
@@ -184,7 +192,7 @@ def rnea(chain: Chain, q, qd, qdd, params, gravity=True, extras=None):
         t = add(t, mul(ex.get("ia", 0.0), qdd[i]))
         t = add(t, mul(ex.get("fv", 0.0), qd[i]))
         if not (_is_num(qd[i]) and qd[i] == 0.0):
-            t = add(t, mul(ex.get("fc", 0.0), cs.sign(qd[i])))
+            t = add(t, mul(ex.get("fc", 0.0), coulomb(chain, qd[i])))
         tau[i] = t
         f_c, n_c = f_i, n_i
     return tau
@@ -209,7 +217,7 @@ class SerialDerivation:
     G: cs.SX
     Y: cs.SX
     bias: cs.SX           # C qd + G + friction(qd)
-    friction: cs.SX       # fv qd + fc sign(qd) (zero without friction columns)
+    friction: cs.SX       # fv qd + fc sign(qd) or fc tanh(qd / v_s) (zero without friction)
     Y0: cs.SX             # theta-free part: Y theta + Y0 = M a + C v + G + friction (list mode)
     dr_dq: cs.SX
     dr_dqd: cs.SX
@@ -266,7 +274,7 @@ def derive_serial(spec) -> SerialDerivation:
     Mqd = cs.substitute(Mx, av, qdv)
     Mv = cs.substitute(Mx, av, vv)
     G = dyn(zeros, ex=False)
-    friction = _sx([add(mul(e.get("fv", 0.0), qd[i]), mul(e.get("fc", 0.0), cs.sign(qd[i])))
+    friction = _sx([add(mul(e.get("fv", 0.0), qd[i]), mul(e.get("fc", 0.0), coulomb(chain, qd[i])))
                     for i, e in enumerate(extras)])
     K = cs.jacobian(Mqd, qv)
     Mdot = cs.reshape(cs.jtimes(cs.vec(M), qv, qdv), n, n)

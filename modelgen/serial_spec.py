@@ -8,6 +8,8 @@ serial::
     gravity = [0, -9.81, 0]         # in the base frame
     parameters = "base"             # "standard" | "base" | ["<joint>_<quantity>", ...]
     extras = ["rotor_inertia", "viscous"]   # optional extra regressor columns (+ "coulomb")
+    coulomb_velocity = 0.02         # optional: Coulomb friction fc tanh(qd / 0.02) instead of
+                                    # fc sign(qd) (smooth for observers and the EKF Jacobian)
     initial = 1.3                   # scale of the true values, or a list (one per parameter)
     bounds = 2.0                    # half-width of [true -+ bounds*max(|true|, floor)]
     [[model.links]]                 # one per joint, base to tip
@@ -39,7 +41,8 @@ from .params import build_parameter_set
 from .spec import Parameter, _finite_number, _identifier, _unknown_keys, parse_expression
 
 EXTRAS = {"rotor_inertia": "ia", "viscous": "fv", "coulomb": "fc"}
-COMMON_KEYS = {"kind", "gravity", "parameters", "extras", "initial", "bounds"}
+COMMON_KEYS = {"kind", "gravity", "parameters", "extras", "initial", "bounds",
+               "coulomb_velocity"}
 SERIAL_KEYS = COMMON_KEYS | {"convention", "links"}
 URDF_KEYS = COMMON_KEYS | {"file", "root", "tip", "lock"}
 LINK_KEYS = {"type", "a", "alpha", "d", "theta", "mass", "com", "inertia", "name",
@@ -156,6 +159,12 @@ def load_serial_model(path, kind, model, joints, constants, overrides):
     _unknown_keys(path, "model", model, SERIAL_KEYS if kind == "serial" else URDF_KEYS)
     loader = _load_dh if kind == "serial" else _load_urdf
     chain, joints, source = loader(path, model, joints, constants)
+    if "coulomb_velocity" in model:
+        vs = _number(path, "model.coulomb_velocity", model["coulomb_velocity"], constants)
+        if not vs > 0:
+            raise SpecError(path, "model.coulomb_velocity", f"must be positive (a velocity "
+                            f"scale, rad/s or m/s), got {vs}")
+        chain = replace(chain, coulomb_velocity=vs)
     extras = _extras(path, model)
     mode = model.get("parameters", "base")
     if not (mode in ("standard", "base") or isinstance(mode, list)):

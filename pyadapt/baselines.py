@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controller import Controller, per_item
+from .controller import Controller, per_item, servo_acceleration
 
 
 @dataclass
@@ -33,8 +33,8 @@ class ComputedTorque(Controller):
 
     def torque(self, z, meas, ref):
         th = self.model.theta_true
-        v = ref.qdd + self.kv * (ref.qd - meas.qd) + self.kp * (ref.q - meas.q)
-        return self.model.mass_matrix(meas.q, th) @ v + self.model.bias(meas.q, meas.qd, th)
+        v = servo_acceleration(self.kp, self.kv, ref, meas.q, meas.qd)        # Eq. (14)
+        return self.model.computed_torque(meas.q, meas.qd, th, v)            # Eq. (13)
 
     def derivative(self, z, meas, ref, T):
         return np.zeros(0)

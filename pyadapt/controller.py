@@ -8,15 +8,36 @@ defines its continuous-time dynamics:
 * ``discrete_update(z)``          instantaneous actions after each step (Craig's reset, Eq. 16;
                                   symmetrising the EKF covariance).
 
-Sampled-data semantics (``step``, the scheme the C core implements): at t_k the position y_k is
-sampled and T_k = torque(z_k, y_k, r_k) is computed and held for one sample period Ts; the
-controller state is advanced by ONE classical RK4 step of size Ts of dz/dt = derivative(z, y_k,
-r_k, T_k) with y_k, the reference r_k and T_k held constant over the step; then
-z_{k+1} = discrete_update(z). (Forward Euler would put the Lee-Khalil observer at eps = Ts on its
-stability boundary; RK4's region contains those eigenvalues, see tests/test_controllers.py.)
+Sampled-data semantics (``step``, the scheme the C core implements, csrc/pa_step.h): at t_k the
+position y_k is sampled and gated, T_k = saturate(torque(z_k, y_k, r_k)) is computed and held
+for one sample period Ts; the controller state is advanced by ONE classical RK4 step of size Ts
+of dz/dt = derivative(z, y_k, r_k, T_k) with y_k, the reference r_k and T_k held constant over
+the step; then z_{k+1} = discrete_update(z). (Forward Euler would put the Lee-Khalil observer at
+eps = Ts on its stability boundary; RK4's region contains those eigenvalues, see
+tests/test_controllers.py.)
+
+Fault rules of the output-feedback controllers (``guarded_step``; status codes in
+`pyadapt.status`), identical to the C core:
+
+1. A non-finite reference: PA_ERR_INPUT, the gravity hold torque G(y_last, theta_good)
+   (saturated; zero if not finite), the state untouched.
+2. Measurement gate per joint: finite, inside [y_min, y_max] (when y_min < y_max), within y_jump
+   of the predicted position (when y_jump > 0), not stuck (when y_stuck > 0: unchanged to the
+   bit while the reference moved by more than y_stuck since the reading last changed); the EKF
+   adds a chi-square innovation gate. A
+   rejected joint's y is replaced by the prediction and the adaptation is frozen for the sample
+   (PA_WARN_OUTLIER). After more than ``reinit_after`` rejections in a row of a finite, in-range
+   sample, that joint's position estimate is re-initialised from it (a recovery).
+3. T_k from the gated measurement; the gravity hold if it is not finite.
+4. If the RK4 step fails (estimated M not positive definite, a non-finite value, or the new
+   position estimate of an accepted joint more than 2 y_jump from its measurement: the step blew
+   up) it is retried with the adaptation frozen; if that fails too the state is re-initialised: positions from the
+   accepted samples (else the last accepted), velocities from the reference, theta = the last
+   good parameters (theta at the start of the last normal step; theta0 after more than
+   ``reinit_after`` failures in a row), the EKF's P = P0 (PA_ERR_STATE, a recovery).
 
 In *continuous* mode the simulator integrates derivative() together with the plant inside the
-same RK4, with the torque recomputed at every stage.
+same RK4, with the torque recomputed at every stage (no gate: the paper's idealised setting).
 """
 from __future__ import annotations
 
@@ -25,6 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .integrate import rk4_step
+from .status import PA_ERR_INPUT, PA_ERR_STATE, PA_OK, PA_WARN_OUTLIER
 
 
 @dataclass
@@ -44,6 +66,8 @@ class Measurement:
     q: np.ndarray
     qd: np.ndarray | None = None
     qdd: np.ndarray | None = None
+    accept: np.ndarray | None = None   # per joint: the sample passed the gate (None: all)
+    frozen: bool = False               # adaptation frozen for this sample (theta' = 0)
 
 
 def per_item(value, k):
@@ -66,6 +90,37 @@ def parameter_scale(theta0, enabled: bool):
     return np.maximum(np.abs(theta0), floor) ** 2
 
 
+def gate_fields(cfg, n):
+    """(y_min, y_max, y_jump, y_stuck, reinit_after) of a controller config, checked like the
+    C init."""
+    keys = ("y_min", "y_max", "y_jump", "y_stuck")
+    y_min, y_max, y_jump, y_stuck = (per_item(getattr(cfg, k), n) for k in keys)
+    for key, v in zip(keys, (y_min, y_max, y_jump, y_stuck)):
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"{key} must be finite, got {list(v)}")
+    if np.any(y_min > y_max):
+        raise ValueError(f"y_min must not exceed y_max, got {list(y_min)} > {list(y_max)}")
+    if isinstance(cfg.reinit_after, bool) or not isinstance(cfg.reinit_after, int) \
+            or cfg.reinit_after < 1:
+        raise ValueError(f"reinit_after must be an integer >= 1, got {cfg.reinit_after!r}")
+    return y_min, y_max, y_jump, y_stuck, int(cfg.reinit_after)
+
+
+def check_theta0(theta0, lower, upper):
+    """The initial estimate must be finite and inside its bounds (as the C *_init checks)."""
+    theta0 = np.asarray(theta0, float)
+    bad = ~np.isfinite(theta0) | (theta0 < lower) | (theta0 > upper)
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        raise ValueError(f"theta0[{i}] = {theta0[i]} lies outside its bounds "
+                         f"[{lower[i]}, {upper[i]}]")
+
+
+def servo_acceleration(kp, kv, ref: Reference, q, qd):
+    """Eq. (14): qdd* = qdd_d + Kv (qd_d - qd) + Kp (q_d - q) (Craig, the EKF, computed torque)."""
+    return ref.qdd + kv * (ref.qd - qd) + kp * (ref.q - q)
+
+
 def saturate(T, limit):
     """Component-wise saturation to +-limit (limit None: no saturation)."""
     if limit is None:
@@ -80,10 +135,20 @@ class Controller:
     needs_velocity = False       # full-state baselines read meas.qd
     needs_acceleration = False   # and meas.qdd (given after the torque is known)
 
+    guarded = False              # the output-feedback controllers: the fault rules above
+    theta_at = 0                 # offset of theta in z (guarded controllers)
+
     def __init__(self, model):
         self.model = model
         self.n, self.p = model.n, model.p
+        self.torque_limit = model.torque_limit
         self.z = self.initial_state()
+        self.last_status = PA_OK
+        self.steps = self.errors = self.outliers = self.recoveries = 0
+        if self.guarded:
+            (self.y_min, self.y_max, self.y_jump, self.y_stuck,
+             self.reinit_after) = gate_fields(self.cfg, self.n)
+            self._guard_reset(None)
 
     def initial_state(self, y0=None, ref0: Reference | None = None) -> np.ndarray:
         """State at the first sample; observers start at the first measurement y0 (at rest;
@@ -99,8 +164,136 @@ class Controller:
     def discrete_update(self, z) -> np.ndarray:
         return z
 
-    def reset(self, y0=None, ref0: Reference | None = None):
-        self.z = self.initial_state(y0, ref0)
+    def reset(self, y0=None, ref0: Reference | None = None) -> int:
+        """Back to the initial state at the first measurement y0; a non-finite y0 leaves the
+        previous state intact and returns PA_ERR_INPUT (as the C *_reset)."""
+        z = self.initial_state(y0, ref0)
+        if not np.all(np.isfinite(z)) or (y0 is not None and not np.all(np.isfinite(y0))):
+            return PA_ERR_INPUT
+        self.z = z
+        if self.guarded:
+            self._guard_reset(y0)
+        return PA_OK
+
+    # --- fault rules (guarded controllers) ------------------------------------------------
+    def _guard_reset(self, y0):
+        self.y_last = np.zeros(self.n) if y0 is None else np.array(y0, float)
+        self.theta_good = np.array(self.theta0, float)
+        self.reject_run = np.zeros(self.n, dtype=int)
+        self.y_raw = np.full(self.n, np.nan)       # the first sample counts as a change
+        self.ref_at_change = np.zeros(self.n)
+        self.fail_run = 0
+
+    def predict(self, z, ref) -> np.ndarray:
+        """The position estimate at this sample (what the gate compares y with)."""
+        return np.array(z[:self.n])
+
+    def reinit_joint(self, z, i, y, ref):
+        """Joint i's position estimate set to y, in place (velocity kept)."""
+        z[i] = y
+
+    def restart(self, z, ypos, ref, theta) -> np.ndarray:
+        """The state re-initialised: positions ypos, velocities of the reference, theta."""
+        raise NotImplementedError
+
+    def gate(self, z, y, yhat, accept, Ts) -> bool:
+        """Optional gate over the accepted rows (the EKF's chi-square test); True: accept."""
+        return True
+
+    def after_step(self, status) -> int:
+        """Per-controller check after a step (the EKF's covariance); returns the status."""
+        return status
+
+    def hold_torque(self):
+        """Gravity hold G(y_last, theta_good), saturated; zero if not finite."""
+        T = saturate(self.model.gravity(self.y_last, self.theta_good), self.torque_limit)
+        return T if np.all(np.isfinite(T)) else np.zeros(self.n)
+
+    def _try_rk4(self, z, meas, ref, T, Ts, y):
+        """One RK4 step of the state, or None where a stage fails or the result no longer
+        explains the accepted measurements y within 2 y_jump (as the C rk4 and consistent)."""
+        try:
+            out = rk4_step(lambda _t, zz: self.derivative(zz, meas, ref, T), 0.0, z, Ts)
+        except (np.linalg.LinAlgError, FloatingPointError):
+            return None
+        if not np.all(np.isfinite(out)):
+            return None
+        far = ~(np.abs(y - self.predict(out, ref)) <= 2 * self.y_jump)
+        return None if np.any(meas.accept & (self.y_jump > 0) & far) else out
+
+    def guarded_step(self, meas: Measurement, ref: Reference, Ts: float) -> np.ndarray:
+        """One sample under the fault rules of the module docstring; sets last_status."""
+        with np.errstate(all="ignore"):
+            T, status = self._guarded(np.asarray(meas.q, float), ref, Ts)
+        self.last_status = self.after_step(status)
+        return T
+
+    def _guarded(self, y, ref, Ts):
+        n = self.n
+        self.steps += 1
+        if not (np.all(np.isfinite(ref.q)) and np.all(np.isfinite(ref.qd))
+                and np.all(np.isfinite(ref.qdd))):
+            self.errors += 1
+            return self.hold_torque(), PA_ERR_INPUT
+        z = self.z.copy()
+        yhat = self.predict(z, ref)
+        ranged = self.y_min < self.y_max
+        finite = np.isfinite(y)
+        in_range = ~ranged | ((y >= self.y_min) & (y <= self.y_max))
+        same = finite & (y == self.y_raw)              # unchanged to the bit (NaN: a change)
+        self.ref_at_change = np.where(same, self.ref_at_change, ref.q)
+        stuck = same & (self.y_stuck > 0) & (np.abs(ref.q - self.ref_at_change) > self.y_stuck)
+        self.y_raw = y.copy()
+        accept = finite & in_range & ~stuck & ~((self.y_jump > 0)
+                                                & ~(np.abs(y - yhat) <= self.y_jump))
+        if not self.gate(z, y, yhat, accept, Ts):
+            accept[:] = False
+        rejected = False
+        yuse = np.empty(n)
+        for i in range(n):
+            if not accept[i]:
+                self.reject_run[i] += 1
+                if self.reject_run[i] > self.reinit_after and finite[i] and in_range[i]:
+                    self.reinit_joint(z, i, y[i], ref)
+                    yhat[i] = y[i]
+                    accept[i] = True
+                    self.recoveries += 1
+                else:
+                    rejected = True
+            if accept[i]:
+                self.reject_run[i] = 0
+                self.y_last[i] = y[i]
+                yuse[i] = y[i]
+            else:
+                yuse[i] = yhat[i]
+        if rejected:
+            self.outliers += 1
+        meas = Measurement(yuse, accept=accept, frozen=rejected)
+        T = saturate(self.torque(z, meas, ref), self.torque_limit)
+        ok = bool(np.all(np.isfinite(T)))
+        if not ok:
+            T = self.hold_torque()
+        theta_start = z[self.theta_at:self.theta_at + self.p].copy()
+        znew = self._try_rk4(z, meas, ref, T, Ts, y) if ok else None
+        if znew is not None:
+            self.z = self.discrete_update(znew)
+            if not rejected:
+                self.theta_good = theta_start
+            self.fail_run = 0
+            return T, (PA_WARN_OUTLIER if rejected else PA_OK)
+        self.errors += 1
+        self.fail_run += 1
+        meas.frozen = True
+        znew = self._try_rk4(z, meas, ref, T, Ts, y) if ok else None
+        if znew is not None:
+            self.z = self.discrete_update(znew)
+            return T, PA_ERR_STATE
+        if self.fail_run > self.reinit_after:
+            self.theta_good = np.array(self.theta0, float)
+        ypos = np.where(accept, y, self.y_last)
+        self.z = self.restart(z, ypos, ref, self.theta_good.copy())
+        self.recoveries += 1
+        return T, PA_ERR_STATE
 
     def advance(self, meas: Measurement, ref: Reference, T, Ts: float):
         """Sampled mode: advance the state over one sample with y, r and T held (see module)."""
@@ -110,8 +303,11 @@ class Controller:
         self.z = self.discrete_update(z)
 
     def step(self, meas: Measurement, ref: Reference, Ts: float) -> np.ndarray:
-        """Sampled mode: the torque for this sample, then advance the state over Ts."""
-        T = self.torque(self.z, meas, ref)
+        """Sampled mode: the (saturated) torque for this sample, then advance the state over
+        Ts; the output-feedback controllers under the fault rules (``guarded_step``)."""
+        if self.guarded:
+            return self.guarded_step(meas, ref, Ts)
+        T = saturate(self.torque(self.z, meas, ref), self.torque_limit)
         self.advance(meas, ref, T, Ts)
         return T
 

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controller import Controller, parameter_scale, per_item
+from .controller import Controller, check_theta0, parameter_scale, per_item, servo_acceleration
 
 
 @dataclass
@@ -42,6 +42,11 @@ class CraigConfig:
     position: str = "observer"      # q in M^, C^, G^, Y: "observer" (q_hat) or "measured" (y)
     full_state: bool = False
     scale_by_initial: bool = False  # Gamma_i = gamma_i * theta0_i^2 (controller.parameter_scale)
+    y_min: float | list = 0.0       # plausible measurement range (y_min == y_max: none)
+    y_max: float | list = 0.0
+    y_jump: float | list = 0.0       # largest accepted |y - predicted position| (0: no check)
+    y_stuck: float | list = 0.0      # stuck: y unchanged while q_d moved more than this
+    reinit_after: int = 500          # rejections (or failed steps) in a row before re-init
 
 
 def parameter_reset(theta, lower, upper, delta):
@@ -66,7 +71,10 @@ class Craig(Controller):
         if config.position not in ("observer", "measured"):
             raise ValueError(f"craig.position must be 'observer' or 'measured', "
                              f"got {config.position!r}")
+        check_theta0(self.theta0, self.lower, self.upper)
         self.needs_velocity = self.needs_acceleration = config.full_state
+        self.guarded = not config.full_state
+        self.theta_at = 2 * n
         super().__init__(model)
 
     def initial_state(self, y0=None, ref0=None):
@@ -83,13 +91,13 @@ class Craig(Controller):
         return z[:n], z[n:2 * n]
 
     def _qdd_star(self, q, qd, ref):
-        return ref.qdd + self.kv * (ref.qd - qd) + self.kp * (ref.q - q)   # Eq. (14)
+        return servo_acceleration(self.kp, self.kv, ref, q, qd)               # Eq. (14)
 
     def torque(self, z, meas, ref):
         q, qd = self._state(z, meas)
         theta = z[2 * self.n:]
         v = self._qdd_star(q, qd, ref)
-        return self.model.mass_matrix(q, theta) @ v + self.model.bias(q, qd, theta)  # Eq. (13)
+        return self.model.computed_torque(q, qd, theta, v)                  # Eq. (13)
 
     def derivative(self, z, meas, ref, T):
         n = self.n
@@ -108,6 +116,8 @@ class Craig(Controller):
         E1 = Edot + self.psi * E
         Y = self.model.regressor(q, qd, qd, qdd)
         dtheta = self.gamma * (Y.T @ self.model.solve_mass(q, theta, E1))  # Eq. (15)
+        if meas.frozen:
+            dtheta = np.zeros(self.p)
         return np.concatenate([dq, dqd, dtheta])
 
     def discrete_update(self, z):
@@ -115,6 +125,9 @@ class Craig(Controller):
         z = z.copy()
         z[2 * n:] = parameter_reset(z[2 * n:], self.lower, self.upper, self.cfg.delta)
         return z
+
+    def restart(self, z, ypos, ref, theta):
+        return np.concatenate([ypos, ref.qd, theta])
 
     def estimates(self, z):
         n = self.n

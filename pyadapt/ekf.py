@@ -12,7 +12,13 @@ Control, Eqs. (13)-(14), with the filter's estimates:
     T = M^(q_hat) (qdd_d + Kv (qdot_d - qdot_hat) + Kp (q_d - q_hat)) + C^(q_hat, qdot_hat) qdot_hat
         + G^(q_hat),  all at theta_hat.
 
-State z = [x_hat (2n+p), P (row-major, (2n+p)^2)]. After every step P is replaced by (P + P^T)/2.
+State z = [x_hat (2n+p), P (row-major, (2n+p)^2)]. After every step P is replaced by (P + P^T)/2
+and theta_hat is clipped to its bounds (a projection of the estimate onto the box). A rejected
+measurement row (the gate of `pyadapt.controller`) carries no information: R^-1 = 0 there. The
+innovation gate accepts the rows when nu^T S^-1 nu <= gate_chi2 with nu = y - q_hat and
+S = P_qq + R / Ts (R / Ts: the per-sample variance of the intensity R). After every step P is
+checked for positive definiteness (PA_WARN_COVARIANCE, counted in cov_events); after more than
+reinit_after such steps in a row P is re-initialised from P0.
 """
 from __future__ import annotations
 
@@ -20,7 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controller import Controller, parameter_scale, per_item
+from .controller import Controller, check_theta0, parameter_scale, per_item, servo_acceleration
+from .model import chol_solve, cholesky
+from .status import PA_OK, PA_WARN_COVARIANCE
 
 
 @dataclass
@@ -34,6 +42,12 @@ class EKFConfig:
     R_kind: str = "intensity"       # "intensity" or "variance" (per sample: intensity R * Ts)
     Ts: float = 1e-3                # used only to convert a per-sample variance
     scale_by_initial: bool = False  # Q2_i and P0 of theta_i times theta0_i^2 (parameter_scale)
+    y_min: float | list = 0.0       # plausible measurement range (y_min == y_max: none)
+    y_max: float | list = 0.0
+    y_jump: float | list = 0.0      # largest accepted |y - predicted position| (0: no check)
+    y_stuck: float | list = 0.0     # stuck: y unchanged while q_d moved more than this
+    reinit_after: int = 500         # rejections (or failed steps) in a row before re-init
+    gate_chi2: float = 0.0          # innovation gate on nu^T S^-1 nu (0: off)
 
 
 class EKF(Controller):
@@ -45,8 +59,8 @@ class EKF(Controller):
         self.kp, self.kv = per_item(config.kp, n), per_item(config.kd, n)
         if config.R_kind not in ("intensity", "variance"):
             raise ValueError(f"ekf.R_kind must be 'intensity' or 'variance', got {config.R_kind!r}")
-        R = per_item(config.R, n) * (config.Ts if config.R_kind == "variance" else 1.0)
-        self.R_inv = 1.0 / R
+        self.R = per_item(config.R, n) * (config.Ts if config.R_kind == "variance" else 1.0)
+        self.R_inv = 1.0 / self.R
         self.theta0 = model.theta_initial if theta0 is None else np.asarray(theta0, float)
         scale = parameter_scale(self.theta0, config.scale_by_initial)
         self.Q = np.diag(np.concatenate([per_item(config.Q1, n), per_item(config.Q2, p) * scale]))
@@ -55,6 +69,13 @@ class EKF(Controller):
         P0 = per_item(P0, self.nx)
         P0[2 * n:] *= scale
         self.P0 = np.diag(P0)
+        self.lower, self.upper = model.bounds[:, 0], model.bounds[:, 1]
+        check_theta0(self.theta0, self.lower, self.upper)
+        if not np.isfinite(config.gate_chi2):
+            raise ValueError(f"gate_chi2 must be finite, got {config.gate_chi2!r}")
+        self.guarded = True
+        self.theta_at = 2 * n
+        self.cov_events = self.cov_run = 0
         super().__init__(model)
 
     def initial_state(self, y0=None, ref0=None):
@@ -70,22 +91,74 @@ class EKF(Controller):
         n = self.n
         x, _ = self._split(z)
         q, qd, theta = x[:n], x[n:2 * n], x[2 * n:]
-        v = ref.qdd + self.kv * (ref.qd - qd) + self.kp * (ref.q - q)   # Eq. (14)
-        return self.model.mass_matrix(q, theta) @ v + self.model.bias(q, qd, theta)  # Eq. (13)
+        v = servo_acceleration(self.kp, self.kv, ref, q, qd)            # Eq. (14)
+        return self.model.computed_torque(q, qd, theta, v)              # Eq. (13)
 
     def derivative(self, z, meas, ref, T):
         n = self.n
         x, P = self._split(z)
         PHt = P[:, :n]                       # P H^T with H = [I 0 0]
-        K = PHt * self.R_inv                 # P H^T R^-1 (R diagonal)
+        rinv = self.R_inv if meas.accept is None else np.where(meas.accept, self.R_inv, 0.0)
+        K = PHt * rinv                       # P H^T R^-1 (R diagonal)
         f, F, Gw = self.model.ekf_model(x, T)
+        if not np.all(np.isfinite(f)):
+            raise FloatingPointError("non-finite EKF model")
         dx = f + K @ (meas.q - x[:n])                                           # Eq. (25)
+        if meas.frozen:
+            dx[2 * n:] = 0.0
         dP = F @ P + P @ F.T + Gw @ self.Q @ Gw.T - K @ PHt.T                   # Eq. (26)
         return np.concatenate([dx, dP.ravel()])
 
     def discrete_update(self, z):
         x, P = self._split(z)
+        x = x.copy()
+        x[2 * self.n:] = np.clip(x[2 * self.n:], self.lower, self.upper)
         return np.concatenate([x, (0.5 * (P + P.T)).ravel()])
+
+    def reinit_joint(self, z, i, y, ref):
+        z[i] = y
+        P = z[self.nx:].reshape(self.nx, self.nx)   # a view: rows and column i of P := P0
+        P[i, :] = 0.0
+        P[:, i] = 0.0
+        P[i, i] = self.P0[i, i]
+
+    def restart(self, z, ypos, ref, theta):
+        return np.concatenate([ypos, ref.qd, theta, self.P0.ravel()])
+
+    def gate(self, z, y, yhat, accept, Ts):
+        if not self.cfg.gate_chi2 > 0:
+            return True
+        idx = np.nonzero(accept)[0]
+        if idx.size == 0:
+            return True
+        _, P = self._split(z)
+        S = P[np.ix_(idx, idx)] + np.diag(self.R[idx] / Ts)
+        nu = y[idx] - yhat[idx]
+        try:
+            w = chol_solve(cholesky(S), nu)
+        except np.linalg.LinAlgError:
+            return True                      # no usable S: no gate (as the C)
+        return bool(nu @ w <= self.cfg.gate_chi2)
+
+    def after_step(self, status):
+        """P positive definite? Counted; P re-initialised after reinit_after in a row."""
+        try:
+            cholesky(self._split(self.z)[1])
+            self.cov_run = 0
+            return status
+        except np.linalg.LinAlgError:
+            pass
+        self.cov_events += 1
+        self.cov_run += 1
+        if self.cov_run > self.reinit_after:
+            self.z = np.concatenate([self.z[:self.nx], self.P0.ravel()])
+            self.cov_run = 0
+            self.recoveries += 1
+        return PA_WARN_COVARIANCE if status == PA_OK else status
+
+    def _guard_reset(self, y0):
+        super()._guard_reset(y0)
+        self.cov_run = 0
 
     def estimates(self, z):
         n = self.n

@@ -36,7 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controller import Controller, Measurement, Reference, parameter_scale, per_item, saturate
+from .controller import (Controller, Measurement, Reference, check_theta0, parameter_scale,
+                         per_item, saturate)
 
 
 @dataclass
@@ -52,6 +53,11 @@ class LeeKhalilConfig:
     delta: float = 0.05              # projection margin (unstated; keeps theta_hat >= a - delta > 0)
     full_state: bool = False         # baseline: true e, de/dt instead of the observer
     scale_by_initial: bool = False   # Gamma_i = gamma_i * theta0_i^2 (controller.parameter_scale)
+    y_min: float | list = 0.0        # plausible measurement range (y_min == y_max: none)
+    y_max: float | list = 0.0
+    y_jump: float | list = 0.0       # largest accepted |y - predicted position| (0: no check)
+    y_stuck: float | list = 0.0      # stuck: y unchanged while q_d moved more than this
+    reinit_after: int = 500          # rejections (or failed steps) in a row before re-init
 
 
 def projection(theta, phi, gamma, lower, upper, delta):
@@ -77,7 +83,10 @@ class LeeKhalil(Controller):
         self.L1, self.L2 = per_item(config.L1, n), per_item(config.L2, n)
         self.sat = per_item(config.saturation, n)
         self.lower, self.upper = model.bounds[:, 0], model.bounds[:, 1]
+        check_theta0(self.theta0, self.lower, self.upper)
         self.needs_velocity = config.full_state
+        self.guarded = not config.full_state
+        self.theta_at = 2 * n
         super().__init__(model)
 
     def initial_state(self, y0=None, ref0=None):
@@ -113,6 +122,8 @@ class LeeKhalil(Controller):
         s = edot + lam * e
         phi = -Yr.T @ s
         dtheta = projection(theta, phi, self.gamma, self.lower, self.upper, self.cfg.delta)
+        if meas.frozen:
+            dtheta = np.zeros(self.p)
         if self.cfg.full_state:
             return np.concatenate([np.zeros(2 * n), dtheta])
         # Eqs. (11)-(12)
@@ -122,9 +133,28 @@ class LeeKhalil(Controller):
         # Eq. (12) drives the observer with T^s(x_hat, theta_hat), the control law at the
         # observer's own state (in sampled mode this differs from the held torque T)
         qdd_hat = self.model.forward_dynamics(q_hat, qdot_hat, T_s, theta)
+        if not np.all(np.isfinite(qdd_hat)):
+            raise FloatingPointError("non-finite estimated acceleration")
         dx1 = edot + (self.L1 / eps) * innov
         dx2 = (self.L2 / eps ** 2) * innov - ref.qdd + qdd_hat
         return np.concatenate([dx1, dx2, dtheta])
+
+    def discrete_update(self, z):
+        """Eq. (10) keeps theta_hat in [a - delta, b + delta] in continuous time; the clip keeps
+        the sampled-data step inside it too."""
+        z = z.copy()
+        d = self.cfg.delta
+        z[2 * self.n:] = np.clip(z[2 * self.n:], self.lower - d, self.upper + d)
+        return z
+
+    def predict(self, z, ref):
+        return ref.q + z[:self.n]                          # q_hat = q_d + e_hat
+
+    def reinit_joint(self, z, i, y, ref):
+        z[i] = y - ref.q[i]
+
+    def restart(self, z, ypos, ref, theta):
+        return np.concatenate([ypos - ref.q, np.zeros(self.n), theta])
 
     def estimates(self, z):
         n = self.n

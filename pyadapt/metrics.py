@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .status import status_counts
+
 TORQUE_HF_CUTOFF_HZ = 10.0   # torque content above this counts as noise (closed loop ~0.3 Hz)
 RIPPLE_WINDOW = 21           # samples of the running median in torque_ripple_rms
 
@@ -60,6 +62,26 @@ def observer_error(result):
     return out
 
 
+def estimated_positions(result):
+    """The controller's position estimate at every logged sample (the true q for baselines)."""
+    est = result.estimates
+    if "q_hat" in est:
+        return est["q_hat"]
+    if "e_hat" in est:
+        return result.q_des + est["e_hat"]
+    return result.q
+
+
+def min_mass_eig(result, model):
+    """Smallest eigenvalue of the estimated mass matrix M(q_hat, theta_hat) along the run
+    (negative: the estimate was not a physical robot at some sample)."""
+    q_hat, th = estimated_positions(result), result.theta_hat
+    if not len(q_hat):
+        return None
+    M = np.array([model.mass_matrix(q, t) for q, t in zip(q_hat, th)])
+    return float(np.linalg.eigvalsh(M).min())
+
+
 def run_metrics(result, model, cutoff_hz=TORQUE_HF_CUTOFF_HZ) -> dict:
     e = np.abs(result.error)
     n = model.n
@@ -82,6 +104,10 @@ def run_metrics(result, model, cutoff_hz=TORQUE_HF_CUTOFF_HZ) -> dict:
         "torque_hf_cutoff_hz": cutoff_hz,
         "observer_peak_error": {k: (None if v is None else v.tolist())
                                 for k, v in observer_error(result).items()},
+        "min_mass_eig": min_mass_eig(result, model),
+        "status_counts": status_counts(result.status),
+        "outliers": int(result.outliers),
+        "recoveries": int(result.recoveries),
         "diverged": bool(result.diverged),
         "diverged_at": result.diverged_at,
         "duration": float(result.t[-1] + result.Ts) if result.t.size else 0.0,

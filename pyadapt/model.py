@@ -119,6 +119,11 @@ class RobotModel:
         """Joint friction torques fv qd + fc sign(qd) (serial robots with friction columns)."""
         return self._friction(*qd, *theta)[:, 0]
 
+    def computed_torque(self, q, qd, theta, v):
+        """Eq. (13): T = M(q) v + C(q, qd) qd + G(q) (+ friction) at theta, as the C core's
+        computed_torque (M and the bias kernel)."""
+        return self.mass_matrix(q, theta) @ v + self.bias(q, qd, theta)
+
     def inverse_dynamics(self, q, qd, qdd, theta=None):
         """Eq. (1): T = M qdd + C qd + G (+ friction of serial robots); theta defaults to the
         true parameters."""

@@ -154,6 +154,9 @@ class ModelKernels:
     def gravity(self, q, theta):
         return self._call("gravity", (self.n,), q, theta)
 
+    def bias(self, q, qd, theta):
+        return self._call("bias", (self.n,), q, qd, theta)
+
     def regressor(self, q, qd, v, a):
         return self._call("regressor", (self.n, self.p), q, qd, v, a)
 
@@ -189,41 +192,60 @@ class ModelKernels:
 
 def _c_config(ffi, name, controller, Ts, torque_limit):
     """The C init struct of a reference controller instance (same gains, bounds, theta0)."""
-    from .craig import Craig
-    from .ekf import EKF
-    from .lee_khalil import LeeKhalil
-
-    kind = {LeeKhalil: "lk", Craig: "craig", EKF: "ekf"}.get(type(controller))
+    kind = {"lee-khalil": "lk", "craig": "craig", "ekf": "ekf"}.get(controller.name)
     if kind is None:
         raise ValueError(f"no C implementation of controller {controller.name!r}")
-    if getattr(controller.cfg, "full_state", False):
+    if not controller.guarded:
         raise ValueError("the C core implements the output-feedback controllers only "
                          "(full_state baselines run in Python)")
     cfg = ffi.new(f"{name}_{kind}_config *")
     n = controller.n
     limit = np.zeros(n) if torque_limit is None else np.asarray(torque_limit, float)
-    fields = {"torque_limit": limit, "theta0": controller.theta0, "Ts": Ts}
+    fields = {"torque_limit": limit, "theta0": controller.theta0, "Ts": Ts,
+              "y_min": controller.y_min, "y_max": controller.y_max, "y_jump": controller.y_jump,
+              "y_stuck": controller.y_stuck,
+              "reinit_after": controller.reinit_after,
+              "lower": controller.lower, "upper": controller.upper}
     if kind == "lk":
-        fields.update(gamma=controller.gamma, kp=controller.kp, kd=controller.kd,
+        fields.update(gamma=controller.gamma, kp=controller.kp, kv=controller.kd,
                       L1=controller.L1, L2=controller.L2, saturation=controller.sat,
-                      lower=controller.lower, upper=controller.upper,
                       lambda0=controller.cfg.lambda0, epsilon=controller.cfg.epsilon,
                       delta=controller.cfg.delta)
     elif kind == "craig":
         fields.update(gamma=controller.gamma, kp=controller.kp, kv=controller.kv,
                       psi=controller.psi, K1=controller.K1, K2=controller.K2,
-                      lower=controller.lower, upper=controller.upper, delta=controller.cfg.delta,
+                      delta=controller.cfg.delta,
                       position_measured=int(controller.cfg.position == "measured"))
     else:
         q = np.diag(controller.Q)
-        fields.update(kp=controller.kp, kv=controller.kv, R=1.0 / controller.R_inv, Q1=q[:n],
-                      Q2=q[n:], P0=np.diag(controller.P0))
+        fields.update(kp=controller.kp, kv=controller.kv, R=controller.R, Q1=q[:n],
+                      Q2=q[n:], P0=np.diag(controller.P0), gate_chi2=controller.cfg.gate_chi2)
     for key, value in fields.items():
-        if np.ndim(value) == 0:
-            setattr(cfg, key, value if key == "position_measured" else float(value))
+        if key in ("position_measured", "reinit_after"):
+            setattr(cfg, key, int(value))
+        elif np.ndim(value) == 0:
+            setattr(cfg, key, float(value))
         else:
             getattr(cfg, key)[0:len(value)] = [float(v) for v in value]
     return kind, cfg
+
+
+def generated_for(model) -> Path:
+    """The folder holding `generated/<name>/` for the model's spec: the checkout's when its
+    model.json carries the same spec hash, else a build cached under the native cache keyed by
+    the spec hash (so the C backend runs any spec, wherever it lives)."""
+    import json
+
+    bundled = GENERATED / model.name / "model.json"
+    if bundled.is_file() and json.loads(bundled.read_text()).get("spec_sha256") == model.spec.sha256:
+        return GENERATED
+    out = cache_dir() / "specs" / model.spec.sha256[:16]
+    if not (out / model.name / "model.json").is_file():
+        import modelgen
+
+        out.mkdir(parents=True, exist_ok=True)
+        modelgen.build(model.spec, out)
+    return out
 
 
 class NativeController:
@@ -234,7 +256,7 @@ class NativeController:
         self.model, self.ref_ctrl, self.Ts, self.real = model, controller, Ts, real
         self.name = controller.name
         self.n = model.n
-        self.ffi, self.lib = load_model_lib(model.name, real)
+        self.ffi, self.lib = load_model_lib(model.name, real, generated=generated_for(model))
         self.kind, self.cfg = _c_config(self.ffi, model.name, controller, Ts, model.torque_limit)
         self.c = self.ffi.new(f"{model.name}_{self.kind} *")
         self.dtype = np.float64 if real == "double" else np.float32
@@ -266,6 +288,16 @@ class NativeController:
             return self._fn("reset")(self.c, self._ptr(y), self._ptr(qd0))
         return self._fn("reset")(self.c, self._ptr(y))
 
+    @property
+    def counters(self) -> dict:
+        """steps, errors, outliers, recoveries (and the EKF's cov_events) of the C struct."""
+        out = {"steps": int(self.c.steps), "errors": int(self.c.errors),
+               "outliers": int(self.c.guard.outliers),
+               "recoveries": int(self.c.guard.recoveries)}
+        if self.kind == "ekf":
+            out["cov_events"] = int(self.c.cov_events)
+        return out
+
     def step(self, meas, ref, Ts=None):
         """One sample: returns the torque (the status is in `last_status`)."""
         if Ts is not None and Ts != self.Ts:
@@ -276,23 +308,32 @@ class NativeController:
         return tau.astype(float)
 
     def simulate(self, theta_plant, ref, noise, lsb, q0, steps, substeps, divergence,
-                 log_state=True):
-        """The whole sampled closed loop in C; returns (completed, q, qd, tau, z) logs
-        (z is empty unless log_state) and sets `last_diverged`."""
+                 log_state=True, fault=None, hold=None):
+        """The whole sampled closed loop in C; returns (completed, q, qd, tau, z, status) logs
+        (z is empty unless log_state) and sets `last_diverged`. fault (added to y) and hold (1:
+        y repeats the previous sample) are steps x n sensor-fault arrays (pyadapt.faults)."""
         n = self.n
         nz = len(self.c.z)
         logs = [np.zeros((steps, n), self.dtype) for _ in range(3)]
         log_z = np.zeros((steps if log_state else 0, nz), self.dtype)
-        args = [self._arr(theta_plant), self._arr(ref), None if noise is None else
-                self._arr(noise)]
+        log_status = np.zeros(steps, dtype=np.intc)
+        opt = [None if a is None else self._arr(a) for a in (noise, fault)]
+        hold_arr = None if hold is None else np.ascontiguousarray(hold, dtype=np.uint8)
+        args = [self._arr(theta_plant), self._arr(ref)]
         q0 = self._arr(q0)
+        null = self.ffi.NULL
         ret = self._fn("simulate")(
             self.c, steps, substeps, self._ptr(args[0]), self._ptr(args[1]),
-            self.ffi.NULL if args[2] is None else self._ptr(args[2]), float(lsb), self._ptr(q0),
-            float(divergence), *(self._ptr(a) for a in logs),
-            self._ptr(log_z) if log_state else self.ffi.NULL)
+            null if opt[0] is None else self._ptr(opt[0]), float(lsb),
+            null if opt[1] is None else self._ptr(opt[1]),
+            null if hold_arr is None else self.ffi.cast("unsigned char *",
+                                                        self.ffi.from_buffer(hold_arr)),
+            self._ptr(q0), float(divergence), *(self._ptr(a) for a in logs),
+            self._ptr(log_z) if log_state else null,
+            self.ffi.cast("int *", self.ffi.from_buffer(log_status)))
         done, self.last_diverged = abs(ret), ret < 0 or abs(ret) < steps
-        return (done, *(a[:done].astype(float) for a in logs), log_z[:done].astype(float))
+        return (done, *(a[:done].astype(float) for a in logs), log_z[:done].astype(float),
+                log_status[:done].astype(int))
 
     def bench(self, y, ref):
         """Time every step over recorded inputs (y: steps x n, ref: steps x 3n); returns ns."""

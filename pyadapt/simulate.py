@@ -14,7 +14,12 @@ Modes (see pyadapt.controller for the controller side):
   (quantisation is applied to the stage's position).
 
 A run stops early and is marked diverged when the tracking error exceeds
-``divergence_error`` rad or any state becomes non-finite.
+``divergence_error`` rad or the plant's state becomes non-finite (a controller fault does not
+stop it: the step's status is logged, see pyadapt.controller for the fault rules).
+
+Sensor faults (`pyadapt.faults`) are two steps x n arrays applied to the measurement after the
+noise, identically in both backends: where ``hold`` is set the previous sample's y_i repeats,
+elsewhere ``fault`` is added (NaN, +-Inf and huge values pass through).
 """
 from __future__ import annotations
 
@@ -49,6 +54,9 @@ class SimResult:
     diverged: bool = False
     diverged_at: float | None = None
     Ts: float = 1e-3
+    status: np.ndarray = field(default_factory=lambda: np.zeros(0, int))  # every step's status
+    outliers: int = 0            # samples with a rejected joint
+    recoveries: int = 0          # re-initialisations from the measurement
 
     @property
     def error(self):
@@ -85,12 +93,15 @@ class _Loop:
         c, n = self.c, self.n
         ref = self.ref(2 * self.m * k)
         meas = self._meas(y, qd.copy())
-        T = self._torque(c.z, meas, ref)
-        if not np.all(np.isfinite(T)):
-            raise FloatingPointError("non-finite torque")
-        if c.needs_acceleration:
-            meas.qdd = self.model.forward_dynamics(q, qd, T, self.theta)
-        c.advance(meas, ref, T, self.cfg.Ts)
+        if c.guarded:
+            T = c.step(meas, ref, self.cfg.Ts)
+        else:
+            T = self._torque(c.z, meas, ref)
+            if not np.all(np.isfinite(T)):
+                raise FloatingPointError("non-finite torque")
+            if c.needs_acceleration:
+                meas.qdd = self.model.forward_dynamics(q, qd, T, self.theta)
+            c.advance(meas, ref, T, self.cfg.Ts)
         s = np.concatenate([q, qd])
         rhs = self.plant_rhs(T)
         for _ in range(self.m):
@@ -123,17 +134,31 @@ class _Loop:
         return s[:n], s[n:2 * n], T_out
 
 
+def apply_fault(k, y, yprev, faults):
+    """The measurement y of sample k under the sensor faults (fault, hold) (in place)."""
+    fault, hold = faults
+    for i in range(len(y)):
+        if hold is not None and hold[k, i]:
+            y[i] = yprev[i]
+        elif fault is not None:
+            y[i] += fault[k, i]
+    return y
+
+
 def simulate(model, controller, trajectory, sensor, cfg: SimConfig, theta_plant=None,
-             q0=None, progress=False, backend="python", real="double") -> SimResult:
+             q0=None, progress=False, backend="python", real="double",
+             faults=None) -> SimResult:
     """Run one closed loop; returns the logged time series (logged at the sample instants:
     the state at t_k and the torque applied over [t_k, t_k+1)).
 
     backend="c" runs the whole loop (controller step and plant RK4) in the generated C core
-    (sampled mode only; `real` selects its double or float build); "python" is the reference."""
+    (sampled mode only; `real` selects its double or float build); "python" is the reference.
+    faults: None or (fault, hold) arrays of shape (steps, n) (module docstring)."""
     if cfg.mode not in ("sampled", "continuous"):
         raise ValueError(f"mode must be 'sampled' or 'continuous', got {cfg.mode!r}")
     if backend == "c":
-        return _simulate_c(model, controller, trajectory, sensor, cfg, theta_plant, q0, real)
+        return _simulate_c(model, controller, trajectory, sensor, cfg, theta_plant, q0, real,
+                           faults)
     if backend != "python":
         raise ValueError(f"backend must be 'python' or 'c', got {backend!r}")
     n = model.n
@@ -162,15 +187,24 @@ def simulate(model, controller, trajectory, sensor, cfg: SimConfig, theta_plant=
         iterator = tqdm(iterator, desc=f"{controller.name} {cfg.mode}", unit="step",
                         mininterval=0.5, leave=False)
     stored = 0
+    statuses = np.zeros(steps, dtype=int)
+    ndone = 0
+    yprev = q.copy()
     for k in iterator:
         z_before = controller.z
         y = sensor.measure(q)
+        if faults is not None:
+            with np.errstate(invalid="ignore", over="ignore"):
+                y = apply_fault(k, np.array(y, float), yprev, faults)
+            yprev = y.copy()
         try:
             q_next, qd_next, T = advance(k, q, qd, y)
         except (np.linalg.LinAlgError, FloatingPointError):
             # e.g. an estimated mass matrix that is no longer positive definite
             diverged, diverged_at = True, k * cfg.Ts
             break
+        statuses[k] = controller.last_status
+        ndone = k + 1
         if k % keep == 0:
             log_t[stored] = k * cfg.Ts
             log_q[stored], log_qd[stored], log_T[stored] = q, qd, T
@@ -189,11 +223,13 @@ def simulate(model, controller, trajectory, sensor, cfg: SimConfig, theta_plant=
     est = {k: v[sl] for k, v in est_log.items()}
     theta_hat = est.get("theta_hat", np.tile(model.theta_true, (stored, 1)))
     return SimResult(t=log_t[sl], q=log_q[sl], qd=log_qd[sl], q_des=log_qdes[sl],
-                     qd_des=log_qddes[sl], torque=log_T[sl], theta_hat=theta_hat, estimates=est, diverged=diverged,
-                     diverged_at=diverged_at, Ts=cfg.Ts * keep)
+                     qd_des=log_qddes[sl], torque=log_T[sl], theta_hat=theta_hat, estimates=est,
+                     diverged=diverged, diverged_at=diverged_at, Ts=cfg.Ts * keep,
+                     status=statuses[:ndone], outliers=controller.outliers,
+                     recoveries=controller.recoveries)
 
 
-def _simulate_c(model, controller, trajectory, sensor, cfg, theta_plant, q0, real):
+def _simulate_c(model, controller, trajectory, sensor, cfg, theta_plant, q0, real, faults=None):
     """simulate() on the C core: same reference, same noise sequence, same logs."""
     from .native import NativeController
 
@@ -213,8 +249,11 @@ def _simulate_c(model, controller, trajectory, sensor, cfg, theta_plant, q0, rea
         noise = np.array([sensor.measure(np.zeros(n)) for _ in range(steps)])
     elif sensor.kind == "quantize":
         lsb = sensor.lsb
-    done, q, qd, tau, Z = native.simulate(theta, ref, noise, lsb, q_start, steps,
-                                          cfg.plant_substeps, cfg.divergence_error)
+    fault, hold = faults if faults is not None else (None, None)
+    done, q, qd, tau, Z, status = native.simulate(theta, ref, noise, lsb, q_start, steps,
+                                                  cfg.plant_substeps, cfg.divergence_error,
+                                                  fault=fault, hold=hold)
+    counters = native.counters
     keep = max(1, int(cfg.log_every))
     sl = slice(0, done, keep)
     est = {}
@@ -230,4 +269,5 @@ def _simulate_c(model, controller, trajectory, sensor, cfg, theta_plant, q0, rea
                      qd_des=rqd[:done][::keep], torque=tau[sl], theta_hat=theta_hat,
                      estimates=est, diverged=native.last_diverged,
                      diverged_at=done * cfg.Ts if native.last_diverged else None,
-                     Ts=cfg.Ts * keep)
+                     Ts=cfg.Ts * keep, status=status, outliers=counters["outliers"],
+                     recoveries=counters["recoveries"])

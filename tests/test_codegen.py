@@ -15,7 +15,7 @@ from pyadapt.native import ModelKernels
 GENERATED = REPO_ROOT / "generated"
 STRICT = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-Wdouble-promotion",
           "-Wfloat-equal"]
-KERNELS = ["mass_matrix", "coriolis_matrix", "gravity", "regressor", "regressor_offset",
+KERNELS = ["mass_matrix", "coriolis_matrix", "gravity", "bias", "regressor", "regressor_offset",
            "inverse_dynamics",
            "ekf_f", "ekf_jacobian", "ekf_noise_input"]
 
@@ -38,7 +38,7 @@ def _kernel_args(model, rng):
     x = np.concatenate([q, qd, th])
     tau = rng.normal(0, 3, model.n)
     return {"mass_matrix": (q, th), "coriolis_matrix": (q, qd, th), "gravity": (q, th),
-            "regressor": (q, qd, v, a), "regressor_offset": (q, qd, v, a),
+            "bias": (q, qd, th), "regressor": (q, qd, v, a), "regressor_offset": (q, qd, v, a),
             "inverse_dynamics": (q, qd, a), "ekf_f": (x, tau),
             "ekf_jacobian": (x, tau), "ekf_noise_input": (x,)}
 

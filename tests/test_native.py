@@ -91,25 +91,32 @@ def test_float_build_close_to_double(robot, controller):
     assert np.all(np.abs(pf - pd) <= 0.02 * pd)
 
 
-def test_non_finite_inputs_give_error_status_and_finite_torque():
+def test_non_finite_inputs_give_their_status_finite_torque_and_recover():
+    from pyadapt import status as st
     for controller in ("lee-khalil", "craig", "ekf"):
         model, ctrl, traj, Ts = paper_setup("planar2", controller)
         native = NativeController(model, ctrl, Ts)
         native.reset(np.zeros(2))
         good = Reference(np.zeros(2), np.zeros(2), np.zeros(2))
         z0 = native.z.copy()
-        for meas, ref in [(Measurement(np.array([np.nan, 0.0])), good),
-                          (Measurement(np.zeros(2)), Reference(np.zeros(2), np.array([np.inf, 0]),
-                                                               np.zeros(2)))]:
-            tau = native.step(meas, ref, Ts)
-            assert native.last_status == 2                       # PA_ERR_INPUT
-            assert np.all(np.isfinite(tau))
-            np.testing.assert_array_equal(native.z, z0)          # state kept
-        # a non-finite state: finite torque, error status
+        # a non-finite reference: gravity hold (zero in the horizontal plane), state kept
+        tau = native.step(Measurement(np.zeros(2)), Reference(np.zeros(2), np.array([np.inf, 0]),
+                                                              np.zeros(2)), Ts)
+        assert native.last_status == st.PA_ERR_INPUT
+        np.testing.assert_array_equal(tau, 0.0)
+        np.testing.assert_array_equal(native.z, z0)
+        # a non-finite measurement: rejected, replaced by the prediction, counted
+        tau = native.step(Measurement(np.array([np.nan, 0.0])), good, Ts)
+        assert native.last_status == st.PA_WARN_OUTLIER and np.all(np.isfinite(tau))
+        assert native.counters["outliers"] == 1 and np.all(np.isfinite(native.z))
+        # a non-finite state: finite torque, PA_ERR_STATE, re-initialised from the measurement
         native.c.z[0] = float("nan")
         tau = native.step(Measurement(np.zeros(2)), good, Ts)
-        assert native.last_status == 3 and np.all(np.isfinite(tau))
-        assert native.c.errors == 3
+        assert native.last_status == st.PA_ERR_STATE and np.all(np.isfinite(tau))
+        assert np.all(np.isfinite(native.z)) and native.counters["recoveries"] == 1
+        native.step(Measurement(np.zeros(2)), good, Ts)
+        assert native.last_status == st.PA_OK                   # recovered, not latched
+        assert native.c.errors == 2
 
 
 def test_invalid_config_is_rejected():

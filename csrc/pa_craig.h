@@ -1,0 +1,144 @@
+/* pa_craig.h — Craig-Hsu-Sastry adaptive computed torque with the linear observer,
+ * Eqs. (13)-(17) (included by pa_control_impl.h after pa_step.h). z = [q_hat, qd_hat, theta_hat]. */
+
+/* (q, qdot) of the laws: q_hat, or the (gated) measurement with position_measured */
+static const pa_real *craig_position(const PA_FN(craig_config) *cfg, const pa_inputs *in,
+                                     const pa_real z[])
+{
+    return cfg->position_measured ? in->y : z;
+}
+
+/* Eq. (14): qdd* = qdd_d + Kv (qd_d - qd) + Kp (q_d - q); the EKF's law uses it too. */
+static void servo_acceleration(const pa_real kp[], const pa_real kv[], const pa_inputs *in,
+                               const pa_real q[], const pa_real qd[], pa_real v[])
+{
+    int i;
+    for (i = 0; i < PA_N; ++i)
+        v[i] = in->qdd_d[i] + kv[i] * (in->qd_d[i] - qd[i]) + kp[i] * (in->q_d[i] - q[i]);
+}
+
+static void craig_torque(const void *vc, const pa_inputs *in, const pa_real z[], pa_real T[])
+{
+    const PA_FN(craig_config) *cfg = &((const PA_FN(craig) *)vc)->cfg;
+    const pa_real *q = craig_position(cfg, in, z), *qd = z + PA_N, *theta = z + 2 * PA_N;
+    pa_real v[PA_N];
+    servo_acceleration(cfg->kp, cfg->kv, in, q, qd, v);
+    computed_torque(q, qd, theta, v, T);                      /* Eq. (13) */
+}
+
+static int craig_deriv(const void *vc, const pa_inputs *in, const pa_real T[],
+                       const pa_real z[], pa_real dz[])
+{
+    const PA_FN(craig_config) *cfg = &((const PA_FN(craig) *)vc)->cfg;
+    const pa_real *q = craig_position(cfg, in, z), *qd = z + PA_N, *theta = z + 2 * PA_N;
+    pa_real v[PA_N], qdd[PA_N], E1[PA_N], M[PA_N * PA_N], Y[PA_N * PA_P];
+    int i, j;
+    (void)T;
+    servo_acceleration(cfg->kp, cfg->kv, in, q, qd, v);
+    for (i = 0; i < PA_N; ++i) {
+        const pa_real innov = in->y[i] - z[i];
+        dz[i] = qd[i] + cfg->K1[i] * innov;                    /* Eq. (17) */
+        dz[PA_N + i] = v[i] + cfg->K2[i] * innov;
+        qdd[i] = dz[PA_N + i];                                 /* acceleration estimate */
+        E1[i] = (in->qd_d[i] - qd[i]) + cfg->psi[i] * (in->q_d[i] - q[i]);
+    }
+    PA_MASS_MATRIX(q, theta, M);
+    if (pa_cholesky(PA_N, M) != 0) return -1;
+    pa_cholesky_solve(PA_N, M, 1, E1);                          /* M^-1 E1 */
+    PA_REGRESSOR(q, qd, qd, qdd, Y);                           /* Y(q, qd, qdd) */
+    for (j = 0; j < PA_P; ++j) {                               /* Eq. (15) */
+        pa_real s = PA_R(0.0);
+        for (i = 0; i < PA_N; ++i) s += Y[i * PA_P + j] * E1[i];
+        dz[2 * PA_N + j] = in->frozen ? PA_R(0.0) : cfg->gamma[j] * s;
+    }
+    return 0;
+}
+
+static void craig_predict(const void *vc, const pa_inputs *in, const pa_real z[], pa_real yhat[])
+{
+    (void)vc; (void)in;
+    memcpy(yhat, z, sizeof(pa_real) * PA_N);                   /* q_hat */
+}
+
+/* shared by Craig and the EKF: z starts with [q_hat, qd_hat] */
+static void position_reinit_joint(const void *vc, const pa_inputs *in, pa_real z[], int i,
+                                  pa_real y)
+{
+    (void)vc; (void)in;
+    z[i] = y;
+}
+
+static void craig_restart(const void *vc, const pa_inputs *in, pa_real z[], const pa_real ypos[],
+                          const pa_real theta[])
+{
+    (void)vc;
+    memcpy(z, ypos, sizeof(pa_real) * PA_N);
+    memcpy(z + PA_N, in->qd_d, sizeof(pa_real) * PA_N);        /* velocity of the reference */
+    memcpy(z + 2 * PA_N, theta, sizeof(pa_real) * PA_P);
+}
+
+static void craig_update(const void *vc, pa_real z[])
+{
+    const PA_FN(craig_config) *cfg = &((const PA_FN(craig) *)vc)->cfg;
+    int j;
+    for (j = 0; j < PA_P; ++j) {                               /* reset, Eq. (16) */
+        pa_real *th = &z[2 * PA_N + j];
+        if (*th <= cfg->lower[j] - cfg->delta) *th = cfg->lower[j];
+        if (*th >= cfg->upper[j] + cfg->delta) *th = cfg->upper[j];
+    }
+}
+
+static const pa_ops craig_ops = {PA_CR_NZ, 2 * PA_N, craig_torque, craig_deriv, craig_predict,
+                                 position_reinit_joint, craig_restart, craig_update, 0};
+
+static pa_common craig_common(const PA_FN(craig_config) *cfg)
+{
+    pa_common cm;
+    cm.torque_limit = cfg->torque_limit; cm.y_min = cfg->y_min; cm.y_max = cfg->y_max;
+    cm.y_jump = cfg->y_jump; cm.y_stuck = cfg->y_stuck; cm.theta0 = cfg->theta0; cm.Ts = cfg->Ts;
+    cm.reinit_after = cfg->reinit_after;
+    return cm;
+}
+
+int PA_FN(craig_init)(PA_FN(craig) *c, const PA_FN(craig_config) *cfg)
+{
+    pa_common cm;
+    if (c == 0 || cfg == 0) return PA_ERR_CONFIG;
+    cm = craig_common(cfg);
+    if (common_invalid(&cm, cfg->lower, cfg->upper)) return PA_ERR_CONFIG;
+    if (!finite_positive(&cfg->delta, 1) || !finite_nonneg(cfg->gamma, PA_P)
+        || !finite_nonneg(cfg->kp, PA_N) || !finite_nonneg(cfg->kv, PA_N)
+        || !finite_nonneg(cfg->psi, PA_N) || !finite_nonneg(cfg->K1, PA_N)
+        || !finite_nonneg(cfg->K2, PA_N)
+        || (cfg->position_measured != 0 && cfg->position_measured != 1))
+        return PA_ERR_CONFIG;
+    c->cfg = *cfg;
+    memset(&c->guard, 0, sizeof c->guard);
+    c->steps = 0;
+    c->errors = 0;
+    return PA_FN(craig_reset)(c, 0);
+}
+
+int PA_FN(craig_reset)(PA_FN(craig) *c, const pa_real y0[])
+{
+    pa_real z[PA_CR_NZ];
+    int i;
+    for (i = 0; i < PA_N; ++i) {
+        z[i] = y0 != 0 ? y0[i] : PA_R(0.0);                    /* q_hat(0) = y(0), at rest */
+        z[PA_N + i] = PA_R(0.0);
+    }
+    for (i = 0; i < PA_P; ++i) z[2 * PA_N + i] = c->cfg.theta0[i];
+    if (!all_finite(z, PA_CR_NZ)) return PA_ERR_INPUT;         /* previous state kept */
+    memcpy(c->z, z, sizeof z);
+    guard_reset(&c->guard, y0, c->cfg.theta0);
+    return PA_OK;
+}
+
+int PA_FN(craig_step)(PA_FN(craig) *c, const pa_real y[], const pa_real q_d[],
+                      const pa_real qd_d[], const pa_real qdd_d[], pa_real tau[])
+{
+    const pa_common cm = craig_common(&c->cfg);
+    c->steps++;
+    return guarded_step(c, &craig_ops, &cm, c->z, &c->guard, y, q_d, qd_d, qdd_d, tau,
+                        &c->errors);
+}

@@ -1,0 +1,202 @@
+/* pa_ekf.h — Gourdeau-Schwartz adaptive control with an EKF, Eqs. (13)-(14), (18)-(26)
+ * (included by pa_control_impl.h after pa_step.h and pa_craig.h).
+ * z = [x_hat = (q, qd, theta), P (row-major NX x NX)]. */
+
+static void ekf_torque(const void *vc, const pa_inputs *in, const pa_real z[], pa_real T[])
+{
+    const PA_FN(ekf_config) *cfg = &((const PA_FN(ekf) *)vc)->cfg;
+    const pa_real *q = z, *qd = z + PA_N, *theta = z + 2 * PA_N;
+    pa_real v[PA_N];
+    servo_acceleration(cfg->kp, cfg->kv, in, q, qd, v);        /* Eq. (14) */
+    computed_torque(q, qd, theta, v, T);                      /* Eq. (13) */
+}
+
+/* Eqs. (25)-(26) on z = [x_hat, P]. Uses the structure F = [[0, I, 0], [Fa], [0, 0, 0]] (Fa is
+ * N x NX), Gw Q Gw^T = blockdiag(0, M^-1 Q1 M^-T, Q2), H = [I 0 0] and the symmetry of P
+ * (P[a][i] = P[i][a], so every product runs along contiguous rows): the upper triangle of
+ * dP = F P + (F P)^T - P H^T R^-1 H P + Gw Q Gw^T is computed in O(N NX^2) instead of
+ * O(NX^3) and mirrored. A rejected measurement row carries no information: R^-1 = 0 there. */
+static int ekf_deriv(const void *vc, const pa_inputs *in, const pa_real T[], const pa_real z[],
+                     pa_real dz[])
+{
+    const PA_FN(ekf_config) *cfg = &((const PA_FN(ekf) *)vc)->cfg;
+    const pa_real *x = z, *P = z + PA_NX;
+    pa_real *dx = dz, *dP = dz + PA_NX;
+    pa_real f[PA_NX], F[PA_NX * PA_NX], Minv[PA_N * PA_N], FP[PA_N * PA_NX], innov[PA_N];
+    pa_real rinv[PA_N], c[PA_N];
+    int a, b, i;
+    PA_EKF_MODEL(x, T, f, F, Minv);                             /* Eqs. (18), (19), (21) */
+    if (!all_finite(f, PA_NX)) return -1;
+    for (i = 0; i < PA_N; ++i) {
+        rinv[i] = in->accept[i] ? PA_R(1.0) / cfg->R[i] : PA_R(0.0);
+        innov[i] = (in->y[i] - x[i]) * rinv[i];                 /* R^-1 (y - H x) */
+    }
+    for (a = 0; a < PA_NX; ++a) dx[a] = f[a];                   /* Eq. (25): f + P H^T R^-1 (.) */
+    for (i = 0; i < PA_N; ++i)
+        for (a = 0; a < PA_NX; ++a) dx[a] += P[i * PA_NX + a] * innov[i];
+    if (in->frozen)                                             /* adaptation frozen */
+        for (a = 2 * PA_N; a < PA_NX; ++a) dx[a] = PA_R(0.0);
+    for (i = 0; i < PA_N; ++i)                                  /* FP = Fa P (rows N..2N of F P) */
+        for (b = 0; b < PA_NX; ++b)                             /* (Fa P)[i][b] = Fa[i] . P[b] */
+            FP[i * PA_NX + b] = dot(PA_NX, F + (PA_N + i) * PA_NX, P + b * PA_NX);
+    for (a = 0; a < PA_NX; ++a) {
+        pa_real *row = dP + a * PA_NX;
+        /* (F P)[a][b]: rows 0..N are P[N + a][b], rows N..2N are FP, the rest zero */
+        if (a < PA_N)
+            for (b = a; b < PA_NX; ++b) row[b] = P[(PA_N + a) * PA_NX + b];
+        else if (a < 2 * PA_N)
+            for (b = a; b < PA_NX; ++b) row[b] = FP[(a - PA_N) * PA_NX + b];
+        else
+            for (b = a; b < PA_NX; ++b) row[b] = PA_R(0.0);
+        /* (F P)^T[a][b] = (F P)[b][a]: P[N + b][a] = P[a][N + b] for b < N, FP[b - N][a] */
+        for (b = a; b < PA_N; ++b) row[b] += P[a * PA_NX + PA_N + b];
+        for (b = a > PA_N ? a : PA_N; b < 2 * PA_N; ++b) row[b] += FP[(b - PA_N) * PA_NX + a];
+        for (i = 0; i < PA_N; ++i) c[i] = P[a * PA_NX + i] * rinv[i];
+        for (b = a; b < PA_NX; ++b) {                           /* - P H^T R^-1 H P */
+            pa_real s = PA_R(0.0);
+            for (i = 0; i < PA_N; ++i) s += c[i] * P[i * PA_NX + b];   /* rows of H P */
+            row[b] -= s;
+        }
+        if (a >= PA_N && a < 2 * PA_N)                          /* M^-1 Q1 M^-T block */
+            for (b = a; b < 2 * PA_N; ++b)
+                for (i = 0; i < PA_N; ++i)
+                    row[b] += Minv[(a - PA_N) * PA_N + i] * cfg->Q1[i] * Minv[(b - PA_N) * PA_N + i];
+        if (a >= 2 * PA_N) row[a] += cfg->Q2[a - 2 * PA_N];     /* Q2 block */
+    }
+    for (a = 0; a < PA_NX; ++a)
+        for (b = a + 1; b < PA_NX; ++b) dP[b * PA_NX + a] = dP[a * PA_NX + b];
+    return 0;
+}
+
+/* Innovation gate on the accepted rows: nu^T S^-1 nu <= gate_chi2 with nu = y - q_hat and
+ * S = P_qq + R / Ts (R is an intensity; R / Ts the per-sample variance). 1: accept. */
+static int ekf_gate(const void *vc, const pa_real z[], const pa_real y[], const pa_real yhat[],
+                    const int accept[])
+{
+    const PA_FN(ekf_config) *cfg = &((const PA_FN(ekf) *)vc)->cfg;
+    const pa_real *P = z + PA_NX;
+    pa_real S[PA_N * PA_N], nu[PA_N], w[PA_N], d2 = PA_R(0.0);
+    int idx[PA_N], m = 0, a, b;
+    if (!(cfg->gate_chi2 > 0)) return 1;
+    for (a = 0; a < PA_N; ++a)
+        if (accept[a]) idx[m++] = a;
+    if (m == 0) return 1;
+    for (a = 0; a < m; ++a) {
+        for (b = 0; b < m; ++b) S[a * m + b] = P[idx[a] * PA_NX + idx[b]];
+        S[a * m + a] += cfg->R[idx[a]] / cfg->Ts;
+        nu[a] = w[a] = y[idx[a]] - yhat[idx[a]];
+    }
+    if (pa_cholesky(m, S) != 0) return 1;                       /* no usable S: no gate */
+    pa_cholesky_solve(m, S, 1, w);
+    for (a = 0; a < m; ++a) d2 += nu[a] * w[a];
+    return d2 <= cfg->gate_chi2;
+}
+
+/* Joint i's position estimate re-initialised: x_i = y, its covariance row and column P0_i. */
+static void ekf_reinit_joint(const void *vc, const pa_inputs *in, pa_real z[], int i, pa_real y)
+{
+    const PA_FN(ekf_config) *cfg = &((const PA_FN(ekf) *)vc)->cfg;
+    pa_real *P = z + PA_NX;
+    int a;
+    position_reinit_joint(vc, in, z, i, y);
+    for (a = 0; a < PA_NX; ++a) {
+        P[i * PA_NX + a] = PA_R(0.0);
+        P[a * PA_NX + i] = PA_R(0.0);
+    }
+    P[i * PA_NX + i] = cfg->P0[i];
+}
+
+static void ekf_restart(const void *vc, const pa_inputs *in, pa_real z[], const pa_real ypos[],
+                        const pa_real theta[])
+{
+    const PA_FN(ekf_config) *cfg = &((const PA_FN(ekf) *)vc)->cfg;
+    int a;
+    craig_restart(vc, in, z, ypos, theta);                      /* x = [y, qd_d, theta] */
+    zero(z + PA_NX, PA_NX * PA_NX);
+    for (a = 0; a < PA_NX; ++a) z[PA_NX + a * PA_NX + a] = cfg->P0[a];
+}
+
+/* P <- (P + P^T) / 2; theta_hat clipped to [lower, upper] (a projection of the estimate onto
+ * the bounds, as Lee-Khalil's and Craig's laws keep theirs inside). */
+static void ekf_update(const void *vc, pa_real z[])
+{
+    const PA_FN(ekf_config) *cfg = &((const PA_FN(ekf) *)vc)->cfg;
+    pa_real *P = z + PA_NX;
+    int a, b;
+    for (a = 0; a < PA_NX; ++a)
+        for (b = a + 1; b < PA_NX; ++b) {
+            const pa_real m = PA_R(0.5) * (P[a * PA_NX + b] + P[b * PA_NX + a]);
+            P[a * PA_NX + b] = m;
+            P[b * PA_NX + a] = m;
+        }
+    for (a = 0; a < PA_P; ++a)
+        z[2 * PA_N + a] = clamp(z[2 * PA_N + a], cfg->lower[a], cfg->upper[a]);
+}
+
+static const pa_ops ekf_ops = {PA_EKF_NZ, 2 * PA_N, ekf_torque, ekf_deriv, craig_predict,
+                               ekf_reinit_joint, ekf_restart, ekf_update, ekf_gate};
+
+static pa_common ekf_common(const PA_FN(ekf_config) *cfg)
+{
+    pa_common cm;
+    cm.torque_limit = cfg->torque_limit; cm.y_min = cfg->y_min; cm.y_max = cfg->y_max;
+    cm.y_jump = cfg->y_jump; cm.y_stuck = cfg->y_stuck; cm.theta0 = cfg->theta0; cm.Ts = cfg->Ts;
+    cm.reinit_after = cfg->reinit_after;
+    return cm;
+}
+
+int PA_FN(ekf_init)(PA_FN(ekf) *c, const PA_FN(ekf_config) *cfg)
+{
+    pa_common cm;
+    if (c == 0 || cfg == 0) return PA_ERR_CONFIG;
+    cm = ekf_common(cfg);
+    if (common_invalid(&cm, cfg->lower, cfg->upper)) return PA_ERR_CONFIG;
+    if (!finite_positive(cfg->R, PA_N) || !finite_nonneg(cfg->Q1, PA_N)
+        || !finite_nonneg(cfg->Q2, PA_P) || !finite_positive(cfg->P0, PA_NX)
+        || !finite_nonneg(cfg->kp, PA_N) || !finite_nonneg(cfg->kv, PA_N)
+        || !isfinite(cfg->gate_chi2))
+        return PA_ERR_CONFIG;
+    c->cfg = *cfg;
+    memset(&c->guard, 0, sizeof c->guard);
+    c->steps = 0;
+    c->errors = 0;
+    c->cov_events = 0;
+    c->cov_run = 0;
+    return PA_FN(ekf_reset)(c, 0);
+}
+
+int PA_FN(ekf_reset)(PA_FN(ekf) *c, const pa_real y0[])
+{
+    int i;
+    if (y0 != 0 && !all_finite(y0, PA_N)) return PA_ERR_INPUT;  /* previous state kept */
+    zero(c->z, PA_EKF_NZ);
+    for (i = 0; i < PA_N; ++i) c->z[i] = y0 != 0 ? y0[i] : PA_R(0.0);
+    for (i = 0; i < PA_P; ++i) c->z[2 * PA_N + i] = c->cfg.theta0[i];
+    for (i = 0; i < PA_NX; ++i) c->z[PA_NX + i * PA_NX + i] = c->cfg.P0[i];  /* P(0) diagonal */
+    guard_reset(&c->guard, y0, c->cfg.theta0);
+    c->cov_run = 0;
+    return PA_OK;
+}
+
+int PA_FN(ekf_step)(PA_FN(ekf) *c, const pa_real y[], const pa_real q_d[], const pa_real qd_d[],
+                    const pa_real qdd_d[], pa_real tau[])
+{
+    const pa_common cm = ekf_common(&c->cfg);
+    pa_real L[PA_NX * PA_NX];
+    int a, status;
+    c->steps++;
+    status = guarded_step(c, &ekf_ops, &cm, c->z, &c->guard, y, q_d, qd_d, qdd_d, tau,
+                          &c->errors);
+    if (positive_definite(c->z + PA_NX, L)) {
+        c->cov_run = 0;
+        return status;
+    }
+    c->cov_events++;                                            /* counted and reported */
+    if (++c->cov_run > (unsigned long)c->cfg.reinit_after) {    /* P re-initialised from P0 */
+        zero(c->z + PA_NX, PA_NX * PA_NX);
+        for (a = 0; a < PA_NX; ++a) c->z[PA_NX + a * PA_NX + a] = c->cfg.P0[a];
+        c->cov_run = 0;
+        c->guard.recoveries++;
+    }
+    return status == PA_OK ? PA_WARN_COVARIANCE : status;
+}

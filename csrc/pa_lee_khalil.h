@@ -1,0 +1,163 @@
+/* pa_lee_khalil.h — Lee-Khalil adaptive output feedback, Eqs. (9)-(12) (included by
+ * pa_control_impl.h after pa_step.h). z = [e_hat, edot_hat, theta_hat], e = q - q_d. */
+
+/* Eq. (9) with the observer's estimates; also returns the regressor and lambda for Eq. (10). */
+static void lk_law(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_real z[],
+                   pa_real T[], pa_real Y[], pa_real *lam_out)
+{
+    const pa_real *e = z, *edot = z + PA_N, *theta = z + 2 * PA_N;
+    pa_real q_hat[PA_N], qdot_r[PA_N], known[PA_N], norm2 = PA_R(0.0), lam;
+    int i, j;
+    for (i = 0; i < PA_N; ++i) norm2 += e[i] * e[i];
+    lam = cfg->lambda0 / (PA_R(1.0) + PA_SQRT(norm2));        /* lambda = lambda0/(1 + |e|) */
+    for (i = 0; i < PA_N; ++i) {
+        q_hat[i] = in->q_d[i] + e[i];
+        qdot_r[i] = in->qd_d[i] + edot[i] - lam * e[i];       /* qdot_r = qdot - lambda e */
+    }
+    PA_REGRESSOR(q_hat, qdot_r, in->qd_d, in->qdd_d, Y);      /* M qdd_d + C(q, qdot_r) qd_d + G */
+    PA_REGRESSOR_OFFSET(q_hat, qdot_r, in->qd_d, in->qdd_d, known);  /* 0 unless listed */
+    for (i = 0; i < PA_N; ++i) {
+        pa_real s = known[i];
+        for (j = 0; j < PA_P; ++j) s += Y[i * PA_P + j] * theta[j];
+        T[i] = s - cfg->kv[i] * edot[i] - cfg->kp[i] * e[i];
+        if (T[i] > cfg->saturation[i]) T[i] = cfg->saturation[i];          /* T^s */
+        if (T[i] < -cfg->saturation[i]) T[i] = -cfg->saturation[i];
+    }
+    *lam_out = lam;
+}
+
+static int lk_deriv(const void *vc, const pa_inputs *in, const pa_real T[], const pa_real z[],
+                    pa_real dz[])
+{
+    const PA_FN(lk) *c = (const PA_FN(lk) *)vc;
+    const PA_FN(lk_config) *cfg = &c->cfg;
+    const pa_real *e = z, *edot = z + PA_N, *theta = z + 2 * PA_N;
+    pa_real Tsat[PA_N], Y[PA_N * PA_P], lam, q_hat[PA_N], qdot_hat[PA_N], qdd_hat[PA_N];
+    int i, j;
+    (void)T;  /* Eq. (12) drives the observer with T^s at the observer's own state */
+    lk_law(cfg, in, z, Tsat, Y, &lam);
+    for (j = 0; j < PA_P; ++j) {                               /* Eq. (10) */
+        pa_real phi = PA_R(0.0), rate;
+        for (i = 0; i < PA_N; ++i) phi -= Y[i * PA_P + j] * (edot[i] + lam * e[i]);
+        rate = cfg->gamma[j] * phi;
+        if (theta[j] >= cfg->upper[j] && phi > 0)
+            rate = cfg->gamma[j] * (PA_R(1.0) + (cfg->upper[j] - theta[j]) / cfg->delta) * phi;
+        if (theta[j] <= cfg->lower[j] && phi < 0)
+            rate = cfg->gamma[j] * (PA_R(1.0) + (theta[j] - cfg->lower[j]) / cfg->delta) * phi;
+        dz[2 * PA_N + j] = in->frozen ? PA_R(0.0) : rate;
+    }
+    for (i = 0; i < PA_N; ++i) {
+        q_hat[i] = in->q_d[i] + e[i];
+        qdot_hat[i] = in->qd_d[i] + edot[i];
+    }
+    if (forward_dynamics(q_hat, qdot_hat, theta, Tsat, qdd_hat) != 0) return -1;
+    for (i = 0; i < PA_N; ++i) {                               /* Eqs. (11)-(12) */
+        const pa_real innov = (in->y[i] - in->q_d[i]) - e[i];
+        dz[i] = edot[i] + c->gain1[i] * innov;
+        dz[PA_N + i] = c->gain2[i] * innov - in->qdd_d[i] + qdd_hat[i];
+    }
+    return 0;
+}
+
+static void lk_torque(const void *vc, const pa_inputs *in, const pa_real z[], pa_real T[])
+{
+    pa_real Y[PA_N * PA_P], lam;
+    lk_law(&((const PA_FN(lk) *)vc)->cfg, in, z, T, Y, &lam);
+}
+
+static void lk_predict(const void *vc, const pa_inputs *in, const pa_real z[], pa_real yhat[])
+{
+    int i;
+    (void)vc;
+    for (i = 0; i < PA_N; ++i) yhat[i] = in->q_d[i] + z[i];    /* q_hat = q_d + e_hat */
+}
+
+static void lk_reinit_joint(const void *vc, const pa_inputs *in, pa_real z[], int i, pa_real y)
+{
+    (void)vc;
+    z[i] = y - in->q_d[i];
+}
+
+static void lk_restart(const void *vc, const pa_inputs *in, pa_real z[], const pa_real ypos[],
+                       const pa_real theta[])
+{
+    int i;
+    (void)vc;
+    for (i = 0; i < PA_N; ++i) {
+        z[i] = ypos[i] - in->q_d[i];
+        z[PA_N + i] = PA_R(0.0);                               /* velocity of the reference */
+    }
+    memcpy(z + 2 * PA_N, theta, sizeof(pa_real) * PA_P);
+}
+
+/* Eq. (10) keeps theta_hat in [a - delta, b + delta] in continuous time; the clip keeps the
+ * sampled-data step inside it too. */
+static void lk_update(const void *vc, pa_real z[])
+{
+    const PA_FN(lk_config) *cfg = &((const PA_FN(lk) *)vc)->cfg;
+    int j;
+    for (j = 0; j < PA_P; ++j)
+        z[2 * PA_N + j] = clamp(z[2 * PA_N + j], cfg->lower[j] - cfg->delta,
+                                cfg->upper[j] + cfg->delta);
+}
+
+static const pa_ops lk_ops = {PA_LK_NZ, 2 * PA_N, lk_torque, lk_deriv, lk_predict,
+                              lk_reinit_joint, lk_restart, lk_update, 0};
+
+static pa_common lk_common(const PA_FN(lk_config) *cfg)
+{
+    pa_common cm;
+    cm.torque_limit = cfg->torque_limit; cm.y_min = cfg->y_min; cm.y_max = cfg->y_max;
+    cm.y_jump = cfg->y_jump; cm.y_stuck = cfg->y_stuck; cm.theta0 = cfg->theta0; cm.Ts = cfg->Ts;
+    cm.reinit_after = cfg->reinit_after;
+    return cm;
+}
+
+int PA_FN(lk_init)(PA_FN(lk) *c, const PA_FN(lk_config) *cfg)
+{
+    pa_common cm;
+    int i;
+    if (c == 0 || cfg == 0) return PA_ERR_CONFIG;
+    cm = lk_common(cfg);
+    if (common_invalid(&cm, cfg->lower, cfg->upper)) return PA_ERR_CONFIG;
+    if (!finite_positive(&cfg->epsilon, 1) || !finite_positive(&cfg->delta, 1)
+        || !finite_positive(&cfg->lambda0, 1) || !finite_nonneg(cfg->gamma, PA_P)
+        || !finite_positive(cfg->saturation, PA_N) || !finite_positive(cfg->L1, PA_N)
+        || !finite_positive(cfg->L2, PA_N) || !finite_nonneg(cfg->kp, PA_N)
+        || !finite_nonneg(cfg->kv, PA_N))
+        return PA_ERR_CONFIG;
+    c->cfg = *cfg;
+    for (i = 0; i < PA_N; ++i) {
+        c->gain1[i] = cfg->L1[i] / cfg->epsilon;
+        c->gain2[i] = cfg->L2[i] / (cfg->epsilon * cfg->epsilon);
+    }
+    if (!all_finite(c->gain1, PA_N) || !all_finite(c->gain2, PA_N)) return PA_ERR_CONFIG;
+    memset(&c->guard, 0, sizeof c->guard);
+    c->steps = 0;
+    c->errors = 0;
+    return PA_FN(lk_reset)(c, 0, 0);
+}
+
+int PA_FN(lk_reset)(PA_FN(lk) *c, const pa_real y0[], const pa_real q_d0[])
+{
+    pa_real z[PA_LK_NZ];
+    int i;
+    for (i = 0; i < PA_N; ++i) {
+        z[i] = (y0 != 0 && q_d0 != 0) ? y0[i] - q_d0[i] : PA_R(0.0);  /* x1_hat = e(0) */
+        z[PA_N + i] = PA_R(0.0);
+    }
+    for (i = 0; i < PA_P; ++i) z[2 * PA_N + i] = c->cfg.theta0[i];
+    if (!all_finite(z, PA_LK_NZ) || (y0 != 0 && !all_finite(y0, PA_N)))
+        return PA_ERR_INPUT;                                   /* previous state kept */
+    memcpy(c->z, z, sizeof z);
+    guard_reset(&c->guard, y0, c->cfg.theta0);
+    return PA_OK;
+}
+
+int PA_FN(lk_step)(PA_FN(lk) *c, const pa_real y[], const pa_real q_d[], const pa_real qd_d[],
+                   const pa_real qdd_d[], pa_real tau[])
+{
+    const pa_common cm = lk_common(&c->cfg);
+    c->steps++;
+    return guarded_step(c, &lk_ops, &cm, c->z, &c->guard, y, q_d, qd_d, qdd_d, tau, &c->errors);
+}

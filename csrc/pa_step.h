@@ -1,0 +1,365 @@
+/* pa_step.h — the step machinery shared by the three controllers (included by pa_control_impl.h).
+ *
+ * Sampled-data semantics (identical to pyadapt.controller, the Python reference), one call of a
+ * controller's *_step per sample k with the measurement y_k and the reference r_k:
+ *
+ *  1. Reference. A non-finite reference: PA_ERR_INPUT; the torque is the gravity hold (below),
+ *     the state is not touched.
+ *  2. Measurement gate, per joint i: y_i is accepted when it is finite, inside [y_min_i, y_max_i]
+ *     (when y_min_i < y_max_i), within y_jump_i of the controller's predicted position
+ *     (when y_jump_i > 0) and not stuck (when y_stuck_i > 0: a reading that has not changed by
+ *     a single bit while the reference moved by more than y_stuck_i since it last changed);
+ *     the EKF adds a chi-square gate on the accepted rows. A rejected
+ *     joint's measurement is replaced by the prediction (zero innovation: the observer runs on
+ *     its model), and the adaptation is frozen for the sample: the estimate is not updated by
+ *     it. After more than reinit_after consecutive rejections of a joint whose sample is finite
+ *     and in range, that joint's position estimate is re-initialised from the measurement
+ *     (counted in recoveries) and the sample is accepted. Status PA_WARN_OUTLIER.
+ *  3. Torque. T_k = saturate(law(z_k, y_k, r_k)) at the actuator limits, held over the sample.
+ *     If it is not finite, the gravity hold is returned instead.
+ *  4. State. z_{k+1} = discrete_update(RK4 step of length Ts of dz/dt = derivative(z, y_k, r_k,
+ *     T_k)), y_k, r_k and T_k held. If a stage fails (estimated M not positive definite, a
+ *     non-finite value), or the new position estimate of an accepted joint lies more than
+ *     2 y_jump from its measurement (the step blew up: e.g. an EKF gain grown during a dropout
+ *     beyond RK4's stability region), the step is retried with the adaptation frozen (theta kept); if that
+ *     fails too, the observer is re-initialised from the measurement: positions from the
+ *     accepted samples (else the last accepted ones), velocities from the reference, theta from
+ *     the last good parameters (the theta at the start of the last normal step; the initial
+ *     estimate theta0 after more than reinit_after consecutive failures), the EKF covariance from
+ *     P0. Status PA_ERR_STATE; the torque is T_k of item 3.
+ *  Gravity hold: T = G(y_last, theta_good), saturated, where y_last is the last accepted
+ *  measurement and theta_good the last good parameters; zero if even that is not finite.
+ *  Status precedence: PA_ERR_STATE > PA_WARN_OUTLIER > PA_WARN_COVARIANCE > PA_OK.
+ *
+ * Invariants: the committed state z is always finite; no non-finite number leaves a step; no
+ * heap, no recursion, no VLAs; every loop is bounded by PA_N, PA_P or PA_NX.
+ */
+
+#define PA_LK_NZ (2 * PA_N + PA_P)
+#define PA_CR_NZ (2 * PA_N + PA_P)
+#define PA_EKF_NZ (PA_NX + PA_NX * PA_NX)
+
+static int all_finite(const pa_real v[], int n)
+{
+    int i;
+    for (i = 0; i < n; ++i) {
+        if (!isfinite(v[i])) {
+            return 0;
+        }
+    }
+    return 1;
+}
+
+/* Component-wise saturation at +-limit; a limit <= 0 means none. */
+static void saturate(pa_real T[], const pa_real limit[])
+{
+    int i;
+    for (i = 0; i < PA_N; ++i) {
+        if (limit[i] > 0) {
+            if (T[i] > limit[i]) T[i] = limit[i];
+            if (T[i] < -limit[i]) T[i] = -limit[i];
+        }
+    }
+}
+
+static void zero(pa_real v[], int n)
+{
+    int i;
+    for (i = 0; i < n; ++i) v[i] = PA_R(0.0);
+}
+
+static pa_real clamp(pa_real x, pa_real lo, pa_real hi)
+{
+    return x < lo ? lo : (x > hi ? hi : x);
+}
+
+/* Reference and (gated) measurement held over one sample. */
+typedef struct {
+    const pa_real *y, *q_d, *qd_d, *qdd_d;
+    const int *accept;     /* per joint: 1 the sample was accepted, 0 replaced by the prediction */
+    int frozen;            /* 1: adaptation frozen for this sample (theta' = 0) */
+} pa_inputs;
+
+/* The configuration every controller shares (pointers into its own config struct). */
+typedef struct {
+    const pa_real *torque_limit, *y_min, *y_max, *y_jump, *y_stuck, *theta0;
+    pa_real Ts;
+    long reinit_after;
+} pa_common;
+
+/* ctx: the controller (its config and precomputed gains). */
+typedef int (*pa_deriv_fn)(const void *ctx, const pa_inputs *in, const pa_real T[],
+                           const pa_real z[], pa_real dz[]);
+typedef void (*pa_torque_fn)(const void *ctx, const pa_inputs *in, const pa_real z[],
+                             pa_real T[]);
+
+/* What a controller plugs into guarded_step. */
+typedef struct {
+    int nz;                       /* size of z */
+    int theta_at;                 /* offset of theta in z */
+    pa_torque_fn torque;          /* the control law */
+    pa_deriv_fn derivative;       /* dz/dt */
+    /* predicted position of every joint at this sample */
+    void (*predict)(const void *ctx, const pa_inputs *in, const pa_real z[], pa_real yhat[]);
+    /* set joint i's position estimate to y (velocity kept) */
+    void (*reinit_joint)(const void *ctx, const pa_inputs *in, pa_real z[], int i, pa_real y);
+    /* re-initialise the whole state: positions ypos, velocities from the reference, theta */
+    void (*restart)(const void *ctx, const pa_inputs *in, pa_real z[], const pa_real ypos[],
+                    const pa_real theta[]);
+    /* instantaneous update after the RK4 step (reset, clipping, symmetrising) */
+    void (*update)(const void *ctx, pa_real z[]);
+    /* optional joint gate on the accepted rows (EKF chi-square); 1: accept them */
+    int (*gate)(const void *ctx, const pa_real z[], const pa_real y[], const pa_real yhat[],
+                const int accept[]);
+} pa_ops;
+
+/* sum_k x[k] y[k] with four partial sums (instruction-level parallelism for the long rows of
+ * the EKF covariance; bounded by n) */
+static pa_real dot(int n, const pa_real x[], const pa_real y[])
+{
+    pa_real s0 = PA_R(0.0), s1 = PA_R(0.0), s2 = PA_R(0.0), s3 = PA_R(0.0);
+    int k = 0;
+    for (; k + 3 < n; k += 4) {
+        s0 += x[k] * y[k];
+        s1 += x[k + 1] * y[k + 1];
+        s2 += x[k + 2] * y[k + 2];
+        s3 += x[k + 3] * y[k + 3];
+    }
+    for (; k < n; ++k) s0 += x[k] * y[k];
+    return (s0 + s1) + (s2 + s3);
+}
+
+/* Is the symmetric NX x NX matrix A positive definite? Cholesky on a copy (work), with dot.
+ * Not pa_cholesky: its loops are the ones the generated kernels' op counts are stated for, and
+ * for NX up to ~60 the four partial sums here halve the time of the EKF's check of P. */
+static int positive_definite(const pa_real A[], pa_real work[])
+{
+    int i, j;
+    memcpy(work, A, sizeof(pa_real) * PA_NX * PA_NX);
+    for (j = 0; j < PA_NX; ++j) {
+        pa_real *lj = work + j * PA_NX;
+        const pa_real s = lj[j] - dot(j, lj, lj);
+        pa_real inv;
+        if (!(s > 0) || !isfinite(s)) return 0;
+        inv = PA_R(1.0) / PA_SQRT(s);
+        for (i = j + 1; i < PA_NX; ++i) {
+            pa_real *li = work + i * PA_NX;
+            li[j] = (li[j] - dot(j, li, lj)) * inv;
+        }
+    }
+    return 1;
+}
+
+/* Classical RK4 step of length h for a state of size n <= PA_EKF_NZ; -1 if a stage fails. */
+static int rk4(pa_deriv_fn f, const void *ctx, const pa_inputs *in, const pa_real T[],
+               const pa_real z[], int n, pa_real h, pa_real out[])
+{
+    pa_real k[PA_EKF_NZ], acc[PA_EKF_NZ], tmp[PA_EKF_NZ];
+    int i, s;
+    const pa_real half = PA_R(0.5) * h;
+    if (f(ctx, in, T, z, k) != 0) return -1;                           /* k1 */
+    for (i = 0; i < n; ++i) { acc[i] = k[i]; tmp[i] = z[i] + half * k[i]; }
+    for (s = 0; s < 2; ++s) {                                         /* k2, k3 */
+        if (f(ctx, in, T, tmp, k) != 0) return -1;
+        for (i = 0; i < n; ++i) {
+            acc[i] += PA_R(2.0) * k[i];
+            tmp[i] = z[i] + (s == 0 ? half : h) * k[i];
+        }
+    }
+    if (f(ctx, in, T, tmp, k) != 0) return -1;                         /* k4 */
+    for (i = 0; i < n; ++i) out[i] = z[i] + (h / PA_R(6.0)) * (acc[i] + k[i]);
+    return all_finite(out, n) ? 0 : -1;
+}
+
+/* qdd = M^-1 (T - C qd - G - friction) at (q, qd, theta) through the generated ekf_f kernel. */
+static int forward_dynamics(const pa_real q[], const pa_real qd[], const pa_real theta[],
+                            const pa_real T[], pa_real qdd[])
+{
+    pa_real x[PA_NX], f[PA_NX];
+    int i;
+    for (i = 0; i < PA_N; ++i) { x[i] = q[i]; x[PA_N + i] = qd[i]; }
+    for (i = 0; i < PA_P; ++i) x[2 * PA_N + i] = theta[i];
+    PA_EKF_F(x, T, f);
+    for (i = 0; i < PA_N; ++i) qdd[i] = f[PA_N + i];
+    return all_finite(qdd, PA_N) ? 0 : -1;
+}
+
+/* Computed torque, Eq. (13): T = M(q) v + C(q, qd) qd + G(q) + friction(qd) at theta, the same
+ * model torque as the plant's and the Python reference's (model.bias). */
+static void computed_torque(const pa_real q[], const pa_real qd[], const pa_real theta[],
+                            const pa_real v[], pa_real T[])
+{
+    pa_real M[PA_N * PA_N];
+    int i, j;
+    PA_MASS_MATRIX(q, theta, M);
+    PA_BIAS(q, qd, theta, T);
+    for (i = 0; i < PA_N; ++i)
+        for (j = 0; j < PA_N; ++j) T[i] += M[i * PA_N + j] * v[j];
+}
+
+/* Gravity hold: G(y_last, theta_good), saturated; zero if not finite. */
+static void hold_torque(const pa_common *cm, const PA_FN(guard) *g, pa_real tau[])
+{
+    PA_GRAVITY(g->y_last, g->theta_good, tau);
+    saturate(tau, cm->torque_limit);
+    if (!all_finite(tau, PA_N)) zero(tau, PA_N);
+}
+
+static int in_range(const pa_common *cm, int i, pa_real y)
+{
+    return !(cm->y_min[i] < cm->y_max[i]) || (y >= cm->y_min[i] && y <= cm->y_max[i]);
+}
+
+/* The guard's part of a reset: the last accepted measurement y0 (or zero), theta0 as the last
+ * good parameters, no runs of rejections or failures; counters are kept. */
+static void guard_reset(PA_FN(guard) *g, const pa_real y0[], const pa_real theta0[])
+{
+    int i;
+    for (i = 0; i < PA_N; ++i) {
+        g->y_last[i] = y0 != 0 ? y0[i] : PA_R(0.0);
+        g->reject_run[i] = 0;
+        g->y_raw[i] = (pa_real)NAN;                             /* the first sample "changes" */
+        g->ref_at_change[i] = PA_R(0.0);
+    }
+    memcpy(g->theta_good, theta0, sizeof g->theta_good);
+    g->fail_run = 0;
+}
+
+/* Checks of the shared configuration fields (init): 0 when valid. */
+static int common_invalid(const pa_common *cm, const pa_real lower[], const pa_real upper[])
+{
+    int i;
+    if (!(cm->Ts > 0) || !isfinite(cm->Ts) || cm->reinit_after < 1) return 1;
+    for (i = 0; i < PA_N; ++i)
+        if (!isfinite(cm->torque_limit[i]) || !isfinite(cm->y_min[i]) || !isfinite(cm->y_max[i])
+            || cm->y_min[i] > cm->y_max[i] || !isfinite(cm->y_jump[i])
+            || !isfinite(cm->y_stuck[i]))
+            return 1;
+    for (i = 0; i < PA_P; ++i)
+        if (!isfinite(lower[i]) || !isfinite(upper[i]) || !(lower[i] < upper[i])
+            || !isfinite(cm->theta0[i]) || cm->theta0[i] < lower[i] || cm->theta0[i] > upper[i])
+            return 1;
+    return 0;
+}
+
+static int finite_nonneg(const pa_real v[], int n)
+{
+    int i;
+    for (i = 0; i < n; ++i)
+        if (!(v[i] >= 0) || !isfinite(v[i])) return 0;
+    return 1;
+}
+
+static int finite_positive(const pa_real v[], int n)
+{
+    int i;
+    for (i = 0; i < n; ++i)
+        if (!(v[i] > 0) || !isfinite(v[i])) return 0;
+    return 1;
+}
+
+/* Does the stepped state still explain the accepted measurements (within 2 y_jump)? */
+static int consistent(const void *ctx, const pa_ops *ops, const pa_common *cm,
+                      const pa_inputs *in, const pa_real znew[], const pa_real y[])
+{
+    pa_real yhat[PA_N];
+    int i;
+    ops->predict(ctx, in, znew, yhat);
+    for (i = 0; i < PA_N; ++i)
+        if (in->accept[i] && cm->y_jump[i] > 0
+            && !(y[i] - yhat[i] <= 2 * cm->y_jump[i] && yhat[i] - y[i] <= 2 * cm->y_jump[i]))
+            return 0;
+    return 1;
+}
+
+/* One sample of any controller (the semantics at the top of this file). z is committed in
+ * place; *errors counts steps that returned PA_ERR_INPUT or PA_ERR_STATE. */
+static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm, pa_real z[],
+                        PA_FN(guard) *g, const pa_real y[], const pa_real q_d[],
+                        const pa_real qd_d[], const pa_real qdd_d[], pa_real tau[],
+                        unsigned long *errors)
+{
+    pa_inputs in;
+    pa_real yuse[PA_N], yhat[PA_N], znew[PA_EKF_NZ], theta_start[PA_P];
+    int accept[PA_N];
+    int i, rejected = 0, ok;
+    in.y = yuse; in.q_d = q_d; in.qd_d = qd_d; in.qdd_d = qdd_d;
+    in.accept = accept; in.frozen = 0;
+    if (!all_finite(q_d, PA_N) || !all_finite(qd_d, PA_N) || !all_finite(qdd_d, PA_N)) {
+        hold_torque(cm, g, tau);
+        (*errors)++;
+        return PA_ERR_INPUT;
+    }
+    ops->predict(ctx, &in, z, yhat);                            /* 2. measurement gate */
+    for (i = 0; i < PA_N; ++i) {
+        /* y_i unchanged to the bit (-Wfloat-equal: two comparisons; NaN counts as a change) */
+        const int same = isfinite(y[i]) && isfinite(g->y_raw[i]) && !(y[i] < g->y_raw[i])
+            && !(y[i] > g->y_raw[i]);
+        int stuck = 0;
+        if (same) {
+            const pa_real moved = q_d[i] - g->ref_at_change[i];
+            stuck = cm->y_stuck[i] > 0 && (moved > cm->y_stuck[i] || -moved > cm->y_stuck[i]);
+        } else {
+            g->ref_at_change[i] = q_d[i];
+        }
+        g->y_raw[i] = y[i];
+        accept[i] = isfinite(y[i]) && in_range(cm, i, y[i]) && !stuck
+            && !(cm->y_jump[i] > 0 && !(y[i] - yhat[i] <= cm->y_jump[i]
+                                        && yhat[i] - y[i] <= cm->y_jump[i]));
+    }
+    if (ops->gate != 0 && !ops->gate(ctx, z, y, yhat, accept))
+        for (i = 0; i < PA_N; ++i) accept[i] = 0;
+    for (i = 0; i < PA_N; ++i) {
+        if (!accept[i]) {
+            g->reject_run[i]++;
+            if (g->reject_run[i] > (unsigned long)cm->reinit_after && isfinite(y[i])
+                && in_range(cm, i, y[i])) {
+                ops->reinit_joint(ctx, &in, z, i, y[i]);
+                yhat[i] = y[i];
+                accept[i] = 1;
+                g->recoveries++;
+            } else {
+                rejected = 1;
+            }
+        }
+        if (accept[i]) {
+            g->reject_run[i] = 0;
+            g->y_last[i] = y[i];
+            yuse[i] = y[i];
+        } else {
+            yuse[i] = yhat[i];
+        }
+    }
+    if (rejected) {
+        g->outliers++;
+        in.frozen = 1;
+    }
+    ops->torque(ctx, &in, z, tau);                               /* 3. torque */
+    saturate(tau, cm->torque_limit);
+    ok = all_finite(tau, PA_N);
+    if (!ok) hold_torque(cm, g, tau);
+    memcpy(theta_start, z + ops->theta_at, sizeof theta_start);
+    if (ok && rk4(ops->derivative, ctx, &in, tau, z, ops->nz, cm->Ts, znew) == 0
+        && consistent(ctx, ops, cm, &in, znew, y)) {
+        ops->update(ctx, znew);                                  /* 4. normal step */
+        memcpy(z, znew, sizeof(pa_real) * (size_t)ops->nz);
+        if (!in.frozen) memcpy(g->theta_good, theta_start, sizeof theta_start);
+        g->fail_run = 0;
+        return rejected ? PA_WARN_OUTLIER : PA_OK;
+    }
+    (*errors)++;
+    g->fail_run++;
+    in.frozen = 1;                                               /* retry, adaptation frozen */
+    if (ok && rk4(ops->derivative, ctx, &in, tau, z, ops->nz, cm->Ts, znew) == 0
+        && consistent(ctx, ops, cm, &in, znew, y)) {
+        ops->update(ctx, znew);
+        memcpy(z, znew, sizeof(pa_real) * (size_t)ops->nz);
+        return PA_ERR_STATE;
+    }
+    if (g->fail_run > (unsigned long)cm->reinit_after) memcpy(g->theta_good, cm->theta0,
+                                                              sizeof g->theta_good);
+    for (i = 0; i < PA_N; ++i) yhat[i] = accept[i] ? y[i] : g->y_last[i];
+    ops->restart(ctx, &in, z, yhat, g->theta_good);              /* re-initialise */
+    g->recoveries++;
+    return PA_ERR_STATE;
+}

@@ -1,0 +1,247 @@
+"""The step's fault rules (pyadapt.controller, csrc/pa_step.h): Python == C at every step on
+robots with friction, rotor inertia, a prismatic joint and every parameter mode, with and without
+sensor faults; config and reset validation; the gates; no latching."""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import modelgen
+from pyadapt import status as st
+from pyadapt.controller import Measurement, Reference
+from pyadapt.craig import Craig, CraigConfig
+from pyadapt.ekf import EKF, EKFConfig
+from pyadapt.faults import fault_arrays
+from pyadapt.lee_khalil import LeeKhalil, LeeKhalilConfig
+from pyadapt.measurement import PositionSensor
+from pyadapt.model import RobotModel, load_robot
+from pyadapt.native import NativeController
+from pyadapt.simulate import SimConfig, simulate
+from pyadapt.trajectories import make_trajectory
+
+FIXTURES = Path(__file__).parent / "fixtures"
+GATE = dict(y_jump=0.5, y_stuck=0.02, reinit_after=40)
+
+
+def _variant(tmp_path, name, mode):
+    """The SCARA fixture with another name and parameter mode (standard, base or a list)."""
+    text = (FIXTURES / "scara_rrpr.toml").read_text()
+    text = text.replace('name = "scara_rrpr"', f'name = "{name}"')
+    text = text.replace('parameters = "base"', f"parameters = {mode}")
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text)
+    return RobotModel(modelgen.derive(modelgen.load_spec(path)))
+
+
+def _controller(model, kind, **extra):
+    n = model.n
+    M = np.diag(model.mass_matrix(np.zeros(n), model.theta_true))
+    if kind == "lee-khalil":
+        return LeeKhalil(model, LeeKhalilConfig(gamma=0.05, kp=list(100 * M), kd=list(20 * M),
+                                                lambda0=5.0, epsilon=0.004, saturation=200.0,
+                                                scale_by_initial=True, **extra))
+    if kind == "craig":
+        return Craig(model, CraigConfig(gamma=0.05, kp=100.0, kd=20.0, psi=5.0, K1=100.0,
+                                        K2=10000.0, scale_by_initial=True, **extra))
+    return EKF(model, EKFConfig(kp=100.0, kd=20.0, R=1e-6, Q1=1.0, Q2=1e-4, Ts=2e-3,
+                                scale_by_initial=True, **extra))
+
+
+def _pair(model, kind, duration=0.4, faults=None, bits=16, **extra):
+    n = model.n
+    traj = make_trajectory({"kind": "sines", "y0": [0.2, 0.5, 0.05, 0.1][:n] + [0.1] * (n - 4),
+                            "amplitude": 0.1}, n)
+    cfg = SimConfig(Ts=2e-3, duration=duration)
+    out = []
+    for backend in ("python", "c"):
+        ctrl = _controller(model, kind, **extra)
+        out.append(simulate(model, ctrl, traj, PositionSensor("quantize", bits=bits), cfg,
+                            backend=backend, faults=faults))
+    return out
+
+
+def _assert_same(py, c):
+    assert len(py.status) == len(c.status) > 0
+    np.testing.assert_array_equal(py.status, c.status)
+    for a, b in ((py.torque, c.torque), (py.q, c.q)):
+        scale = np.maximum(1.0, np.abs(a))
+        assert np.all(np.abs(a - b) <= 1e-9 * scale), np.abs(a - b).max()
+    zp = np.concatenate([v for k, v in sorted(py.estimates.items()) if k != "P_diag"], axis=1)
+    zc = np.concatenate([v for k, v in sorted(c.estimates.items())
+                         if k not in ("P_diag", "z")], axis=1)
+    assert np.all(np.abs(zp - zc) <= 1e-9 * np.maximum(1.0, np.abs(zp)))
+    assert (py.outliers, py.recoveries) == (c.outliers, c.recoveries)
+
+
+@pytest.mark.parametrize("controller", ["lee-khalil", "craig", "ekf"])
+@pytest.mark.parametrize("mode", ['"base"', '"standard"', '["q1_m", "q2_mx", "d3_m", "q4_izz", '
+                                  '"q1_fv", "d3_fc", "q2_ia"]'])
+def test_python_equals_c_with_friction_rotor_and_a_prismatic_joint(tmp_path, controller, mode):
+    tag = {'"base"': "b", '"standard"': "s"}.get(mode, "l")
+    model = _variant(tmp_path, f"scara_{tag}", mode)
+    if mode == '"standard"' and controller == "ekf":
+        pytest.skip("52 parameters: the Python EKF reference is too slow for the default suite")
+    py, c = _pair(model, controller)
+    assert not py.diverged and np.all(py.status == st.PA_OK)
+    _assert_same(py, c)
+
+
+@pytest.mark.parametrize("robot", ["arm3", "carleton"])
+@pytest.mark.parametrize("controller", ["lee-khalil", "craig", "ekf"])
+def test_python_equals_c_on_bundled_robots_with_friction_and_gravity(robot, controller):
+    model = load_robot(robot)
+    py, c = _pair_paper(model, controller) if robot == "carleton" else _pair(model, controller)
+    _assert_same(py, c)
+
+
+def _pair_paper(model, controller):
+    from pyadapt.experiment import load_experiment
+    exp = load_experiment(Path(__file__).parents[1] / "experiments"
+                          / f"carleton_{controller.replace('-', '_')}.toml")
+    exp = dataclasses.replace(exp, duration=0.4)
+    out = []
+    for backend in ("python", "c"):
+        out.append(simulate(model, exp.make_controller(model),
+                            make_trajectory(exp.trajectory, model.n), exp.make_sensor(),
+                            exp.sim_config(), backend=backend))
+    return out
+
+
+FAULTS = [("nan", 30, "all"), ("+1e300", 5, "0"), ("jump+1", 30, "0"), ("jump+1", 60, "0"),
+          ("stuck", 100, "all"), ("-inf", 1, "all")]
+
+
+@pytest.mark.parametrize("controller", ["lee-khalil", "craig", "ekf"])
+@pytest.mark.parametrize("fault,samples,joints", FAULTS)
+def test_python_equals_c_under_sensor_faults(tmp_path, controller, fault, samples, joints):
+    """Same statuses, torques and states in both backends through the gate, the rejection runs
+    and the re-initialisation (reinit_after = 40 samples: the 60-sample jump is taken for a move
+    and re-initialised twice, on and off; the arm then has a 1 rad error to work off, which
+    this short run does not check)."""
+    model = _variant(tmp_path, "scara_f", '"base"')
+    steps = 250
+    faults = fault_arrays(fault, 50, samples, steps, model.n, joints)
+    extra = dict(GATE, **({"gate_chi2": 100.0} if controller == "ekf" else {}))
+    py, c = _pair(model, controller, duration=steps * 2e-3, faults=faults, **extra)
+    _assert_same(py, c)
+    assert np.all(np.isfinite(py.torque))
+    assert py.outliers >= (0 if fault == "stuck" else 1)
+    if samples > GATE["reinit_after"] and fault == "jump+1":
+        assert py.recoveries >= 2                         # on, then off again
+    else:
+        assert py.status[-1] == st.PA_OK                  # back after the fault
+        assert py.recoveries <= 1                         # the EKF's restart after a dropout
+
+
+@pytest.mark.parametrize("controller", ["lee-khalil", "craig", "ekf"])
+def test_a_failed_stage_never_latches(controller):
+    """An estimate that makes M(theta_hat) indefinite: the step reports PA_ERR_STATE, returns a
+    finite torque, re-initialises and is back to PA_OK (the old core froze the state for good)."""
+    model = load_robot("planar2")
+    ctrl = _controller(model, controller, reinit_after=3)
+    native = NativeController(model, ctrl, 2e-3)
+    for c in (ctrl, native):
+        c.reset(np.zeros(2), Reference(np.zeros(2), np.zeros(2), np.zeros(2)))
+    ref = Reference(np.array([0.1, 0.2]), np.zeros(2), np.zeros(2))
+    ctrl.z[4:6] = -50.0            # M = [[t1 + 2 t2 (1 + cos q2), .], .] is then indefinite
+    native.c.z[4] = native.c.z[5] = -50.0
+    statuses = {"py": [], "c": []}
+    for _ in range(8):
+        for key, c in (("py", ctrl), ("c", native)):
+            tau = c.step(Measurement(np.array([0.1, 0.2])), ref, 2e-3)
+            assert np.all(np.isfinite(tau))
+            statuses[key].append(c.last_status)
+    assert statuses["py"] == statuses["c"]
+    assert statuses["py"][0] == st.PA_ERR_STATE and statuses["py"][1:] == [st.PA_OK] * 7
+    np.testing.assert_allclose(native.z, ctrl.z, rtol=1e-9, atol=1e-12)
+
+
+def test_outliers_never_move_the_estimates_out_of_bounds():
+    """+1000 rad and +1 rad samples: rejected (PA_WARN_OUTLIER), theta_hat unchanged by them and
+    inside its bounds; the EKF's estimate no longer explodes."""
+    model = load_robot("planar2")
+    for kind in ("lee-khalil", "craig", "ekf"):
+        ctrl = _controller(model, kind, y_jump=0.5, reinit_after=100)
+        ctrl.reset(np.zeros(2), Reference(np.zeros(2), np.zeros(2), np.zeros(2)))
+        ref = Reference(np.zeros(2), np.zeros(2), np.zeros(2))
+        theta = ctrl.z[4:6].copy()
+        for y in ([1000.0, 0.0], [0.0, 1.0], [np.nan, np.inf]):
+            ctrl.step(Measurement(np.array(y)), ref, 2e-3)
+            assert ctrl.last_status == st.PA_WARN_OUTLIER
+            np.testing.assert_array_equal(ctrl.z[4:6], theta)
+        assert ctrl.outliers == 3
+
+
+def _c_init(model, controller, **fields):
+    ctrl = _controller(model, controller)
+    native = NativeController(model, ctrl, 2e-3)
+    for key, value in fields.items():
+        target = getattr(native.cfg, key)
+        if isinstance(value, list):
+            target[0:len(value)] = value
+        else:
+            setattr(native.cfg, key, value)
+    return native._fn("init")(native.c, native.cfg)
+
+
+INF = float("inf")
+BAD_CONFIG = {
+    "lee-khalil": [("Ts", INF), ("gamma", [INF]), ("L1", [INF]), ("L2", [INF]),
+                   ("lambda0", INF), ("epsilon", INF), ("kp", [float("nan")]), ("delta", 0.0),
+                   ("theta0", [100.0]), ("y_jump", [INF]), ("reinit_after", 0),
+                   ("y_min", [1.0]), ("saturation", [INF])],
+    "craig": [("Ts", INF), ("gamma", [INF]), ("K1", [INF]), ("psi", [-1.0]),
+              ("theta0", [-100.0]), ("y_stuck", [float("nan")]), ("position_measured", 2)],
+    "ekf": [("Ts", INF), ("Q1", [INF]), ("Q2", [INF]), ("P0", [INF]), ("R", [0.0]),
+            ("theta0", [100.0]), ("gate_chi2", INF), ("lower", [5.0])],
+}
+
+
+@pytest.mark.parametrize("controller", ["lee-khalil", "craig", "ekf"])
+def test_every_bad_config_field_is_rejected(controller):
+    model = load_robot("planar2")
+    assert _c_init(model, controller) == st.PA_OK
+    for key, value in BAD_CONFIG[controller]:
+        assert _c_init(model, controller, **{key: value}) == st.PA_ERR_CONFIG, key
+
+
+@pytest.mark.parametrize("controller", ["lee-khalil", "craig", "ekf"])
+def test_reset_with_non_finite_input_keeps_the_state(controller):
+    model = load_robot("planar2")
+    ctrl = _controller(model, controller)
+    native = NativeController(model, ctrl, 2e-3)
+    ref0 = Reference(np.zeros(2), np.zeros(2), np.zeros(2))
+    for c in (ctrl, native):
+        assert c.reset(np.array([0.1, 0.2]), ref0) == st.PA_OK
+        z = c.z.copy()
+        assert c.reset(np.array([np.nan, 0.0]), ref0) == st.PA_ERR_INPUT
+        np.testing.assert_array_equal(c.z, z)
+        c.step(Measurement(np.array([0.1, 0.2])), ref0, 2e-3)
+        assert c.last_status == st.PA_OK
+
+
+def test_python_config_checks_match_the_c_init():
+    model = load_robot("planar2")
+    with pytest.raises(ValueError, match="theta0"):
+        LeeKhalil(model, LeeKhalilConfig(), theta0=[100.0, 1.0])
+    with pytest.raises(ValueError, match="reinit_after"):
+        Craig(model, CraigConfig(reinit_after=0))
+    with pytest.raises(ValueError, match="y_min"):
+        EKF(model, EKFConfig(y_min=1.0, y_max=0.0))
+
+
+def test_metrics_report_mass_eigenvalue_statuses_outliers_and_recoveries(tmp_path):
+    from pyadapt.metrics import run_metrics
+    model = _variant(tmp_path, "scara_m", '"base"')
+    steps = 200
+    faults = fault_arrays("nan", 50, 20, steps, model.n, "0")
+    _, c = _pair(model, "craig", duration=steps * 2e-3, faults=faults, **GATE)
+    m = run_metrics(c, model)
+    assert m["status_counts"]["PA_WARN_OUTLIER"] == 20 == m["outliers"]
+    assert sum(m["status_counts"].values()) == steps
+    M = [model.mass_matrix(q, t) for q, t in zip(c.estimates["q_hat"], c.theta_hat)]
+    assert m["min_mass_eig"] == pytest.approx(min(np.linalg.eigvalsh(x).min() for x in M))
+    assert m["min_mass_eig"] > 0 and m["recoveries"] == 0
