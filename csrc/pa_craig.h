@@ -31,14 +31,17 @@ static int craig_deriv(const void *vc, const pa_inputs *in, const pa_real T[],
 {
     const PA_FN(craig_config) *cfg = &((const PA_FN(craig) *)vc)->cfg;
     const pa_real *q = craig_position(cfg, in, z), *qd = z + PA_N, *theta = z + 2 * PA_N;
-    pa_real v[PA_N], qdd[PA_N], E1[PA_N], M[PA_N * PA_N], Y[PA_N * PA_P];
-    int i, j;
-    (void)T;
+    pa_real v[PA_N], qdd[PA_N], E1[PA_N], M[PA_N * PA_N], Y[PA_N * PA_P], qdd_model[PA_N];
+    int i, j, blind = 0;
     servo_acceleration(cfg->kp, cfg->kv, in, q, qd, v);
+    for (i = 0; i < PA_N; ++i) blind |= !in->accept[i];
+    /* a rejected joint's observer predicts with the model under the applied torque T instead
+     * of assuming the servo acceleration v is achieved (they differ under saturation) */
+    if (blind && forward_dynamics(q, qd, theta, T, qdd_model) != 0) return -1;
     for (i = 0; i < PA_N; ++i) {
         const pa_real innov = in->y[i] - z[i];
         dz[i] = qd[i] + cfg->K1[i] * innov;                    /* Eq. (17) */
-        dz[PA_N + i] = v[i] + cfg->K2[i] * innov;
+        dz[PA_N + i] = in->accept[i] ? v[i] + cfg->K2[i] * innov : qdd_model[i];
         qdd[i] = dz[PA_N + i];                                 /* acceleration estimate */
         E1[i] = (in->qd_d[i] - qd[i]) + cfg->psi[i] * (in->q_d[i] - q[i]);
     }

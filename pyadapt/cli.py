@@ -1,4 +1,4 @@
-"""pyadapt command line: simulate an experiment file, reproduce the paper's simulation study.
+"""pyadapt command line: simulate, reproduce, bench and the sensor-fault campaign (faults).
 
 Exit codes: 0 success, 2 bad input, 1 internal failure.
 """
@@ -77,6 +77,31 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_faults(args) -> int:
+    import json
+
+    from .faults import CONTROLLERS, DURATIONS, KINDS, ROBOTS, campaign_episodes, format_table, \
+        run_campaign
+
+    choices = {"--robot": (args.robot, ROBOTS), "--controller": (args.controller, CONTROLLERS),
+               "--fault": (args.fault, tuple(KINDS))}
+    for flag, (given, allowed) in choices.items():
+        bad = [g for g in given or () if g not in allowed]
+        if bad:
+            raise ExperimentError(flag, None, f"unknown {bad[0]!r} (allowed: {', '.join(allowed)})")
+    if args.samples and any(s < 1 for s in args.samples):
+        raise ExperimentError("--samples", None, "fault durations must be at least 1 sample")
+    episodes = campaign_episodes(robots=tuple(args.robot or ROBOTS),
+                                 controllers=tuple(args.controller or CONTROLLERS),
+                                 kinds=tuple(args.fault or KINDS),
+                                 durations=tuple(args.samples or DURATIONS),
+                                 joints=tuple(args.joints or ("0", "all")))
+    rows = run_campaign(episodes, workers=args.workers,
+                        progress=not (args.no_progress or args.json))
+    print(json.dumps(rows, indent=1) if args.json else format_table(rows))
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="pyadapt", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -111,6 +136,21 @@ def main(argv=None) -> int:
                         "(experiment files), UR5 inverse dynamics vs Pinocchio rnea")
     b.add_argument("--no-progress", action="store_true")
     b.set_defaults(func=cmd_bench)
+    f = sub.add_parser("faults", help="sensor-fault campaign: every controller against its clean "
+                       "twin (recovery within 0.5 s, error back within 2 s)")
+    f.add_argument("--robot", action="append", help="robot(s) (default: planar2, carleton, "
+                   "arm3, ur5)")
+    f.add_argument("--controller", action="append", help="controller(s) (default: all three)")
+    f.add_argument("--fault", action="append", help="fault kind(s): nan, +inf, -inf, +1e300, "
+                   "-1e300, stuck, jump+1000, jump+1 (default: all)")
+    f.add_argument("--samples", action="append", type=int,
+                   help="fault duration(s) in samples (default: 1, 10, 100, 1000)")
+    f.add_argument("--joints", action="append", choices=["0", "all"],
+                   help="the faulty sensors: the first joint's or all (default: both)")
+    f.add_argument("--workers", type=int, default=2, help="parallel processes (default: 2)")
+    f.add_argument("--json", action="store_true", help="one JSON row per episode")
+    f.add_argument("--no-progress", action="store_true", help="no progress bar")
+    f.set_defaults(func=cmd_faults)
     args = parser.parse_args(argv)
     try:
         return args.func(args)

@@ -6,6 +6,8 @@ Linear observer per joint, Eq. (17), driven by the measured position y and by v 
     q_hat'    = qdot_hat + K1 (y - q_hat)
     qdot_hat' = v        + K2 (y - q_hat)
 The acceleration estimate is "a copy of the qdot_hat' term": qdd_hat = v + K2 (y - q_hat).
+While a joint's sample is rejected by the gate (pyadapt.controller) its qdot_hat' is the model's
+acceleration under the applied torque, M^-1(q_hat, theta_hat) (T - h), instead of v.
 
 Control, Eqs. (13)-(14), with the observer's estimates (the arguments of C^ are unstated in the
 paper; by default C^(q_hat, qdot_hat) qdot_hat, with position = "measured" the measured y
@@ -111,6 +113,13 @@ class Craig(Controller):
             innov = meas.q - z[:n]
             dq = qd + self.K1 * innov                                   # Eq. (17)
             dqd = v + self.K2 * innov
+            if meas.accept is not None and not np.all(meas.accept):
+                # a rejected joint's observer predicts with the model under the applied torque
+                # instead of assuming v is achieved (they differ under saturation)
+                qdd_model = self.model.forward_dynamics(q, qd, T, theta)
+                if not np.all(np.isfinite(qdd_model)):
+                    raise FloatingPointError("non-finite predicted acceleration")
+                dqd = np.where(meas.accept, dqd, qdd_model)
             qdd = dqd
         E, Edot = ref.q - q, ref.qd - qd
         E1 = Edot + self.psi * E

@@ -154,13 +154,15 @@ DRIVER = r'''
 #define CAT2(a, b) a##_##b
 #define CAT(a, b) CAT2(a, b)
 #define FN(x) CAT(PFX, x)
-/* reads: steps, config bytes, theta, q0, lsb, ref, noise; writes: done, q, tau, z */
+/* reads: steps, config bytes, theta, q0, lsb, has_noise, ref, noise, fault, hold;
+ * writes: done, q, tau, z, status */
 int main(int argc, char **argv)
 {
     FILE *in = fopen(argv[1], "rb"), *out = fopen(argv[2], "wb");
     long steps; double lsb; int has_noise;
     static CTRL c; static CFG cfg;
-    REAL theta[NP], q0[NJ], *ref, *noise, *lq, *lqd, *lt, *lz;
+    REAL theta[NP], q0[NJ], *ref, *noise, *lq, *lqd, *lt, *lz, *fault;
+    unsigned char *hold; int *ls;
     long done; int nz = (int)(sizeof c.z / sizeof c.z[0]);
     (void)argc;
     if (!in || !out) return 2;
@@ -172,17 +174,23 @@ int main(int argc, char **argv)
     noise = malloc(sizeof(REAL) * NJ * (size_t)steps);
     lq = malloc(sizeof(REAL) * NJ * (size_t)steps); lqd = malloc(sizeof(REAL) * NJ * (size_t)steps);
     lt = malloc(sizeof(REAL) * NJ * (size_t)steps); lz = malloc(sizeof(REAL) * (size_t)nz * (size_t)steps);
+    fault = malloc(sizeof(REAL) * NJ * (size_t)steps); hold = malloc(NJ * (size_t)steps);
+    ls = malloc(sizeof(int) * (size_t)steps);
     if (fread(ref, sizeof(REAL) * 3 * NJ, (size_t)(steps + 1), in) != (size_t)(steps + 1)) return 4;
     if (has_noise && fread(noise, sizeof(REAL) * NJ, (size_t)steps, in) != (size_t)steps) return 5;
+    if (fread(fault, sizeof(REAL) * NJ, (size_t)steps, in) != (size_t)steps
+        || fread(hold, NJ, (size_t)steps, in) != (size_t)steps) return 7;
     if (FN(CAT(KIND, init))(&c, &cfg) != 0) return 6;
     RESET;
-    done = FN(CAT(KIND, simulate))(&c, steps, 1, theta, ref, has_noise ? noise : NULL, lsb, q0,
-                                   10.0, lq, lqd, lt, lz);
+    done = FN(CAT(KIND, simulate))(&c, steps, 1, theta, ref, has_noise ? noise : NULL, lsb, fault,
+                                   hold, q0, 10.0, lq, lqd, lt, lz, ls);
     fwrite(&done, sizeof done, 1, out);
     fwrite(lq, sizeof(REAL) * NJ, (size_t)done, out);
     fwrite(lt, sizeof(REAL) * NJ, (size_t)done, out);
     fwrite(lz, sizeof(REAL) * (size_t)nz, (size_t)done, out);
-    free(ref); free(noise); free(lq); free(lqd); free(lt); free(lz);
+    fwrite(ls, sizeof(int), (size_t)done, out);
+    free(ref); free(noise); free(lq); free(lqd); free(lt); free(lz); free(fault); free(hold);
+    free(ls);
     fclose(in); fclose(out);
     return 0;
 }
@@ -192,13 +200,27 @@ int main(int argc, char **argv)
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 @pytest.mark.parametrize("controller", ["lee-khalil", "craig", "ekf"])
 def test_closed_loop_under_asan_and_ubsan_matches_reference(controller, tmp_path):
-    """The closed-loop equivalence run, compiled with -fsanitize=address,undefined."""
+    """The closed-loop equivalence run through a sequence of sensor faults (NaN, +-Inf, 1e300,
+    a +1000 rad jump, a stuck sensor, a +1 rad jump), compiled
+    with -fsanitize=address,undefined: same torques and statuses as the Python reference."""
+    import dataclasses
+
+    from pyadapt.faults import fault_arrays
     robot = "carleton"
     kind = {"lee-khalil": "lk", "craig": "craig", "ekf": "ekf"}[controller]
     model, ctrl, traj, Ts = paper_setup(robot, controller)
+    ctrl = type(ctrl)(model, dataclasses.replace(ctrl.cfg, y_jump=0.5, y_stuck=0.02,
+                                                 reinit_after=50))
     ffi, lib = load_model_lib(robot)
     native = NativeController(model, ctrl, Ts)
     steps = 2500                                   # 5 s at 500 Hz
+    fault, hold = np.zeros((steps, 2)), np.zeros((steps, 2), np.uint8)
+    for start, (kind_, samples, joints) in zip(range(300, 2300, 250), [
+            ("nan", 10, "0"), ("+inf", 1, "all"), ("-1e300", 5, "1"), ("jump+1000", 20, "0"),
+            ("stuck", 100, "all"), ("jump+1", 40, "1"), ("-inf", 30, "all")]):
+        f, h = fault_arrays(kind_, start, samples, steps, 2, joints)
+        fault += f
+        hold |= h
     t = np.arange(steps + 1) * Ts
     rq, rqd, rqdd = traj.evaluate(t)
     sensor = PositionSensor("uniform", seed=2)
@@ -206,7 +228,8 @@ def test_closed_loop_under_asan_and_ubsan_matches_reference(controller, tmp_path
     blob = (np.array([steps], np.int64).tobytes() + bytes(ffi.buffer(native.cfg))
             + model.theta_true.astype(np.float64).tobytes() + rq[0].tobytes()
             + np.array([0.0]).tobytes() + np.array([1], np.int32).tobytes()
-            + np.concatenate([rq, rqd, rqdd], axis=1).tobytes() + noise.tobytes())
+            + np.concatenate([rq, rqd, rqdd], axis=1).tobytes() + noise.tobytes()
+            + fault.tobytes() + hold.tobytes())
     (tmp_path / "in.bin").write_bytes(blob)
     (tmp_path / "driver.c").write_text(DRIVER)
     reset = ("FN(lk_reset)(&c, q0, ref)" if kind == "lk" else f"FN({kind}_reset)(&c, q0)")
@@ -225,8 +248,12 @@ def test_closed_loop_under_asan_and_ubsan_matches_reference(controller, tmp_path
     raw = (tmp_path / "out.bin").read_bytes()
     done = int(np.frombuffer(raw[:8], np.int64)[0])
     assert done == steps
-    data = np.frombuffer(raw[8:], np.float64)
+    nz = len(native.c.z)
+    data = np.frombuffer(raw[8:8 + 8 * steps * (4 + nz)], np.float64)
     tau = data[steps * 2: steps * 4].reshape(steps, 2)
+    status = np.frombuffer(raw[8 + 8 * steps * (4 + nz):], np.intc)
     py = simulate(model, ctrl, traj, PositionSensor("uniform", seed=2),
-                  SimConfig(Ts=Ts, duration=steps * Ts))
+                  SimConfig(Ts=Ts, duration=steps * Ts), faults=(fault, hold))
     assert np.all(np.abs(tau - py.torque) <= 1e-9 * np.maximum(1, np.abs(py.torque)))
+    np.testing.assert_array_equal(status, py.status)
+    assert np.count_nonzero(status == 5) > 100 and status[-1] == 0

@@ -1,0 +1,67 @@
+"""The fault campaign (pyadapt.faults, `pyadapt faults`): a fast subset in the default suite."""
+import json
+
+import numpy as np
+import pytest
+
+from pyadapt.cli import main
+from pyadapt.faults import KINDS, Episode, campaign_episodes, fault_arrays, run_campaign
+
+
+def test_fault_arrays_put_each_kind_on_the_chosen_joints():
+    for kind, value in KINDS.items():
+        fault, hold = fault_arrays(kind, 3, 4, 10, 3, "1")
+        rows = slice(3, 7)
+        if value is None:
+            assert hold[rows, 1].all() and hold.sum() == 4 and not fault.any()
+        else:
+            np.testing.assert_array_equal(fault[rows, 1], value)
+            assert np.count_nonzero(fault) == 4 and not hold.any()
+    fault, _ = fault_arrays("nan", 8, 100, 10, 2, "all")      # clipped at the run's end
+    assert np.isnan(fault[8:]).all() and not np.isnan(fault[:8]).any()
+
+
+@pytest.mark.parametrize("durations,joints", [
+    ((1, 1000), ("all",)),
+    pytest.param((1, 10, 100, 1000), ("0", "all"), marks=pytest.mark.slow)])
+def test_planar2_recovers_every_episode(durations, joints):
+    """Every kind, all three controllers (the default suite: 1 and 1000 samples on every
+    sensor at once; the slow run: the whole planar2 campaign)."""
+    episodes = campaign_episodes(robots=("planar2",), durations=durations, joints=joints)
+    rows = run_campaign(episodes, progress=False)
+    assert len(rows) == len(episodes) == 3 * len(KINDS) * len(durations) * len(joints)
+    bad = [r for r in rows if not r["recovered"]]
+    assert not bad, bad[:3]
+    for r in rows:
+        assert r["finite"] and r["theta_in_bounds"] and r["recovery_time"] <= 0.5
+        assert r["error"] <= r["error_limit"]
+        counts = r["status_counts"]
+        if r["fault"] not in ("stuck",):
+            assert counts["PA_WARN_OUTLIER"] >= r["samples"]
+
+
+def test_cli_json_rows(capsys):
+    assert main(["faults", "--robot", "carleton", "--controller", "craig", "--fault", "nan",
+                 "--fault", "jump+1000", "--samples", "10", "--joints", "all", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert len(rows) == 2
+    for r in rows:
+        assert {"robot", "controller", "fault", "samples", "recovered",
+                "recovery_time"} <= set(r)
+        assert r["robot"] == "carleton" and r["samples"] == 10 and r["recovered"]
+
+
+@pytest.mark.parametrize("args", [["--robot", "nosuch"], ["--fault", "smoke"],
+                                  ["--samples", "0"], ["--controller", "pid"]])
+def test_cli_bad_arguments_exit_2(args, capsys):
+    assert main(["faults", *args, "--no-progress"]) == 2
+    assert "error:" in capsys.readouterr().err
+
+
+def test_table_names_every_robot_and_controller():
+    from pyadapt.faults import format_table
+    rows = run_campaign([Episode("planar2", c, "nan", 10) for c in ("craig", "ekf")],
+                        progress=False)
+    text = format_table(rows)
+    assert "planar2   craig" in text and "planar2   ekf" in text
+    assert "total: 2 of 2 episodes recovered" in text
