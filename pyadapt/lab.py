@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .controller import Measurement, Reference, saturate
+from .controller import Measurement, Reference
 from .craig import Craig, CraigConfig
 from .ekf import EKF, EKFConfig
 from .labtwin import LabTwin, TwinConfig
@@ -111,19 +111,9 @@ def run_lab(run: LabRun, backend="python"):
         ref = Reference(rq[k], rqd[k], rqdd[k])
         y = twin.resolver(s)
         meas = Measurement(y)
-        try:
-            if backend == "c":
-                z = native.z
-                T = native.step(meas, ref, TS)
-                if native.last_status in (2, 3):
-                    raise FloatingPointError("controller error")
-            else:
-                z = ctrl.z
-                T = saturate(ctrl.torque(z, meas, ref), model.torque_limit)
-                ctrl.advance(meas, ref, T, TS)
-        except (np.linalg.LinAlgError, FloatingPointError):
-            done, diverged = k, True
-            break
+        stepper = native if backend == "c" else ctrl   # the same fault rules in both
+        z = stepper.z
+        T = stepper.step(meas, ref, TS)
         est = ctrl.estimates(z)
         qm, ql = twin.motor(s)[0], twin.link(s)[0]
         logs["q_m"][k], logs["q_l"][k], logs["y"][k] = qm, ql, y

@@ -138,7 +138,20 @@ def test_plant_saturation_from_spec():
     assert np.abs(res.torque).max() == pytest.approx(8.5)
 
 
-def test_non_positive_definite_estimate_is_reported_as_divergence(planar2):
-    c = Craig(planar2, CraigConfig(), theta0=[-1.0, -1.0])
-    res = simulate(planar2, c, SquareWave(2), PositionSensor("none"), SimConfig(duration=1.0))
-    assert res.diverged and res.diverged_at == 0.0
+def test_non_positive_definite_estimate_recovers_instead_of_diverging(planar2):
+    """theta0 outside its bounds is refused; an estimate that makes M indefinite mid-run is
+    reported (PA_ERR_STATE) and the controller re-initialised, not the run stopped."""
+    from pyadapt.status import PA_ERR_STATE, PA_OK
+    with pytest.raises(ValueError, match="theta0"):
+        Craig(planar2, CraigConfig(), theta0=[-1.0, -1.0])
+    from pyadapt.controller import Measurement, Reference
+    c = Craig(planar2, CraigConfig())
+    ref = Reference(np.zeros(2), np.zeros(2), np.zeros(2))
+    c.reset(np.zeros(2), ref)
+    c.z[4:] = -1.0
+    statuses = []
+    for _ in range(5):
+        assert np.all(np.isfinite(c.step(Measurement(np.zeros(2)), ref, 1e-3)))
+        statuses.append(c.last_status)
+    assert statuses == [PA_ERR_STATE] + [PA_OK] * 4
+    np.testing.assert_array_equal(c.z[4:], c.theta0)        # the last good parameters
