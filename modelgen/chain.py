@@ -47,6 +47,7 @@ class Body:
 class Chain:
     bodies: tuple
     gravity: tuple                  # gravity vector in the root frame
+    notes: tuple = ()               # remarks for the build output (massless links)
 
     @property
     def n(self):
@@ -149,24 +150,23 @@ def _homogeneous(T):
     return T[:3, :3], T[:3, 3]
 
 
-def chain_from_urdf(path, key_file, urdf_file, root: str, tip: str, gravity, lock: dict,
-                    joint_names=None) -> Chain:
-    """Parse a URDF with yourdfpy and reduce the root..tip path to a Chain (body joint names:
-    `joint_names`, else the URDF's). Raises SpecError (naming the URDF file) for a missing file,
-    unknown root/tip, a kinematic loop, an unsupported joint type on the path, a moving joint
-    hanging off the path that is not locked, or a link without <inertial> that carries mass
-    into the model."""
+def chain_from_urdf(path, key_file, urdf_file, data: bytes, root: str, tip: str, gravity,
+                    lock: dict, joint_names=None) -> Chain:
+    """Parse a URDF (the bytes `data` of `urdf_file`) with yourdfpy and reduce the root..tip
+    path to a Chain (body joint names: `joint_names`, else the URDF's). Raises SpecError
+    (naming the URDF file) for unknown root/tip, a kinematic loop, an unsupported joint type
+    on the path or a moving joint hanging off the path that is not locked. Links without
+    <inertial> are massless (as in Pinocchio and KDL), with a note in `Chain.notes`."""
+    import io
+
     import yourdfpy
 
-    if not urdf_file.is_file():
-        what = "is not a file" if urdf_file.exists() else "not found"
-        raise SpecError(path, key_file, f"URDF file {str(urdf_file)!r} {what}")
-    # yourdfpy silently "recovers" from malformed XML (logging to stderr) and fails with
-    # KeyError/AttributeError on missing names: check the file strictly first
-    _check_urdf_xml(path, key_file, urdf_file)
+    # yourdfpy silently "recovers" from malformed XML (logging to stderr), expands entities
+    # and fails with KeyError/AttributeError on missing names: check the bytes strictly first
+    _check_urdf_xml(path, key_file, urdf_file, data)
     try:
-        robot = yourdfpy.URDF.load(str(urdf_file), build_scene_graph=False, load_meshes=False,
-                                   build_collision_scene_graph=False,
+        robot = yourdfpy.URDF.load(io.BytesIO(data), build_scene_graph=False,
+                                   load_meshes=False, build_collision_scene_graph=False,
                                    load_collision_meshes=False)
     except Exception as exc:  # lxml and yourdfpy raise many types for malformed files
         raise SpecError(path, key_file, f"cannot parse URDF {str(urdf_file)!r}: "
@@ -222,9 +222,8 @@ def chain_from_urdf(path, key_file, urdf_file, root: str, tip: str, gravity, loc
         link = links[link_name]
         total = np.zeros(10)
         if link.inertial is None:
-            raise SpecError(path, key_file, f"{urdf_file.name}: link {link_name!r} has no "
-                            "<inertial> (mass, origin and inertia are required for every link "
-                            "that moves)")
+            massless.append(link_name)
+            return total + _children_pi(link_name, R, p, visited)
         Ri, pi_ = _homogeneous(link.inertial.origin)
         if link.inertial.mass is None or link.inertial.inertia is None:
             raise SpecError(path, key_file, f"{urdf_file.name}: link {link_name!r}: "
@@ -239,6 +238,10 @@ def chain_from_urdf(path, key_file, urdf_file, root: str, tip: str, gravity, loc
                             f"negative mass {mass}")
         local = pi_from_inertial(mass, pi_, Ri @ inertia @ Ri.T)
         total += transform_pi(local, R, p)
+        return total + _children_pi(link_name, R, p, visited)
+
+    def _children_pi(link_name, R, p, visited):
+        total = np.zeros(10)
         for j in children[link_name]:
             if j.name in on_path:
                 continue
@@ -259,7 +262,7 @@ def chain_from_urdf(path, key_file, urdf_file, root: str, tip: str, gravity, loc
             total += subtree_pi(j.child, R @ Rj, R @ pj + p, visited)
         return total
 
-    bodies = []
+    bodies, massless = [], []
     carry_R, carry_p = np.eye(3), np.zeros(3)   # fixed joints on the path accumulate here
     moving = [j for j in path_joints if j.type != "fixed"]
     if not moving:
@@ -299,17 +302,25 @@ def chain_from_urdf(path, key_file, urdf_file, root: str, tip: str, gravity, loc
                            R=_tuple(snap(R)), p=_tuple(snap(p, 1e-15)), axis=_tuple(axis),
                            pi=_tuple(pi), extras=extras, effort=effort))
         carry_R, carry_p = np.eye(3), np.zeros(3)
-    return Chain(bodies=tuple(bodies), gravity=tuple(float(g) for g in gravity))
+    notes = tuple(f"{urdf_file.name}: link {m!r} has no <inertial>: taken as massless"
+                  for m in sorted(set(massless)))
+    return Chain(bodies=tuple(bodies), gravity=tuple(float(g) for g in gravity), notes=notes)
 
 
-def _check_urdf_xml(path, key_file, urdf_file):
-    """Well-formed XML with a <robot> root whose <link>s and <joint>s have unique names and
-    whose joints name a type, a parent and a child link."""
+def _check_urdf_xml(path, key_file, urdf_file, data: bytes):
+    """Well-formed XML without a DTD (no entities: no expansion bombs, no external files) with
+    a <robot> root whose <link>s and <joint>s have unique names and whose joints name a type,
+    a parent and a child link."""
     from lxml import etree
 
     name = urdf_file.name
+    if b"<!DOCTYPE" in data or b"<!ENTITY" in data:
+        raise SpecError(path, key_file, f"{name}: a URDF must not contain a DOCTYPE or "
+                        "<!ENTITY> declarations (entities are not expanded)")
+    parser = etree.XMLParser(resolve_entities=False, no_network=True, load_dtd=False,
+                             huge_tree=False)
     try:
-        root = etree.parse(str(urdf_file), etree.XMLParser(resolve_entities=False)).getroot()
+        root = etree.fromstring(data, parser)
     except etree.XMLSyntaxError as exc:
         raise SpecError(path, key_file, f"{name}: not well-formed XML: {exc.msg}") from None
     if root.tag != "robot":

@@ -9,7 +9,13 @@ from __future__ import annotations
 
 import sympy as sp
 
+from .untrusted import real_range_problem
+
 FUNCTIONS = {sp.sin: "SIN", sp.cos: "COS", sp.tan: "TAN", sp.exp: "EXP", sp.log: "LOG"}
+
+
+class LiteralRangeError(ValueError):
+    """A literal of the generated code outside the float range (modelgen.untrusted)."""
 
 
 class CPrinter:
@@ -20,9 +26,13 @@ class CPrinter:
 
     def literal(self, value) -> str:
         if isinstance(value, sp.Rational) and not isinstance(value, sp.Integer):
-            text = repr(float(value.p) / float(value.q))
+            number = float(value.p) / float(value.q)
         else:
-            text = repr(float(value))
+            number = float(value)
+        problem = real_range_problem(number)
+        if problem:   # a number folded from the spec's: the float build could not hold it
+            raise LiteralRangeError(problem)
+        text = repr(number)
         if "." not in text and "e" not in text:
             text += ".0"
         return f"{self.macro}_R({text})"

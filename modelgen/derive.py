@@ -116,8 +116,11 @@ def christoffel(M: sp.Matrix, q, qd) -> sp.Matrix:
 def derive(spec: Spec) -> Derivation:
     """Derive M, C, G, Y and the EKF pieces for a spec; raises SpecError if not linear in theta."""
     if spec.kind in ("serial", "urdf"):
+        from .regular import check_regular
         from .rnea import derive_serial
-        return derive_serial(spec)
+        deriv = derive_serial(spec)
+        check_regular(spec, deriv)   # massless links may leave a joint moving nothing
+        return deriv
     names = spec.joints
     q = tuple(sp.Symbol(j, real=True) for j in names)
     qd = tuple(sp.Symbol(f"{j}_dot", real=True) for j in names)

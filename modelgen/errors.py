@@ -8,5 +8,6 @@ class SpecError(ValueError):
         self.path = str(path)
         self.key = key
         self.what = what
-        where = f"{self.path}: {key}" if key else self.path
+        shown = self.path if self.path.isprintable() else repr(self.path)  # no terminal escapes
+        where = f"{shown}: {key}" if key else shown
         super().__init__(f"{where}: {what}")

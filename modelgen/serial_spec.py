@@ -27,6 +27,7 @@ parameter of the chosen set (true values always come from the link data).
 from __future__ import annotations
 
 import math
+import os
 import re
 from dataclasses import replace
 from pathlib import Path
@@ -34,6 +35,7 @@ from pathlib import Path
 import sympy as sp
 
 from .chain import EXTRA_NAMES, chain_from_dh, chain_from_urdf
+from . import untrusted
 from .errors import SpecError
 from .params import build_parameter_set
 from .spec import Parameter, _finite_number, _identifier, _unknown_keys, parse_expression
@@ -61,7 +63,7 @@ def _number(path, key, value, constants) -> float:
         out = float(expr)
     if not math.isfinite(out) or abs(out) > 1e12:
         raise SpecError(path, key, f"must be a finite number of sensible size, got {out!r}")
-    return out
+    return untrusted.check_real(SpecError, path, key, out)
 
 
 def _vector(path, key, value, size, constants):
@@ -131,15 +133,26 @@ def _load_urdf(path, model, joints, constants):
             raise SpecError(path, f"model.{req}", "missing required key")
         if not isinstance(model[req], str) or not model[req]:
             raise SpecError(path, f"model.{req}", "expected a non-empty string")
-    urdf_file = (Path(path).parent / model["file"]).resolve()
+    # absolute but not resolved: a symlink loop is reported by the reader, not raised here
+    urdf_file = Path(os.path.abspath(Path(path).parent / model["file"]))
+    data = untrusted.read_limited(lambda _p, key, what: SpecError(path, key, what), urdf_file,
+                                  "model.file", untrusted.MAX_URDF_BYTES,
+                                  what=f"URDF file {str(urdf_file)!r}")
     lock = model.get("lock", {})
     if not isinstance(lock, dict):
         raise SpecError(path, "model.lock", "expected a table joint = position")
     lock = {k: _number(path, f"model.lock.{k}", v, constants) for k, v in lock.items()}
+    for k in lock:
+        if not isinstance(k, str) or len(k) > untrusted.MAX_NAME * 4:
+            raise SpecError(path, "model.lock", f"joint name {str(k)[:20]!r}... is too long")
     gravity = _vector(path, "model.gravity", model.get("gravity", [0.0, 0.0, -9.81]), 3,
                       constants)
-    chain = chain_from_urdf(path, "model.file", urdf_file, model["root"], model["tip"],
-                            gravity, lock, joint_names=joints)
+    try:
+        chain = chain_from_urdf(path, "model.file", urdf_file, data, model["root"], model["tip"],
+                                gravity, lock, joint_names=joints)
+    except RecursionError:
+        raise SpecError(path, "model.file", f"{urdf_file.name}: the link tree is nested too "
+                        "deeply") from None
     if joints is None:
         joints = tuple(_identifier(path, f"joints (from {urdf_file.name})",
                                    _SANITIZE.sub("_", b.joint)) for b in chain.bodies)
@@ -148,7 +161,7 @@ def _load_urdf(path, model, joints, constants):
                             "sanitising; give `joints` explicitly")
         chain = replace(chain, bodies=tuple(replace(b, joint=j)
                                             for b, j in zip(chain.bodies, joints)))
-    return chain, joints, urdf_file.read_bytes()
+    return chain, joints, data
 
 
 def load_serial_model(path, kind, model, joints, constants, overrides):
@@ -212,5 +225,11 @@ def load_serial_model(path, kind, model, joints, constants, overrides):
             where = f"parameters.{nm}" if nm in overrides else "model.initial"
             raise SpecError(path, where, f"{nm}: initial {initial[i]} lies outside its bounds "
                             f"[{lo}, {hi}]")
+        for what, value in (("true value", true[i]), ("initial", initial[i]),
+                            ("lower bound", lo), ("upper bound", hi)):
+            problem = untrusted.real_range_problem(value)
+            if problem:   # these become literals of the generated C (float build included)
+                raise SpecError(path, f"parameters.{nm}", f"{what}: {problem} (from the "
+                                "link data)")
         params.append(Parameter(nm, float(true[i]), float(initial[i]), (float(lo), float(hi))))
     return {"chain": chain, "parameter_set": pset, "source_bytes": source}, joints, tuple(params)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import hashlib
 import math
 import re
-import tomllib
+from math import comb
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,6 +22,7 @@ from sympy.parsing.sympy_parser import (
     standard_transformations,
 )
 
+from . import untrusted
 from .errors import SpecError
 
 NAME_RE = re.compile(r"^[a-z][a-z0-9_]*$")
@@ -97,7 +98,7 @@ def _finite_number(path, key, value) -> float:
         raise SpecError(path, key, f"expected a number, got {type(value).__name__} {value!r}")
     if not math.isfinite(value):
         raise SpecError(path, key, f"must be finite, got {value!r}")
-    return float(value)
+    return untrusted.check_real(SpecError, path, key, value)
 
 
 def _unknown_keys(path, prefix, table: dict, allowed: set):
@@ -118,6 +119,7 @@ def _identifier(path, key, value, pattern=SYMBOL_RE) -> str:
         raise SpecError(path, key, f"expected a string, got {type(value).__name__} {value!r}")
     if not pattern.match(value):
         raise SpecError(path, key, f"{value!r} is not a valid name (pattern {pattern.pattern})")
+    untrusted.check_c_name(SpecError, path, key, value)
     if value in RESERVED_NAMES or DERIVED_NAME_RE.match(value):
         raise SpecError(path, key, f"{value!r} is a reserved name (names ending in _dot or "
                         "starting with v_, a_, tau_ are used by the derivation)")
@@ -125,14 +127,40 @@ def _identifier(path, key, value, pattern=SYMBOL_RE) -> str:
 
 
 def _check_numbers(path, key, text, expr):
-    """Reject exponents that would blow up and numbers that are not finite doubles."""
-    for node in sp.preorder_traversal(expr):
+    """Reject exponents that would blow up, numbers the float build cannot hold, and trees
+    beyond the expression budget (untrusted.MAX_EXPRESSION_NODES / _DEPTH)."""
+    nodes, stack = 0, [(expr, 1)]
+    while stack:
+        node, depth = stack.pop()
+        nodes += 1
+        if nodes > untrusted.MAX_EXPRESSION_NODES or depth > untrusted.MAX_EXPRESSION_DEPTH:
+            raise SpecError(path, key, f"expression {text[:40]!r}... exceeds the expression "
+                            f"budget ({untrusted.MAX_EXPRESSION_NODES} nodes, nesting "
+                            f"{untrusted.MAX_EXPRESSION_DEPTH})")
+        stack.extend((arg, depth + 1) for arg in node.args)
         if isinstance(node, sp.Pow) and node.exp.is_number and (
                 not node.exp.is_Number or abs(node.exp) > MAX_EXPONENT):
             raise SpecError(path, key, f"exponent {node.exp} in {text!r} is too large or not a "
                             f"plain number (at most {MAX_EXPONENT})")
-        if isinstance(node, sp.Number) and not (node.is_finite and abs(float(node)) < 1e300):
-            raise SpecError(path, key, f"number {node} in {text!r} is not a finite double")
+        if isinstance(node, sp.Number):
+            if not node.is_finite:
+                raise SpecError(path, key, f"number {node} in {text!r} is not finite")
+            problem = untrusted.real_range_problem(node)
+            if problem:
+                raise SpecError(path, key, f"number in {text!r}: {problem}")
+
+
+def expanded_terms(expr) -> int:
+    """An upper bound on the number of terms of sp.expand(expr): sums add, products multiply,
+    a k-th power of t terms has at most C(t + k - 1, k) (the derivation multiplies out)."""
+    if expr.is_Add:
+        return sum(expanded_terms(a) for a in expr.args)
+    if expr.is_Mul:
+        return math.prod(expanded_terms(a) for a in expr.args)
+    if expr.is_Pow and expr.exp.is_Integer and expr.exp > 0:
+        t, k = expanded_terms(expr.base), int(expr.exp)
+        return comb(t + k - 1, k) if t > 1 else 1
+    return 1
 
 
 def parse_expression(path, key, text, symbols: dict) -> sp.Expr:
@@ -143,6 +171,9 @@ def parse_expression(path, key, text, symbols: dict) -> sp.Expr:
         raise SpecError(path, key, f"expected an expression string, got {type(text).__name__}")
     if not text.strip():
         raise SpecError(path, key, "empty expression")
+    if len(text) > untrusted.MAX_EXPRESSION_CHARS:
+        raise SpecError(path, key, f"expression of {len(text)} characters (at most "
+                        f"{untrusted.MAX_EXPRESSION_CHARS})")
     if "__" in text or any(c in text for c in ";:'\"[]{}\\@=<>!&|~`$#"):
         raise SpecError(path, key, f"expression {text!r} contains characters that are not allowed")
     local = dict(EXPRESSION_FUNCTIONS)
@@ -176,6 +207,10 @@ def parse_expression(path, key, text, symbols: dict) -> sp.Expr:
         raise SpecError(path, key, f"unknown symbol {unknown[0]!r} in {text!r}")
     if expr.has(sp.zoo, sp.oo, -sp.oo, sp.nan):
         raise SpecError(path, key, f"expression {text!r} is not finite")
+    terms = expanded_terms(expr)
+    if terms > untrusted.MAX_EXPANDED_TERMS:
+        raise SpecError(path, key, f"expression {text[:60]!r} multiplies out to up to {terms} "
+                        f"terms (expression budget: {untrusted.MAX_EXPANDED_TERMS})")
     return expr
 
 
@@ -245,6 +280,8 @@ def _load_parameters(path, table) -> tuple[Parameter, ...]:
 def _joint_names(path, joints) -> tuple:
     if not isinstance(joints, list) or not joints:
         raise SpecError(path, "joints", "expected a non-empty list of joint names")
+    if len(joints) > untrusted.MAX_JOINTS:
+        raise SpecError(path, "joints", f"{len(joints)} joints (at most {untrusted.MAX_JOINTS})")
     joints = tuple(_identifier(path, f"joints[{i}]", j) for i, j in enumerate(joints))
     if len(set(joints)) != len(joints):
         dup = next(j for j in joints if joints.count(j) > 1)
@@ -255,18 +292,8 @@ def _joint_names(path, joints) -> tuple:
 def load_spec(path) -> Spec:
     """Load and validate a robot spec; raises SpecError on any problem."""
     path = Path(path)
-    try:
-        raw_bytes = path.read_bytes()
-    except FileNotFoundError:
-        raise SpecError(path, None, "file not found") from None
-    except OSError as exc:
-        raise SpecError(path, None, f"cannot read file: {exc.strerror}") from None
-    try:
-        data = tomllib.loads(raw_bytes.decode("utf-8"))
-    except UnicodeDecodeError:
-        raise SpecError(path, None, "not a UTF-8 text file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SpecError(path, None, f"not valid TOML: {exc}") from None
+    raw_bytes = untrusted.read_limited(SpecError, path, None, untrusted.MAX_SPEC_BYTES)
+    data = untrusted.parse_toml(SpecError, path, raw_bytes)
     if not data:
         raise SpecError(path, None, "empty spec (expected keys name, joints, model, parameters)")
     _unknown_keys(path, "", data, TOP_LEVEL_KEYS)
@@ -294,9 +321,13 @@ def load_spec(path) -> Spec:
                         f"(pattern {NAME_RE.pattern})")
     if name == "pa" or name.startswith("pa_"):
         raise SpecError(path, "name", f"{name!r} collides with the C runtime's pa_ prefix")
+    untrusted.check_c_name(SpecError, path, "name", name, untrusted.MAX_ROBOT_NAME)
     description = data.get("description", "")
     if not isinstance(description, str):
         raise SpecError(path, "description", "expected a string")
+    if len(description) > untrusted.MAX_DESCRIPTION:
+        raise SpecError(path, "description", f"{len(description)} characters (at most "
+                        f"{untrusted.MAX_DESCRIPTION})")
 
     joints = None
     if "joints" in data:

@@ -138,11 +138,6 @@ UR5_SPEC = urdf_spec(('file = "toy.urdf"', 'file = "ur5_robot.urdf"'),
 
 # case -> (spec text, URDF text (None: not written), URDF file name, key, message fragments)
 URDF_CASES = {
-    "missing_inertial": (URDF_SPEC, robot([LINKS[0], LINKS[1], link("l2", with_inertial=False),
-                                           LINKS[3]], JOINTS),
-                         "toy.urdf", "model.file", ["'l2'", "has no <inertial>"]),
-    "missing_inertial_ur5": (UR5_SPEC, ur5_without_forearm_inertial(), "ur5_robot.urdf",
-                             "model.file", ["'forearm_link'", "has no <inertial>"]),
     "inertial_without_mass": (URDF_SPEC, GOOD_URDF.replace('<mass value="1.0"/>', "", 2),
                               "toy.urdf", "model.file", ["'l1'", "needs <mass> and <inertia>"]),
     "negative_urdf_mass": (URDF_SPEC, GOOD_URDF.replace('<mass value="1.0"/>',
@@ -182,7 +177,7 @@ URDF_CASES = {
     "missing_urdf_file": (urdf_spec(('file = "toy.urdf"', 'file = "nowhere.urdf"')), None,
                           "nowhere.urdf", "model.file", ["not found"]),
     "urdf_file_is_a_folder": (urdf_spec(('file = "toy.urdf"', 'file = "."')), None, "",
-                              "model.file", ["is not a file"]),
+                              "model.file", ["is a folder"]),
     "truncated_xml": (URDF_SPEC, GOOD_URDF[:GOOD_URDF.index('<joint name="j3"') + 30],
                       "toy.urdf", "model.file", ["not well-formed XML"]),
     "not_xml": (URDF_SPEC, "this is not XML\n", "toy.urdf", "model.file",
@@ -429,8 +424,6 @@ def test_dh_numbers_may_be_expressions_over_constants(tmp_path):
 
 # --- the CLI: exit code 2, one error line, nothing written --------------------------------------
 CLI_CASES = {   # case -> (URDF_CASES or DH_CASES entry, extra fragments the line must contain)
-    "missing_inertial": ("urdf", ["'l2'"]),
-    "missing_inertial_ur5": ("urdf", ["'forearm_link'"]),
     "loop_two_parents": ("urdf", ["'l3'", "'j4'"]),
     "loop_cycle": ("urdf", ["'l3'"]),
     "floating_joint_on_path": ("urdf", ["'j1'"]),
