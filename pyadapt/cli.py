@@ -1,6 +1,6 @@
 """pyadapt command line: simulate an experiment file, reproduce the paper's simulation study.
 
-Exit codes: 0 success, 2 bad input, 1 internal failure.
+Exit codes: 0 success, 2 bad input or a diverged `simulate` run, 1 internal failure.
 """
 from __future__ import annotations
 
@@ -9,13 +9,19 @@ import os
 import sys
 from pathlib import Path
 
-from modelgen.atomic import atomic_dir
+from modelgen.atomic import OutputError, atomic_dir
 from modelgen.errors import SpecError
 
 from .experiment import ExperimentError
 
 
 DEFAULT_REPRODUCE_OUT = "out/reproduce"
+MAX_BENCH_STEPS = 100_000_000
+
+
+def _holds(*names):
+    """Ownership test for atomic_dir: an earlier output of the same command."""
+    return lambda folder: any((folder / name).is_file() for name in names)
 
 
 def cmd_simulate(args) -> int:
@@ -26,12 +32,19 @@ def cmd_simulate(args) -> int:
 
     def fill(tmp):
         result, metrics = run_experiment(exp, backend=args.backend, progress=not args.no_progress)
+        metrics["diverged_reason"] = result.diverged_reason
+        metrics["diverged_at"] = result.diverged_at
         write_outputs(tmp, exp, result, metrics)
         return metrics
 
-    metrics = atomic_dir(out, fill)
+    metrics = atomic_dir(out, fill, owned=_holds("metrics.json"), force=args.force,
+                         what="not a pyadapt simulate output")
     peak = ", ".join("—" if v is None else f"{v:.4f}" for v in metrics["peak_error"])
     print(f"{exp.label()}: peak error [{peak}] rad, diverged={metrics['diverged']} -> {out}")
+    if metrics["diverged"]:   # documented: exit 2, the outputs are kept for the diagnosis
+        print(f"error: {args.experiment}: diverged at t = {metrics['diverged_at']:.4g} s: "
+              f"{metrics['diverged_reason']}", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -39,17 +52,22 @@ def cmd_reproduce(args) -> int:
     from .reproduce import reproduce
 
     out = Path(args.out)
+    if args.workers is not None and not 1 <= args.workers <= 256:
+        raise ExperimentError("--workers", None, f"expected 1..256, got {args.workers}")
     if args.experiments:
         from .lab import reproduce_experiments
         out = Path(args.out if args.out != DEFAULT_REPRODUCE_OUT else "out/experiments")
         records = atomic_dir(out, lambda tmp: reproduce_experiments(
             tmp, backend=args.backend, quick=args.quick, workers=args.workers,
-            progress=not args.no_progress))
+            progress=not args.no_progress), owned=_holds("experiments.json", "report.md"),
+            force=args.force, what="not a pyadapt reproduce output")
         print(f"{len(records)} lab-twin runs -> {out / 'report.md'}")
         return 0
     results = atomic_dir(out, lambda tmp: reproduce(tmp, quick=args.quick, workers=args.workers,
                                                       progress=not args.no_progress,
-                                                      backend=args.backend))
+                                                      backend=args.backend),
+                         owned=_holds("results.json", "report.md"), force=args.force,
+                         what="not a pyadapt reproduce output")
     paper = [c for c in results["cases"] if c["group"] == "paper"]
     print(f"{len(results['cases'])} cases ({len(paper)} paper cases) in "
           f"{results['wall_seconds']:.0f} s -> {out / 'report.md'}")
@@ -59,6 +77,10 @@ def cmd_reproduce(args) -> int:
 def cmd_bench(args) -> int:
     from .bench import dumps, format_serial_table, format_table, run_bench, run_serial_bench
 
+    if args.steps > MAX_BENCH_STEPS:
+        raise ExperimentError("--steps", None, f"at most {MAX_BENCH_STEPS} steps, got {args.steps}")
+    if not args.python_seconds <= 1e5:
+        raise ExperimentError("--python-seconds", None, f"at most 1e5 s, got {args.python_seconds}")
     if args.serial:
         if args.steps < 1000:
             raise ExperimentError("--steps", None, "need at least 1000 steps")
@@ -86,6 +108,8 @@ def main(argv=None) -> int:
     s.add_argument("--backend", default="python", choices=["python", "c"],
                    help="python reference or the generated C core (sampled mode)")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
+    s.add_argument("--force", action="store_true",
+                   help="replace an existing --out folder that is not a simulate output")
     s.set_defaults(func=cmd_simulate)
     r = sub.add_parser("reproduce", help="the paper's simulation study -> report.md, results.json")
     r.add_argument("--out", default=DEFAULT_REPRODUCE_OUT,
@@ -98,6 +122,8 @@ def main(argv=None) -> int:
     r.add_argument("--backend", default="python", choices=["python", "c"],
                    help="run the sampled-mode cases on the C core (continuous mode: Python)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument("--force", action="store_true",
+                   help="replace an existing --out folder that is not a reproduce output")
     r.set_defaults(func=cmd_reproduce)
     b = sub.add_parser("bench", help="C step times (median/p99/max) and closed-loop C vs Python")
     b.add_argument("--json", action="store_true", help="print JSON instead of a table")
@@ -114,7 +140,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ExperimentError, SpecError) as exc:
+    except (ExperimentError, SpecError, OutputError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -22,11 +22,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from modelgen import untrusted
+
 from .baselines import ComputedTorque, ComputedTorqueConfig
+from .budget import check_run
 from .craig import Craig, CraigConfig
 from .ekf import EKF, EKFConfig
 from .lee_khalil import LeeKhalil, LeeKhalilConfig
@@ -128,6 +131,33 @@ def _check_param(path, key, value, fld):
             raise ExperimentError(path, where, f"must not be negative, got {v!r}")
 
 
+def _culprit(exp: Experiment, model) -> str:
+    """The [params] key whose list makes the controller fail (a gain list of the wrong length
+    otherwise surfaces as numpy's broadcast message), with the lengths it accepts."""
+    lists = [k for k, v in exp.params.items() if isinstance(v, list)]
+    for key in lists:
+        alone = {k: v for k, v in exp.params.items() if k == key or k not in lists}
+        try:
+            dataclasses.replace(exp, params=alone).make_controller(model)
+        except (ValueError, TypeError):
+            sizes = sorted({model.n, model.p, 2 * model.n + model.p})
+            ok = [k for k in sizes if _builds(exp, model, alone, key, k)]
+            raise ExperimentError(exp.source, f"params.{key}", f"a list of "
+                                  f"{len(exp.params[key])} values does not fit: expected a "
+                                  f"number or a list of {' or '.join(map(str, ok)) or '?'} "
+                                  f"(n = {model.n} joints, p = {model.p} parameters)") from None
+    return "params"
+
+
+def _builds(exp, model, params, key, length) -> bool:
+    trial = dict(params, **{key: [float(params[key][0])] * length})
+    try:
+        dataclasses.replace(exp, params=trial).make_controller(model)
+        return True
+    except (ValueError, TypeError):
+        return False
+
+
 def validate(exp: Experiment) -> Experiment:
     """Check every field (builds the robot, controller, sensor and trajectory once)."""
     path = exp.source
@@ -159,9 +189,11 @@ def validate(exp: Experiment) -> Experiment:
                                   f"(allowed: {', '.join(sorted(fields))})")
         _check_param(path, key, value, fields[key])
     try:
-        exp.make_controller(model)
+        controller = exp.make_controller(model)
     except (ValueError, TypeError) as exc:
-        raise ExperimentError(path, "params", str(exc)) from None
+        raise ExperimentError(path, _culprit(exp, model), str(exc)) from None
+    check_run(ExperimentError, path, n=model.n, nz=len(controller.z), duration=exp.duration,
+              Ts=exp.Ts, substeps=exp.plant_substeps)
     try:
         exp.make_sensor()
     except ValueError as exc:
@@ -175,12 +207,8 @@ def validate(exp: Experiment) -> Experiment:
 
 def load_experiment(path) -> Experiment:
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ExperimentError(path, None, "file not found") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ExperimentError(path, None, f"not valid TOML: {exc}") from None
+    data = untrusted.parse_toml(ExperimentError, path, untrusted.read_limited(
+        ExperimentError, path, None, untrusted.MAX_SPEC_BYTES))
     extra = sorted(set(data) - TOP_KEYS)
     if extra:
         raise ExperimentError(path, extra[0], f"unknown key (allowed: {', '.join(sorted(TOP_KEYS))})")
@@ -191,7 +219,7 @@ def load_experiment(path) -> Experiment:
     if not isinstance(robot, str):
         raise ExperimentError(path, "robot", "expected a robot name or spec path")
     if robot.endswith(".toml"):
-        robot = str((path.parent / robot).resolve())
+        robot = os.path.abspath(path.parent / robot)   # not resolve(): symlink loops
     elif not (ROBOTS_DIR / f"{robot}.toml").exists():
         raise ExperimentError(path, "robot", f"no bundled robot {robot!r} in {ROBOTS_DIR}")
     for table in ("trajectory", "noise", "params"):

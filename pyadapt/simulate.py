@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .controller import Measurement, Reference, saturate
+from .divergence import c_stop_reason, failed_step_reason, stop_reason
 from .integrate import rk4_step
 
 
@@ -49,6 +50,7 @@ class SimResult:
     diverged: bool = False
     diverged_at: float | None = None
     Ts: float = 1e-3
+    diverged_reason: str | None = None   # what stopped the run (pyadapt.divergence)
 
     @property
     def error(self):
@@ -154,7 +156,7 @@ def simulate(model, controller, trajectory, sensor, cfg: SimConfig, theta_plant=
     log_t = np.empty(nlog)
     log_q, log_qd, log_qdes, log_qddes, log_T = (np.empty((nlog, n)) for _ in range(5))
     est_log = {}
-    diverged, diverged_at = False, None
+    diverged, diverged_at, reason = False, None, None
 
     iterator = range(steps)
     if progress:
@@ -167,9 +169,10 @@ def simulate(model, controller, trajectory, sensor, cfg: SimConfig, theta_plant=
         y = sensor.measure(q)
         try:
             q_next, qd_next, T = advance(k, q, qd, y)
-        except (np.linalg.LinAlgError, FloatingPointError):
+        except (np.linalg.LinAlgError, FloatingPointError) as exc:
             # e.g. an estimated mass matrix that is no longer positive definite
             diverged, diverged_at = True, k * cfg.Ts
+            reason = failed_step_reason(exc)
             break
         if k % keep == 0:
             log_t[stored] = k * cfg.Ts
@@ -181,8 +184,9 @@ def simulate(model, controller, trajectory, sensor, cfg: SimConfig, theta_plant=
                 est_log.setdefault(key, np.empty((nlog, np.size(val))))[stored] = val
             stored += 1
         q, qd = q_next, qd_next
-        if (not np.all(np.isfinite(controller.z)) or not np.all(np.isfinite(q))
-                or np.abs(q - refs[0][2 * m * (k + 1)]).max() > cfg.divergence_error):
+        reason = stop_reason(model, controller.z, q, qd, refs[0][2 * m * (k + 1)],
+                             cfg.divergence_error)
+        if reason:
             diverged, diverged_at = True, (k + 1) * cfg.Ts
             break
     sl = slice(0, stored)
@@ -190,7 +194,7 @@ def simulate(model, controller, trajectory, sensor, cfg: SimConfig, theta_plant=
     theta_hat = est.get("theta_hat", np.tile(model.theta_true, (stored, 1)))
     return SimResult(t=log_t[sl], q=log_q[sl], qd=log_qd[sl], q_des=log_qdes[sl],
                      qd_des=log_qddes[sl], torque=log_T[sl], theta_hat=theta_hat, estimates=est, diverged=diverged,
-                     diverged_at=diverged_at, Ts=cfg.Ts * keep)
+                     diverged_at=diverged_at, Ts=cfg.Ts * keep, diverged_reason=reason)
 
 
 def _simulate_c(model, controller, trajectory, sensor, cfg, theta_plant, q0, real):
@@ -230,4 +234,7 @@ def _simulate_c(model, controller, trajectory, sensor, cfg, theta_plant, q0, rea
                      qd_des=rqd[:done][::keep], torque=tau[sl], theta_hat=theta_hat,
                      estimates=est, diverged=native.last_diverged,
                      diverged_at=done * cfg.Ts if native.last_diverged else None,
-                     Ts=cfg.Ts * keep)
+                     Ts=cfg.Ts * keep,
+                     diverged_reason=c_stop_reason(model, q, qd, rq, tau, Z, done, steps,
+                                                   cfg.divergence_error)
+                     if native.last_diverged else None)

@@ -1,0 +1,50 @@
+"""Why a closed-loop run stopped: one sentence naming the joint, the threshold or the state.
+
+`stop_reason` is checked after every sample of the Python loop; `failed_step_reason` describes
+an exception of a controller or plant step; `c_stop_reason` describes a stop of the C loop,
+which reports the sample but not the cause.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def _first_bad(values):
+    bad = np.flatnonzero(~np.isfinite(np.asarray(values, float)))
+    return int(bad[0]) if bad.size else None
+
+
+def stop_reason(model, z, q, qd, q_ref, threshold) -> str | None:
+    """None while the run is healthy, else what went wrong after this sample."""
+    for what, values in (("position", q), ("velocity", qd)):
+        i = _first_bad(values)
+        if i is not None:
+            return f"the plant {what} of joint {model.joints[i]!r} became non-finite ({values[i]})"
+    i = _first_bad(z)
+    if i is not None:
+        return f"the controller state became non-finite (element {i} of {len(z)}: {z[i]})"
+    err = np.abs(np.asarray(q) - np.asarray(q_ref))
+    j = int(np.argmax(err))
+    if err[j] > threshold:
+        return (f"joint {model.joints[j]!r}: tracking error {err[j]:.4g} rad exceeded "
+                f"divergence_error = {threshold:g} rad")
+    return None
+
+
+def failed_step_reason(exc) -> str:
+    if isinstance(exc, np.linalg.LinAlgError):
+        return f"a factorisation failed: {exc}"
+    return f"the step failed: {exc}"
+
+
+def c_stop_reason(model, q, qd, rq, tau, Z, done, steps, threshold) -> str:
+    last = ""
+    if done > 0:
+        err = np.abs(q[done - 1] - rq[done - 1])
+        j = int(np.argmax(err))
+        last = (f"; at the last completed sample joint {model.joints[j]!r} had the largest "
+                f"error, {err[j]:.4g} rad")
+    return (f"the C loop stopped after {done} of {steps} samples: a controller step failed "
+            f"(non-finite torque or state, estimated M not positive definite), the state "
+            f"became non-finite or |q - q_d| exceeded divergence_error = {threshold:g} rad{last} "
+            "(--backend python names the cause)")
