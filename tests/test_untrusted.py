@@ -623,3 +623,45 @@ def test_divergence_reasons():
     assert "joint 'b': tracking error 2 rad exceeded divergence_error = 1 rad" == stop_reason(
         M, np.zeros(3), np.array([0.0, 2.0]), np.zeros(2), np.zeros(2), 1.0)
     assert "factorisation failed" in failed_step_reason(np.linalg.LinAlgError("not PD"))
+
+
+# --- the escaping and the term bound, on random input ----------------------------------------
+def test_comment_text_is_inert_for_random_hostile_strings():
+    import random
+
+    alphabet = list("*/\\?#$()\"'\n\r\t\x00\x0b\x0c\x1b ab") + ["\u202e", "\u2028", "\u2029",
+                                                              "\u200b", "\ufeff", "é", "\x85"]
+    rng = random.Random(5)
+    for _ in range(3000):
+        text = "".join(rng.choice(alphabet) for _ in range(rng.randint(0, 30)))
+        out = untrusted.comment_text(text)
+        assert out.isprintable() or out == ""
+        for bad in ("*/", "/*", "??", "\\", "\n", "\r", "\u2028", "\u202e"):
+            assert bad not in out, (text, out)
+    assert untrusted.file_label("a\n$(x)*/.toml") == "a___x___.toml"
+
+
+def test_expanded_terms_bounds_sympy_expand():
+    import random
+
+    import sympy as sp
+
+    from modelgen.spec import expanded_terms
+
+    q1, q2, t = sp.symbols("q1 q2 t", real=True)
+    atoms = [q1, q2, t, sp.cos(q1), sp.sin(q2), sp.Integer(2)]
+    rng = random.Random(7)
+
+    def rand(depth):
+        if depth == 0 or rng.random() < 0.3:
+            return rng.choice(atoms)
+        kind = rng.choice(["add", "mul", "pow"])
+        if kind == "add":
+            return sp.Add(*(rand(depth - 1) for _ in range(rng.randint(2, 3))))
+        if kind == "mul":
+            return sp.Mul(*(rand(depth - 1) for _ in range(2)))
+        return sp.Pow(rand(depth - 1), rng.randint(2, 4))
+
+    for _ in range(200):
+        e = rand(3)
+        assert len(sp.Add.make_args(sp.expand(e))) <= expanded_terms(e), e
