@@ -105,7 +105,12 @@ def run_concurrent(tmp_path, two_specs, builds):
     polls, missing, partial, replaced = 0, 0, 0, 0
     running = set(pids)
     codes = []
+    deadline = time.monotonic() + 60 + 2 * builds
     while running:
+        if time.monotonic() > deadline:   # a hung child (fork in a threaded process)
+            for pid in running:
+                os.kill(pid, signal.SIGKILL)
+            pytest.fail(f"builds did not finish in time: {running}")
         polls += 1
         try:
             fd = os.open(target, os.O_RDONLY | os.O_DIRECTORY)
