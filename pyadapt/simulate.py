@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .controller import Measurement, Reference, saturate
+from .divergence import c_stop_reason, failed_step_reason, stop_reason
 from .integrate import rk4_step
 
 
@@ -57,6 +58,7 @@ class SimResult:
     status: np.ndarray = field(default_factory=lambda: np.zeros(0, int))  # every step's status
     outliers: int = 0            # samples with a rejected joint
     recoveries: int = 0          # re-initialisations from the measurement
+    diverged_reason: str | None = None   # what stopped the run (pyadapt.divergence)
 
     @property
     def error(self):
@@ -179,7 +181,7 @@ def simulate(model, controller, trajectory, sensor, cfg: SimConfig, theta_plant=
     log_t = np.empty(nlog)
     log_q, log_qd, log_qdes, log_qddes, log_T = (np.empty((nlog, n)) for _ in range(5))
     est_log = {}
-    diverged, diverged_at = False, None
+    diverged, diverged_at, reason = False, None, None
 
     iterator = range(steps)
     if progress:
@@ -199,9 +201,10 @@ def simulate(model, controller, trajectory, sensor, cfg: SimConfig, theta_plant=
             yprev = y.copy()
         try:
             q_next, qd_next, T = advance(k, q, qd, y)
-        except (np.linalg.LinAlgError, FloatingPointError):
+        except (np.linalg.LinAlgError, FloatingPointError) as exc:
             # e.g. an estimated mass matrix that is no longer positive definite
             diverged, diverged_at = True, k * cfg.Ts
+            reason = failed_step_reason(exc)
             break
         statuses[k] = controller.last_status
         ndone = k + 1
@@ -215,8 +218,9 @@ def simulate(model, controller, trajectory, sensor, cfg: SimConfig, theta_plant=
                 est_log.setdefault(key, np.empty((nlog, np.size(val))))[stored] = val
             stored += 1
         q, qd = q_next, qd_next
-        if (not np.all(np.isfinite(controller.z)) or not np.all(np.isfinite(q))
-                or np.abs(q - refs[0][2 * m * (k + 1)]).max() > cfg.divergence_error):
+        reason = stop_reason(model, controller.z, q, qd, refs[0][2 * m * (k + 1)],
+                             cfg.divergence_error)
+        if reason:
             diverged, diverged_at = True, (k + 1) * cfg.Ts
             break
     sl = slice(0, stored)
@@ -226,7 +230,7 @@ def simulate(model, controller, trajectory, sensor, cfg: SimConfig, theta_plant=
                      qd_des=log_qddes[sl], torque=log_T[sl], theta_hat=theta_hat, estimates=est,
                      diverged=diverged, diverged_at=diverged_at, Ts=cfg.Ts * keep,
                      status=statuses[:ndone], outliers=controller.outliers,
-                     recoveries=controller.recoveries)
+                     recoveries=controller.recoveries, diverged_reason=reason)
 
 
 def _simulate_c(model, controller, trajectory, sensor, cfg, theta_plant, q0, real, faults=None):
@@ -270,4 +274,7 @@ def _simulate_c(model, controller, trajectory, sensor, cfg, theta_plant, q0, rea
                      estimates=est, diverged=native.last_diverged,
                      diverged_at=done * cfg.Ts if native.last_diverged else None,
                      Ts=cfg.Ts * keep, status=status, outliers=counters["outliers"],
-                     recoveries=counters["recoveries"])
+                     recoveries=counters["recoveries"],
+                     diverged_reason=c_stop_reason(model, q, qd, rq, tau, Z, done, steps,
+                                                   cfg.divergence_error)
+                     if native.last_diverged else None)
