@@ -41,6 +41,7 @@ class Body:
     to_joint: tuple | None = None   # 10x10 map link-frame pi -> joint-frame pi (DH), else None
     extras: dict = field(default_factory=dict)   # true ia, fv, fc
     effort: float | None = None     # actuator limit from the URDF
+    position_range: tuple | None = None   # URDF <limit lower upper> (gain rules sample M there)
 
 
 @dataclass(frozen=True)
@@ -290,6 +291,10 @@ def chain_from_urdf(path, key_file, urdf_file, root: str, tip: str, gravity, loc
         effort = None
         if j.limit is not None and j.limit.effort is not None and float(j.limit.effort) > 0:
             effort = float(j.limit.effort)
+        position_range = None
+        if j.type != "continuous" and j.limit is not None and j.limit.lower is not None \
+                and j.limit.upper is not None and float(j.limit.lower) < float(j.limit.upper):
+            position_range = (float(j.limit.lower), float(j.limit.upper))
         extras = {}
         if j.dynamics is not None:
             extras["fv"] = float(j.dynamics.damping or 0.0)
@@ -297,7 +302,8 @@ def chain_from_urdf(path, key_file, urdf_file, root: str, tip: str, gravity, loc
         name = joint_names[len(bodies)] if joint_names is not None else j.name
         bodies.append(Body(joint=name, type="prismatic" if j.type == "prismatic" else "revolute",
                            R=_tuple(snap(R)), p=_tuple(snap(p, 1e-15)), axis=_tuple(axis),
-                           pi=_tuple(pi), extras=extras, effort=effort))
+                           pi=_tuple(pi), extras=extras, effort=effort,
+                           position_range=position_range))
         carry_R, carry_p = np.eye(3), np.zeros(3)
     return Chain(bodies=tuple(bodies), gravity=tuple(float(g) for g in gravity))
 

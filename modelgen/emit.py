@@ -16,6 +16,8 @@ from .atomic import atomic_dir
 from .casadi_c import CasadiBlock, sx_key
 from .cprint import CPrinter
 from .emit_control import control_header, control_source
+from .emit_defaults import defaults_header, defaults_source
+from .gains import model_based_gains
 from .emit_build import cmake_lists, makefile
 from .derive import Derivation, derive
 from .spec import Spec
@@ -433,6 +435,7 @@ def render(spec: Spec, deriv: Derivation | None = None) -> dict:
     source = em.source()
     header = em.header()
     total = sum(em.ops.values())
+    gains = model_based_gains(spec, deriv)
     files = {
         f"{spec.name}_model.h": stamp(spec, total, f"{spec.name} model kernels (header)") + header,
         f"{spec.name}_model.c": stamp(spec, total, f"{spec.name} model kernels") + source,
@@ -440,6 +443,10 @@ def render(spec: Spec, deriv: Derivation | None = None) -> dict:
         + control_header(spec),
         f"{spec.name}_control.c": stamp(spec, total, f"{spec.name} controller steps (glue for "
                                         "csrc/pa_control_impl.h)") + control_source(spec),
+        f"{spec.name}_defaults.h": stamp(spec, total, f"{spec.name} default controller "
+                                         "configurations (header)") + defaults_header(gains),
+        f"{spec.name}_defaults.c": stamp(spec, total, f"{spec.name} default controller "
+                                         "configurations") + defaults_source(gains, spec),
         "model.json": model_json(spec, deriv, em.ops),
         "CMakeLists.txt": cmake_lists(spec),
         "Makefile": makefile(spec),

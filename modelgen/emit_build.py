@@ -28,7 +28,8 @@ def cmake_lists(spec: Spec) -> str:
     lib = f"{name}_pyadapt"
     lines = _header(spec, "CMake build") + [
         "#",
-        f"# Static library lib{lib}.a (target {lib}) from {name}_model.c and {name}_control.c",
+        f"# Static library lib{lib}.a (target {lib}) from {name}_model.c, {name}_control.c and",
+        f"# {name}_defaults.c (the model-based default configurations)",
         "# with the headers of pyadapt's csrc/; C99, no dependency beyond libm.",
         "#",
         "#   standalone:  cmake -S . -B build && cmake --build build",
@@ -48,7 +49,8 @@ def cmake_lists(spec: Spec) -> str:
         "",
         f"add_library({lib} STATIC",
         f'    "${{CMAKE_CURRENT_LIST_DIR}}/{name}_model.c"',
-        f'    "${{CMAKE_CURRENT_LIST_DIR}}/{name}_control.c")',
+        f'    "${{CMAKE_CURRENT_LIST_DIR}}/{name}_control.c"',
+        f'    "${{CMAKE_CURRENT_LIST_DIR}}/{name}_defaults.c")',
         f"target_include_directories({lib} PUBLIC",
         '    "${CMAKE_CURRENT_LIST_DIR}"',
         '    "${PYADAPT_CSRC_DIR}")',
@@ -74,7 +76,7 @@ def makefile(spec: Spec) -> str:
     t = "\t"
     lines = _header(spec, "GNU make build") + [
         "#",
-        f"# Static library {lib} from {name}_model.c and {name}_control.c with the",
+        f"# Static library {lib} from {name}_model.c, {name}_control.c and {name}_defaults.c with the",
         "# headers of pyadapt's csrc/; C99, no dependency beyond libm (link the firmware with -lm).",
         "#",
         f"#   make -C generated/{name} [BUILD=dir] [REAL=double|float] [CSRC=path/to/csrc]",
@@ -84,7 +86,8 @@ def makefile(spec: Spec) -> str:
         "# Outputs (objects, the archive and a record of the flags, so that changing REAL or CFLAGS",
         "# rebuilds) go to BUILD (default: this folder). Without make, from the repository root:",
         f"#   gcc -std=c99 -O2 -Igenerated/{name} -Icsrc -c generated/{name}/{name}_model.c "
-        f"generated/{name}/{name}_control.c && ar rcs {lib} {name}_model.o {name}_control.o",
+        f"generated/{name}/{name}_control.c generated/{name}/{name}_defaults.c && "
+        f"ar rcs {lib} {name}_model.o {name}_control.o {name}_defaults.o",
         "",
         "HERE := $(patsubst %/,%,$(dir $(lastword $(MAKEFILE_LIST))))",
         "CSRC ?= $(HERE)/../../csrc",
@@ -103,10 +106,11 @@ def makefile(spec: Spec) -> str:
         "endif",
         "",
         "ALL_CFLAGS := -std=c99 $(WARN) $(CFLAGS) $(REAL_FLAG) -I$(HERE) -I$(CSRC)",
-        f"OBJS := $(BUILD)/{name}_model.o $(BUILD)/{name}_control.o",
+        f"OBJS := $(BUILD)/{name}_model.o $(BUILD)/{name}_control.o $(BUILD)/{name}_defaults.o",
         f"LIB := $(BUILD)/{lib}",
         f"FLAGS_RECORD := $(BUILD)/{name}_pyadapt.flags",
-        f"HEADERS := $(HERE)/{name}_model.h $(HERE)/{name}_control.h $(wildcard $(CSRC)/pa_*.h)",
+        f"HEADERS := $(HERE)/{name}_model.h $(HERE)/{name}_control.h $(HERE)/{name}_defaults.h "
+        "$(wildcard $(CSRC)/pa_*.h)",
         "",
         ".PHONY: all clean FORCE",
         "",
@@ -120,6 +124,9 @@ def makefile(spec: Spec) -> str:
         f"{t}$(CC) $(ALL_CFLAGS) -c $< -o $@",
         "",
         f"$(BUILD)/{name}_control.o: $(HERE)/{name}_control.c $(HEADERS) $(FLAGS_RECORD)",
+        f"{t}$(CC) $(ALL_CFLAGS) -c $< -o $@",
+        "",
+        f"$(BUILD)/{name}_defaults.o: $(HERE)/{name}_defaults.c $(HEADERS) $(FLAGS_RECORD)",
         f"{t}$(CC) $(ALL_CFLAGS) -c $< -o $@",
         "",
         "# rewritten only when the compiler or the flags change",

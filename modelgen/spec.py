@@ -44,9 +44,10 @@ RESERVED_NAMES = set(EXPRESSION_FUNCTIONS) | {
     "int", "double", "float", "const", "return", "void", "if", "for", "while",
 }
 
-TOP_LEVEL_KEYS = {"name", "description", "joints", "model", "parameters", "constants", "limits"}
+TOP_LEVEL_KEYS = {"name", "description", "joints", "model", "parameters", "constants", "limits",
+                  "sensors"}
 PARAMETER_KEYS = {"true", "initial", "bounds", "description"}
-LIMIT_KEYS = {"torque"}
+LIMIT_KEYS = {"torque", "position"}
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,9 @@ class Spec:
     # kinds "serial" and "urdf": the kinematic chain and the parameter set (modelgen.params)
     chain: object = None
     parameter_set: object = None
+    # [limits] position and [sensors] (modelgen.gains: model-based default gains)
+    position_limit: tuple | None = None
+    sensors: object = None
 
     @property
     def n(self) -> int:
@@ -351,8 +355,14 @@ def load_spec(path) -> Spec:
         if all(e is not None for e in efforts):   # URDF <limit effort>
             torque_limit = tuple(efforts)
 
+    from .gains import load_position_limit, load_sensors
+    position_limit = load_position_limit(path, limits.get("position"), joints,
+                                         model_fields.get("chain"))
+    sensors = load_sensors(path, data.get("sensors", {}))
+
     digest = hashlib.sha256(raw_bytes)
     digest.update(model_fields.pop("source_bytes", b""))   # the URDF, for kind "urdf"
     return Spec(path=path, name=name, description=description, joints=joints, kind=kind,
                 parameters=parameters, constants=constants, torque_limit=torque_limit,
-                sha256=digest.hexdigest(), **model_fields)
+                sha256=digest.hexdigest(), position_limit=position_limit, sensors=sensors,
+                **model_fields)

@@ -39,7 +39,9 @@ def test_build_files_are_generated(name):
     assert f"add_library({name}_pyadapt STATIC" in cmake
     assert f"option({name.upper()}_REAL_FLOAT" in cmake and "PYADAPT_CSRC_DIR" in cmake
     assert [p.name for p in folder.glob("*.c")] and all(
-        p.name in (f"{name}_model.c", f"{name}_control.c") for p in folder.glob("*.c"))
+        p.name in (f"{name}_model.c", f"{name}_control.c", f"{name}_defaults.c")
+        for p in folder.glob("*.c"))
+    assert f"{name}_defaults.c" in cmake
 
 
 @pytest.mark.parametrize("name", BUNDLED)
