@@ -15,16 +15,23 @@ The rules (reasons in docs/gains.md):
   sqrt(RHO * tau_i / (10 m_i sigma))) with m_i = max_q M_ii(q): the sampling bound keeps the
   zero-order hold's delay small; the noise bound keeps the torque noise that a 5x faster
   observer passes (kd_i sigma / eps with eps = 1 / (5 w_i)) below RHO of the torque limit.
-* Lee-Khalil: kp_i = m_i w_i^2, kd_i = 2 m_i w_i (critically damped at w_i at the largest
-  inertia), eps = max(Ts, max_i 2 m_i w_i sigma / (RHO tau_i)) (never below Ts: the sampled
-  scheme's RK4 step is stable there, |R| = 0.61), then w_i <= 1 / (5 eps) so that the observer
-  stays 5x faster; L1 = L2 = 1; lambda0 = min_i w_i / 4; T^s at the torque limit.
+* Lee-Khalil: kp_i = me_i w_i^2, kd_i = 2 me_i w_i with the effective inertia
+  me_i = 1 / max_q (M^-1)_ii (the same bandwidth rule with me_i for m_i), eps = max(Ts,
+  max_i 2 me_i w_i sigma / (RHO tau_i)) (never below Ts: the sampled scheme's RK4 step is
+  stable there, |R| = 0.61), then w_i <= 1 / (5 eps) so that the observer stays 5x faster.
+  Eq. (12) drives the observer with the control law at its own state, so M^-1 Kd is one of its
+  rates: all w_i are scaled down until max_q eig(M^-1 Kd) Ts <= LK_RATE_TS (coupled arms with
+  light wrists, Panda and SO-101, need it). L1 = L2 = 1; lambda0 = min_i w_i / 4; T^s at the
+  torque limit.
 * Craig / EKF: acceleration gains kp_i = w_i^2, kv_i = 2 w_i; psi_i = w_i / 4 (SPR of
   (s + psi) / (s^2 + kv s + kp) needs 0 < psi < kv); observer poles at
   w_o,i = min(10 w_i, 1 / Ts, RHO tau_i / (2 m_i w_i sigma)) with damping 0.5:
   K1 = w_o, K2 = w_o^2.
-* EKF: R_i = max(sigma^2 Ts, da_i^2 / w_o,i^5). sigma^2 Ts is the quantisation noise as the
-  intensity the continuous-time filter uses (the per-sample variance is sigma^2). The model
+* EKF: R_i = max(sigma^2 max(Ts, lsb / V_SLOW), da_i^2 / w_e,i^5) with the EKF bandwidth
+  w_e,i = min(w_i, EKF_WO_TS / Ts). sigma^2 Ts is the quantisation noise as the intensity the
+  continuous-time filter uses (the per-sample variance is sigma^2); a joint moving slower than
+  one LSB per sample keeps its quantisation error for lsb / v, so coarse encoders count it as
+  correlated over lsb / V_SLOW. The model
   itself is uncertain: parameter errors of relative variance P0_REL give accelerations of
   variance da_i^2 (sampled), which the filter can only take as process noise of intensity
   ~ da_i^2 / w_o; with fine encoders that is far above the quantisation, and an R sized to
@@ -37,11 +44,14 @@ The rules (reasons in docs/gains.md):
   Q2 = P0_REL / DRIFT_TIME (times theta0^2).
 * Adaptation gains, per parameter Gamma_i = gamma * s_i with s_i = max(|theta0_i|,
   1e-2 max|theta0|)^2 (pyadapt.controller.parameter_scale), gamma such that the fastest
-  quasi-static relative adaptation mode runs at w_a = min_i w_i / 10:
+  quasi-static relative adaptation mode runs at w_a = min_i w_i / ADAPT_RATIO (100: the
+  quasi-static picture ignores the observer's transients, and a tenth of the tracking loop's
+  bandwidth still let Lee-Khalil drift on arm3):
   Lee-Khalil  u' = -gamma (Y D)^T Kd^-1 (Y D) u,
   Craig       u' = -gamma (Y D)^T M^-1 Psi Kp^-1 M^-1 (Y D) u,
   with D = diag(sqrt(s)), u the relative parameter error, and the matrices averaged over the
-  sampled states (q in the ranges, |qdot| <= V_REF, |qdd| <= A_REF).
+  sampled states (q in the ranges, |qdot| <= V_REF, |qdd| <= A_REF; for Craig the
+  acceleration plus the noise w_o^2 sigma of its observer's acceleration estimate).
 
 Gains are rounded to 4 significant digits, so the generated files stay byte-identical.
 """
@@ -60,9 +70,12 @@ PRISMATIC_RANGE = (-0.5, 0.5)   # m, a prismatic joint without [limits] position
 RHO = 0.02                  # torque-noise budget: fraction of the torque limit
 SAMPLES_PER_TAU = 25        # samples per closed-loop time constant (w <= 1 / (25 Ts))
 NO_LIMIT_SATURATION = 150.0  # Lee-Khalil T^s level of a robot without torque limits (the paper's)
+V_SLOW = 0.1                # rad/s: the slow motion quantisation noise is correlated over
 V_REF, A_REF = 0.5, 2.0     # rad/s, rad/s^2: the motions the adaptation rate is set for
 P0_REL = 0.01               # initial relative parameter variance (~30 % errors)
 DRIFT_TIME = 1000.0         # s: the EKF's parameter random walk doubles P0_REL over this time
+LK_RATE_TS = 1.0            # max_q eig(M^-1 Kd) * Ts (RK4's real-axis limit is 2.79)
+ADAPT_RATIO = 100.0         # fastest relative adaptation mode = min_i w_i / ADAPT_RATIO
 EKF_WO_TS = 0.125           # EKF observer bandwidth <= EKF_WO_TS / Ts
 SAMPLES = 200               # sampled joint states
 SEED = 0
@@ -258,11 +271,25 @@ def model_based_gains(spec, deriv, samples: int = SAMPLES, seed: int = SEED) -> 
     w_sample = 1.0 / (SAMPLES_PER_TAU * Ts)
     w = np.full(n, w_sample)
     w[limited] = np.minimum(w[limited], np.sqrt(RHO * tau[limited] / (10.0 * m[limited] * sigma)))
-    # Lee-Khalil: one eps for all joints, >= Ts and >= each joint's noise bound
-    eps_noise = np.where(limited, 2.0 * m * w * sigma / (RHO * np.where(limited, tau, 1.0)), 0.0)
+    # Lee-Khalil's torque gains act through M^-1 in its observer (Eq. 12 drives it with the
+    # control law at its own state): per joint the effective inertia 1 / max_q (M^-1)_ii (the
+    # joint's inertia with the others free), below M_ii where the joints are coupled
+    Minv_diag = np.array([np.diag(np.linalg.inv(M)) for M in Ms])
+    m_eff = 1.0 / Minv_diag.max(axis=0)
+    w_lk = np.full(n, w_sample)
+    w_lk[limited] = np.minimum(w_lk[limited], np.sqrt(RHO * tau[limited] /
+                                                      (10.0 * m_eff[limited] * sigma)))
+    # one eps for all joints, >= Ts and >= each joint's noise bound
+    eps_noise = np.where(limited, 2.0 * m_eff * w_lk * sigma / (RHO * np.where(limited, tau, 1.0)),
+                         0.0)
     eps = _round(max(Ts, float(eps_noise.max())))
-    w_lk = _round(np.minimum(w, 1.0 / (5.0 * eps)))
-    kp_lk, kd_lk = _round(m * w_lk ** 2), _round(2.0 * m * w_lk)
+    w_lk = np.minimum(w_lk, 1.0 / (5.0 * eps))
+    # the observer's fastest torque-feedback mode, max_q eig(M^-1 Kd), inside RK4's region
+    # with margin: rate * Ts <= LK_RATE_TS (all joints' bandwidths scaled down together)
+    rate = max(float(np.max(np.real(np.linalg.eigvals(np.linalg.solve(M, np.diag(2.0 * m_eff * w_lk))))))
+               for M in Ms)
+    w_lk = _round(w_lk * min(1.0, LK_RATE_TS / (rate * Ts)))
+    kp_lk, kd_lk = _round(m_eff * w_lk ** 2), _round(2.0 * m_eff * w_lk)
     lambda0 = _round(w_lk.min() / 4.0)
     sat = np.where(limited, tau, NO_LIMIT_SATURATION)
     # Craig / EKF: observer 10x faster than the loop, inside RK4's region, noise-bounded
@@ -280,14 +307,18 @@ def model_based_gains(spec, deriv, samples: int = SAMPLES, seed: int = SEED) -> 
     A_lk = np.zeros((p, p))
     A_c = np.zeros((p, p))
     acc_var = np.zeros(n)     # acceleration variance from parameter errors of variance P0_REL
-    for q, qd, qdd, M in zip(qs, qds, qdds, Ms):
+    # Craig's regressor takes the observer's acceleration estimate v + K2 (y - q_hat), whose
+    # quantisation noise has an rms of about w_o^2 sigma
+    acc_noise = rng.normal(0.0, 1.0, (samples, n)) * (w_o ** 2 * sigma)
+    for q, qd, qdd, M, a_n in zip(qs, qds, qdds, Ms, acc_noise):
         YD = Yfun(q, qd, qd, qdd) * D
         A_lk += YD.T @ (YD / kd_lk[:, None])
         MinvYD = np.linalg.solve(M, YD)
-        A_c += MinvYD.T @ ((psi / kp_c)[:, None] * MinvYD)
         acc_var += P0_REL * np.sum(MinvYD ** 2, axis=1)
+        MinvYD = np.linalg.solve(M, Yfun(q, qd, qd, qdd + a_n) * D)
+        A_c += MinvYD.T @ ((psi / kp_c)[:, None] * MinvYD)
     acc_var /= samples
-    w_a = w_c.min() / 10.0
+    w_a = w_c.min() / ADAPT_RATIO
     top_lk = np.linalg.eigvalsh(A_lk / samples).max()
     top_c = np.linalg.eigvalsh(A_c / samples).max()
     gamma_lk = _round(w_a / top_lk) if top_lk > 0 else 1.0
@@ -296,13 +327,16 @@ def model_based_gains(spec, deriv, samples: int = SAMPLES, seed: int = SEED) -> 
     # EKF: its covariance equation is stiffer than Craig's fixed observer (the measurement term
     # -P H^T R^-1 H P linearises to rate 2 P_qq / R ~ 2 sqrt(2) w_o, and P_qq overshoots its
     # steady state while the parameters are uncertain): its bandwidth is capped at EKF_WO_TS / Ts
-    w_o = _round(np.minimum(w_o, EKF_WO_TS / Ts))
-    R = _round(np.maximum(sigma ** 2 * Ts, acc_var / w_o ** 5))
-    Q1 = _round(m ** 2 * w_o ** 4 * R)
+    w_e = _round(np.minimum(w_c, EKF_WO_TS / Ts))
+    # quantisation error is white only while the joint crosses an LSB every sample; at speed v
+    # it stays put for lsb / v: intensity sigma^2 max(Ts, lsb / V_SLOW)
+    R_quant = sigma ** 2 * max(Ts, sensors.lsb / V_SLOW)
+    R = _round(np.maximum(R_quant, acc_var / w_e ** 5))
+    Q1 = _round(m ** 2 * w_e ** 4 * R)
     # q, qdot: the steady-state covariance of that filter, P_qq = sqrt(2) R w_o,
     # P_vv = sqrt(2) R w_o^3 (starting far above it makes the first Riccati steps, at rate
     # P_qq / R, leave RK4's stability region)
-    P0 = _round(np.concatenate([math.sqrt(2.0) * R * w_o, math.sqrt(2.0) * R * w_o ** 3,
+    P0 = _round(np.concatenate([math.sqrt(2.0) * R * w_e, math.sqrt(2.0) * R * w_e ** 3,
                                 np.full(p, P0_REL)]))
     Q2 = _round(P0_REL / DRIFT_TIME)
     P0_state = P0.copy()

@@ -42,7 +42,9 @@ CONTROLLERS = {
     "computed-torque": (ComputedTorque, ComputedTorqueConfig),
 }
 TOP_KEYS = {"robot", "controller", "mode", "duration", "Ts", "plant_substeps", "seed",
-            "trajectory", "noise", "params", "description", "divergence_error"}
+            "trajectory", "noise", "params", "description", "divergence_error",
+            "tune", "sweep"}   # [tune] / [sweep]: read by pyadapt tune / sweep, ignored here
+STUDY_TABLES = ("tune", "sweep")
 
 
 class ExperimentError(ValueError):
@@ -197,7 +199,7 @@ def load_experiment(path) -> Experiment:
     for table in ("trajectory", "noise", "params"):
         if table in data and not isinstance(data[table], dict):
             raise ExperimentError(path, table, "expected a table")
-    fields = {k: v for k, v in data.items() if k != "robot"}
+    fields = {k: v for k, v in data.items() if k != "robot" and k not in STUDY_TABLES}
     exp = Experiment(robot=robot, source=str(path), **fields)
     return validate(exp)
 

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-BUNDLED = ["planar2", "carleton", "arm3", "ur5", "panda"]
+BUNDLED = ["planar2", "carleton", "arm3", "ur5", "panda", "scara4", "so101"]
 SERIAL = ["arm3", "ur5", "panda"]   # kinds serial / urdf (CasADi RNEA derivation)
 
 

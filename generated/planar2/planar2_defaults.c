@@ -8,9 +8,9 @@
 
 void planar2_lk_default_config(planar2_lk_config *cfg)
 {
-    static const planar2_real gamma[2] = {PLANAR2_R(47.025), PLANAR2_R(188.1)};
-    static const planar2_real kp[2] = {PLANAR2_R(21600.0), PLANAR2_R(4800.0)};
-    static const planar2_real kd[2] = {PLANAR2_R(1080.0), PLANAR2_R(240.0)};
+    static const planar2_real gamma[2] = {PLANAR2_R(0.522675), PLANAR2_R(2.0907)};
+    static const planar2_real kp[2] = {PLANAR2_R(2400.0), PLANAR2_R(533.6)};
+    static const planar2_real kd[2] = {PLANAR2_R(120.0), PLANAR2_R(26.68)};
     static const planar2_real L1[2] = {PLANAR2_R(1.0), PLANAR2_R(1.0)};
     static const planar2_real L2[2] = {PLANAR2_R(1.0), PLANAR2_R(1.0)};
     static const planar2_real saturation[2] = {PLANAR2_R(150.0), PLANAR2_R(150.0)};
@@ -37,12 +37,12 @@ void planar2_lk_default_config(planar2_lk_config *cfg)
 
 void planar2_craig_default_config(planar2_craig_config *cfg)
 {
-    static const planar2_real gamma[2] = {PLANAR2_R(564.525), PLANAR2_R(2258.1)};
+    static const planar2_real gamma[2] = {PLANAR2_R(0.01380375), PLANAR2_R(0.055215)};
     static const planar2_real kp[2] = {PLANAR2_R(1600.0), PLANAR2_R(1600.0)};
     static const planar2_real kv[2] = {PLANAR2_R(80.0), PLANAR2_R(80.0)};
     static const planar2_real psi[2] = {PLANAR2_R(10.0), PLANAR2_R(10.0)};
-    static const planar2_real K1[2] = {PLANAR2_R(125.0), PLANAR2_R(125.0)};
-    static const planar2_real K2[2] = {PLANAR2_R(15620.0), PLANAR2_R(15620.0)};
+    static const planar2_real K1[2] = {PLANAR2_R(400.0), PLANAR2_R(400.0)};
+    static const planar2_real K2[2] = {PLANAR2_R(160000.0), PLANAR2_R(160000.0)};
     static const planar2_real torque_limit[2] = {PLANAR2_R(0.0), PLANAR2_R(0.0)};
     static const planar2_real theta0[2] = {PLANAR2_R(1.5), PLANAR2_R(3.0)};
     static const planar2_real lower[2] = {PLANAR2_R(0.1), PLANAR2_R(0.1)};
@@ -67,10 +67,10 @@ void planar2_ekf_default_config(planar2_ekf_config *cfg)
 {
     static const planar2_real kp[2] = {PLANAR2_R(1600.0), PLANAR2_R(1600.0)};
     static const planar2_real kv[2] = {PLANAR2_R(80.0), PLANAR2_R(80.0)};
-    static const planar2_real R[2] = {PLANAR2_R(1.961e-10), PLANAR2_R(1.961e-10)};
-    static const planar2_real Q1[2] = {PLANAR2_R(8.724), PLANAR2_R(0.4309)};
+    static const planar2_real R[2] = {PLANAR2_R(3.008e-09), PLANAR2_R(3.008e-09)};
+    static const planar2_real Q1[2] = {PLANAR2_R(1.403), PLANAR2_R(0.0693)};
     static const planar2_real Q2[2] = {PLANAR2_R(2.25e-05), PLANAR2_R(9e-05)};
-    static const planar2_real P0[6] = {PLANAR2_R(3.467e-08), PLANAR2_R(3.467e-08), PLANAR2_R(0.0005417), PLANAR2_R(0.0005417), PLANAR2_R(0.0225), PLANAR2_R(0.09)};
+    static const planar2_real P0[6] = {PLANAR2_R(1.702e-07), PLANAR2_R(1.702e-07), PLANAR2_R(0.0002723), PLANAR2_R(0.0002723), PLANAR2_R(0.0225), PLANAR2_R(0.09)};
     static const planar2_real torque_limit[2] = {PLANAR2_R(0.0), PLANAR2_R(0.0)};
     static const planar2_real theta0[2] = {PLANAR2_R(1.5), PLANAR2_R(3.0)};
     memset(cfg, 0, sizeof *cfg);   /* fields without a rule: zero */

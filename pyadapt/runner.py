@@ -1,0 +1,172 @@
+"""One runner for the studies (`pyadapt tune`, `pyadapt sweep`): closed-loop runs in C on Dask.
+
+A *run* is a plain dict (picklable, so any Dask worker can take it): the experiment as a dict
+(the keys of an experiment file, `robot` a bundled name or an absolute spec path) plus
+overrides — `theta0` (initial estimates), `seed`, trajectory and noise tables. `run_closed_loop`
+executes it with the generated C core (`pyadapt.native`: the whole sampled loop, plant
+included, in one call, without logging the controller state) and returns scalar metrics.
+
+`Runner` submits runs to a Dask cluster: a `LocalCluster` of worker processes on this machine
+by default, or an existing scheduler by address (`--scheduler tcp://host:8786`; its workers
+need this package installed). Each worker builds the robot's cffi extension on first use; the
+build cache (`build/native/`, or `$PYADAPT_CACHE`) is keyed by the sources and race-free, so
+workers on one machine share it. Results come back in submission order, so the same runs give
+the same numbers whatever the cluster (each run is deterministic: seeded noise, fixed steps).
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from .experiment import Experiment, ExperimentError, validate
+from .metrics import highpass_rms
+
+EXPERIMENT_KEYS = ("robot", "controller", "mode", "duration", "Ts", "plant_substeps", "seed",
+                   "trajectory", "noise", "params", "description", "divergence_error")
+
+
+def experiment_to_dict(exp: Experiment) -> dict:
+    return {k: getattr(exp, k) for k in EXPERIMENT_KEYS}
+
+
+def experiment_from_dict(data: dict, source="<run>") -> Experiment:
+    fields = {k: v for k, v in data.items() if k in EXPERIMENT_KEYS}
+    return validate(Experiment(source=str(source), **fields))
+
+
+def run_closed_loop(run: dict) -> dict:
+    """Execute one run (see the module docstring) in C; returns its metrics:
+    rms_error (rad or m, all joints, second half), peak_error, torque_hf_rms (per joint, above
+    10 Hz, second half), hf_rel (mean of torque_hf_rms / torque scale), saturation (fraction of
+    samples with a joint at its torque limit), status_events (steps whose status was an error
+    or the covariance warning), diverged, diverged_at, seconds (wall time)."""
+    from .controller import Reference
+    from .native import NativeController
+    from .trajectories import make_trajectory
+
+    t0 = time.perf_counter()
+    exp = experiment_from_dict(run["experiment"])
+    model = exp.model()
+    cls, cfg_cls = _controller_classes(exp.controller)
+    params = dict(exp.params)
+    if cfg_cls.__name__ == "EKFConfig":
+        params.setdefault("Ts", exp.Ts)
+    theta0 = None if run.get("theta0") is None else np.asarray(run["theta0"], float)
+    controller = cls(model, cfg_cls(**params), theta0=theta0)
+    trajectory = make_trajectory(exp.trajectory, model.n)
+    sensor = exp.make_sensor()
+    steps = int(round(exp.duration / exp.Ts))
+    t = np.arange(steps + 1) * exp.Ts
+    rq, rqd, rqdd = trajectory.evaluate(t)
+    ref = np.concatenate([rq, rqd, rqdd], axis=1)
+    native = NativeController(model, controller, exp.Ts)
+    native.reset(rq[0].copy(), Reference(rq[0], rqd[0], rqdd[0]))
+    noise, lsb = None, 0.0
+    if sensor.kind == "uniform":   # the draws of pyadapt.simulate, in the same order
+        noise = np.array([sensor.measure(np.zeros(model.n)) for _ in range(steps)])
+    elif sensor.kind == "quantize":
+        lsb = sensor.lsb
+    theta_plant = model.theta_true if run.get("theta_plant") is None else \
+        np.asarray(run["theta_plant"], float)
+    done, q, _qd, tau, _ = native.simulate(theta_plant, ref, noise, lsb, rq[0].copy(), steps,
+                                           exp.plant_substeps, exp.divergence_error,
+                                           log_state=False)
+    diverged = bool(native.last_diverged)
+    half = done // 2
+    err = q[half:done] - rq[half:done]
+    limit = model.torque_limit
+    tau_scale = limit if limit is not None else np.maximum(np.abs(tau).max(axis=0), 1.0)
+    hf = highpass_rms(tau[half:done], exp.Ts) if done - half >= 4 else np.zeros(model.n)
+    sat = 0.0
+    if limit is not None and done:
+        sat = float(np.mean(np.any(np.abs(tau[:done]) >= limit * (1 - 1e-9), axis=1)))
+    events = int(native.c.errors) + int(getattr(native.c, "cov_events", 0))
+    finite = bool(err.size) and bool(np.all(np.isfinite(err)))
+    return {
+        "rms_error": float(np.sqrt(np.mean(err ** 2))) if finite else math.inf,
+        "peak_error": float(np.abs(err).max()) if finite else math.inf,
+        "torque_hf_rms": [float(v) for v in hf],
+        "hf_rel": float(np.mean(hf / tau_scale)) if np.all(np.isfinite(hf)) else math.inf,
+        "saturation": sat,
+        "status_events": events,
+        "status_rate": events / max(done, 1),
+        "diverged": diverged,
+        "diverged_at": done * exp.Ts if diverged else None,
+        "duration": exp.duration,
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+def _controller_classes(name):
+    from .experiment import CONTROLLERS
+    return CONTROLLERS[name]
+
+
+def check_c_experiment(exp: Experiment):
+    """The studies run the C core: sampled mode, output-feedback controllers."""
+    from .experiment import c_supported
+    if exp.mode != "sampled":
+        raise ExperimentError(exp.source, "mode", "studies run the C core: mode must be 'sampled'")
+    if not c_supported(exp):
+        raise ExperimentError(exp.source, "controller", "studies run the C core: lee-khalil, "
+                              "craig or ekf without full_state")
+
+
+class Runner:
+    """Map runs over a Dask cluster (LocalCluster of `workers` processes, or `scheduler`)."""
+
+    def __init__(self, scheduler: str | None = None, workers: int = 2):
+        from dask.distributed import Client, LocalCluster
+
+        self.cluster = None
+        if scheduler:
+            try:
+                self.client = Client(scheduler, timeout="20s")
+            except (OSError, TimeoutError) as exc:
+                raise ExperimentError("--scheduler", None,
+                                      f"cannot connect to {scheduler!r}: {exc}") from None
+        else:
+            if workers < 1:
+                raise ExperimentError("--workers", None, "need at least one worker")
+            # one thread per process: the C loop holds the GIL-free CPU, processes scale
+            self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                        dashboard_address=None, silence_logs=40)
+            self.client = Client(self.cluster)
+
+    @property
+    def n_workers(self) -> int:
+        return len(self.client.scheduler_info(n_workers=-1)["workers"])
+
+    def map(self, fn, items, progress=None):
+        """[fn(item) for item in items], computed on the cluster, in order. `progress` is a
+        tqdm bar (or None) advanced as runs finish."""
+        from dask.distributed import as_completed
+
+        futures = self.client.map(fn, list(items), pure=False)
+        index = {f.key: i for i, f in enumerate(futures)}
+        out = [None] * len(futures)
+        for fut in as_completed(futures):
+            out[index[fut.key]] = fut.result()
+            if progress is not None:
+                progress.update(1)
+        return out
+
+    def close(self):
+        self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def replace_params(exp_dict: dict, **params) -> dict:
+    out = dict(exp_dict)
+    out["params"] = {**exp_dict["params"], **params}
+    return out
+
