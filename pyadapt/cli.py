@@ -1,4 +1,5 @@
-"""pyadapt command line: simulate an experiment file, reproduce the paper's simulation study.
+"""pyadapt command line: simulate an experiment file, reproduce the paper's simulation study,
+model-based gains, tuning and robustness sweeps.
 
 Exit codes: 0 success, 2 bad input, 1 internal failure.
 """
@@ -111,6 +112,8 @@ def main(argv=None) -> int:
                         "(experiment files), UR5 inverse dynamics vs Pinocchio rnea")
     b.add_argument("--no-progress", action="store_true")
     b.set_defaults(func=cmd_bench)
+    from .studies_cli import add_parsers   # gains, tune, sweep
+    add_parsers(sub)
     args = parser.parse_args(argv)
     try:
         return args.func(args)
