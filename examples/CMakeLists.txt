@@ -27,7 +27,7 @@ add_executable(firmware_loop firmware_loop.c)
 target_compile_definitions(firmware_loop PRIVATE
     ROBOT=${ROBOT}
     ROBOT_UPPER=${ROBOT_UPPER}
-    "ROBOT_HEADER=\"${ROBOT}_control.h\"")
+    "ROBOT_HEADER=\"${ROBOT}_defaults.h\"")
 if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
     target_compile_options(firmware_loop PRIVATE
         -Wall -Wextra -Werror -pedantic -Wdouble-promotion -Wfloat-equal)

@@ -2,22 +2,25 @@
  *
  *   firmware_loop [seconds=5] [controller=craig|lk|ekf]
  *
- * Runs one of the paper's controllers, configured with its experimental values (Secs. 3.2, 4.2,
- * 5.2), against the C simulation of the robot's plant (<robot>_plant_step at the true parameters),
- * sampled with absolute-deadline sleeps (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)). Each
- * sample: sleep until the deadline, read the 12-bit quantised joint positions, advance the
- * reference (square wave of 0.5 rad, period 10 s, through the prefilter of Eq. (4),
+ * Runs one of the paper's controllers, configured by the robot's generated model-based defaults
+ * (<robot>_<ctrl>_default_config() of <robot>_defaults.h: gains from its mass matrix, sample
+ * time, encoder resolution and torque limits), against the C simulation of the robot's plant
+ * (<robot>_plant_step at the true parameters), sampled with absolute-deadline sleeps
+ * (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)) at the defaults' sample time. Each
+ * sample: sleep until the deadline, read the joint positions quantised at the defaults'
+ * encoder resolution, advance the reference (a square wave about the centre of each joint's
+ * range, <robot>_default_reference(), period 10 s, through the prefilter of Eq. (4),
  * csrc/pa_prefilter.h), run *_step (timed), then let the simulated plant move over Ts. At the
  * end it prints step-time and wake-up-latency statistics, deadline misses, non-OK statuses and
  * the peak tracking error over the last half of the run. Exit code 0 when every step returned
- * PA_OK or PA_WARN_COVARIANCE and that peak error is below 0.5 rad, else 1 (2: bad arguments,
- * 3: initialisation or clock failure).
+ * PA_OK or PA_WARN_COVARIANCE and every joint's peak error is below a quarter of its square
+ * wave's step (2 x amplitude), else 1 (2: bad arguments, 3: initialisation or clock failure).
  *
  * On real hardware, replace measure() and the plant_step() call by the resolver read-out and the
  * DAC/amplifier write; nothing else changes. No heap: every buffer is static and fixed-size.
  *
  * The robot is chosen at compile time: -DROBOT=carleton -DROBOT_UPPER=CARLETON
- * -DROBOT_HEADER='"carleton_control.h"' (examples/CMakeLists.txt passes them).
+ * -DROBOT_HEADER='"carleton_defaults.h"' (examples/CMakeLists.txt passes them).
  */
 #define _POSIX_C_SOURCE 200112L
 
@@ -31,7 +34,7 @@
 #ifndef ROBOT
 #define ROBOT carleton
 #define ROBOT_UPPER CARLETON
-#define ROBOT_HEADER "carleton_control.h"
+#define ROBOT_HEADER "carleton_defaults.h"
 #endif
 
 #include ROBOT_HEADER
@@ -50,12 +53,12 @@ typedef FN(real) pa_real;
 
 #define NJ UP(N)                       /* joints */
 #define NP UP(P)                       /* parameters */
-#define TS_NS 2000000L                 /* 500 Hz */
+#define TS_NS UP(DEFAULT_TS_NS)        /* the defaults' sample time */
 #define MAX_SECONDS 60
 #define MAX_SAMPLES (MAX_SECONDS * (1000000000L / TS_NS))
 #define SUBSTEPS 4                     /* plant RK4 substeps per sample */
 
-static const pa_real Ts = PA_R(0.002);
+static const pa_real Ts = (pa_real)((double)TS_NS * 1e-9);
 static const double PI = 3.14159265358979323846;
 
 /* statistics buffers (static, fixed size) */
@@ -98,80 +101,37 @@ static long percentile(const long *sorted, long n, int pct)
     return sorted[rank - 1];
 }
 
-/* 12-bit resolver: y = lsb * rint(q / lsb), lsb = 2 pi / 4096 */
+/* encoder of the defaults' resolution: y = lsb * rint(q / lsb), lsb = 2 pi / 2^bits */
 static void measure(const pa_real q[], pa_real y[])
 {
-    const pa_real lsb = (pa_real)(2.0 * PI / 4096.0);
+    const pa_real lsb = (pa_real)(2.0 * PI / ldexp(1.0, UP(ENCODER_BITS)));
     int i;
     for (i = 0; i < NJ; ++i) y[i] = lsb * UP(RINT)(q[i] / lsb);
 }
 
-/* square wave of amplitude 0.5 rad and period 10 s, +0.5 over the first half period */
-static pa_real command(long k)
+/* square wave about `centre` with period 10 s, +amplitude over the first half period */
+static pa_real command(long k, pa_real centre, pa_real amplitude)
 {
     const long period = 10L * (1000000000L / TS_NS);
-    return (k % period) < period / 2 ? PA_R(0.5) : PA_R(-0.5);
+    return (k % period) < period / 2 ? centre + amplitude : centre - amplitude;
 }
 
-static void fill(pa_real v[], int n, pa_real value)
-{
-    int i;
-    for (i = 0; i < n; ++i) v[i] = value;
-}
-
-static int configure(ctrl_kind kind, const pa_real theta0[], const pa_real lower[],
-                     const pa_real upper[], const pa_real torque_limit[])
+static int configure(ctrl_kind kind)
 {
     switch (kind) {
-    case CTRL_LK: {                    /* Sec. 3.2 */
+    case CTRL_LK: {
         FN(lk_config) cfg;
-        memset(&cfg, 0, sizeof cfg);
-        fill(cfg.gamma, NP, PA_R(0.3));
-        fill(cfg.kp, NJ, PA_R(36.0));
-        fill(cfg.kd, NJ, PA_R(12.0));
-        fill(cfg.L1, NJ, PA_R(1.0));
-        fill(cfg.L2, NJ, PA_R(1.0));
-        fill(cfg.saturation, NJ, PA_R(8.5));
-        memcpy(cfg.torque_limit, torque_limit, sizeof cfg.torque_limit);
-        memcpy(cfg.lower, lower, sizeof cfg.lower);
-        memcpy(cfg.upper, upper, sizeof cfg.upper);
-        memcpy(cfg.theta0, theta0, sizeof cfg.theta0);
-        cfg.lambda0 = PA_R(0.5);
-        cfg.epsilon = PA_R(0.01);
-        cfg.delta = PA_R(0.05);
-        cfg.Ts = Ts;
+        FN(lk_default_config)(&cfg);
         return FN(lk_init)(&ctrl.lk, &cfg);
     }
-    case CTRL_CRAIG: {                 /* Sec. 4.2 */
+    case CTRL_CRAIG: {
         FN(craig_config) cfg;
-        memset(&cfg, 0, sizeof cfg);
-        fill(cfg.gamma, NP, PA_R(0.1));
-        fill(cfg.kp, NJ, PA_R(36.0));
-        fill(cfg.kv, NJ, PA_R(12.0));
-        fill(cfg.psi, NJ, PA_R(1.0));
-        fill(cfg.K1, NJ, PA_R(20.0));
-        fill(cfg.K2, NJ, PA_R(500.0));
-        memcpy(cfg.torque_limit, torque_limit, sizeof cfg.torque_limit);
-        memcpy(cfg.lower, lower, sizeof cfg.lower);
-        memcpy(cfg.upper, upper, sizeof cfg.upper);
-        memcpy(cfg.theta0, theta0, sizeof cfg.theta0);
-        cfg.delta = PA_R(0.1);
-        cfg.Ts = Ts;
-        cfg.position_measured = 0;
+        FN(craig_default_config)(&cfg);
         return FN(craig_init)(&ctrl.craig, &cfg);
     }
-    case CTRL_EKF: {                   /* Sec. 5.2 */
+    case CTRL_EKF: {
         FN(ekf_config) cfg;
-        memset(&cfg, 0, sizeof cfg);
-        fill(cfg.kp, NJ, PA_R(36.0));
-        fill(cfg.kv, NJ, PA_R(12.0));
-        fill(cfg.R, NJ, PA_R(2e-4));
-        fill(cfg.Q1, NJ, PA_R(0.8));
-        fill(cfg.Q2, NP, PA_R(0.001));
-        fill(cfg.P0, 2 * NJ + NP, PA_R(0.1));
-        memcpy(cfg.torque_limit, torque_limit, sizeof cfg.torque_limit);
-        memcpy(cfg.theta0, theta0, sizeof cfg.theta0);
-        cfg.Ts = Ts;
+        FN(ekf_default_config)(&cfg);
         return FN(ekf_init)(&ctrl.ekf, &cfg);
     }
     }
@@ -207,7 +167,7 @@ int main(int argc, char **argv)
     long samples, k, misses = 0, not_ok = 0, cov_warnings = 0, other = 0;
     pa_real theta_true[NP], theta0[NP], lower[NP], upper[NP], torque_limit[NJ];
     pa_real q[NJ], qd[NJ], y[NJ], tau[NJ], q_d[NJ], qd_d[NJ], qdd_d[NJ];
-    pa_real filt_state[NJ][2], peak[NJ];
+    pa_real filt_state[NJ][2], peak[NJ], centre[NJ], amplitude[NJ];
     pa_prefilter filt;
     struct timespec deadline, now, t0, t1;
     int i, status, ok;
@@ -239,7 +199,8 @@ int main(int argc, char **argv)
     if (samples < 1) samples = 1;
 
     FN(spec_parameters)(theta_true, theta0, lower, upper, torque_limit);
-    status = configure(kind, theta0, lower, upper, torque_limit);
+    FN(default_reference)(centre, amplitude);
+    status = configure(kind);
     if (status != PA_OK) {
         fprintf(stderr, "firmware_loop: %s init failed with status %d\n", names[kind], status);
         return 3;
@@ -248,12 +209,12 @@ int main(int argc, char **argv)
         fprintf(stderr, "firmware_loop: prefilter init failed\n");
         return 3;
     }
-    for (i = 0; i < NJ; ++i) {          /* robot at rest at its zero position */
-        q[i] = PA_R(0.0);
+    for (i = 0; i < NJ; ++i) {          /* robot at rest at the centre of its range */
+        q[i] = centre[i];
         qd[i] = PA_R(0.0);
-        filt_state[i][0] = PA_R(0.0);
+        filt_state[i][0] = centre[i];
         filt_state[i][1] = PA_R(0.0);
-        q_d[i] = PA_R(0.0);
+        q_d[i] = centre[i];
         peak[i] = PA_R(0.0);
     }
     measure(q, y);
@@ -284,7 +245,7 @@ int main(int argc, char **argv)
         measure(q, y);
         for (i = 0; i < NJ; ++i) {
             pa_real r[3];
-            pa_prefilter_step(&filt, filt_state[i], command(k), r);
+            pa_prefilter_step(&filt, filt_state[i], command(k, centre[i], amplitude[i]), r);
             q_d[i] = r[0];
             qd_d[i] = r[1];
             qdd_d[i] = r[2];
@@ -328,7 +289,7 @@ int main(int argc, char **argv)
     printf("peak |q - q_d| over the last half [rad]:");
     for (i = 0; i < NJ; ++i) {
         printf(" %.4f", (double)peak[i]);
-        if (!(peak[i] < PA_R(0.5))) ok = 0;
+        if (!(peak[i] < PA_R(0.5) * amplitude[i])) ok = 0;   /* a quarter of the step */
     }
     printf("\n");
     printf("result: %s\n", ok ? "PASS" : "FAIL");

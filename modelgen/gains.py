@@ -15,13 +15,15 @@ The rules (reasons in docs/gains.md):
   sqrt(RHO * tau_i / (10 m_i sigma))) with m_i = max_q M_ii(q): the sampling bound keeps the
   zero-order hold's delay small; the noise bound keeps the torque noise that a 5x faster
   observer passes (kd_i sigma / eps with eps = 1 / (5 w_i)) below RHO of the torque limit.
-* Lee-Khalil: kp_i = me_i w_i^2, kd_i = 2 me_i w_i with the effective inertia
-  me_i = 1 / max_q (M^-1)_ii (the same bandwidth rule with me_i for m_i), eps = max(Ts,
-  max_i 2 me_i w_i sigma / (RHO tau_i)) (never below Ts: the sampled scheme's RK4 step is
-  stable there, |R| = 0.61), then w_i <= 1 / (5 eps) so that the observer stays 5x faster.
-  Eq. (12) drives the observer with the control law at its own state, so M^-1 Kd is one of its
-  rates: all w_i are scaled down until max_q eig(M^-1 Kd) Ts <= LK_RATE_TS (coupled arms with
-  light wrists, Panda and SO-101, need it). L1 = L2 = 1; lambda0 = min_i w_i / 4; T^s at the
+* Lee-Khalil: kp_i = me_i w_i^2, kd_i = 2 me_i w_i, eps = max(Ts, max_i 2 me_i w_i sigma /
+  (RHO tau_i)) (never below Ts: the sampled scheme's RK4 step is stable there, |R| = 0.61),
+  then w_i <= 1 / (5 eps) so that the observer stays 5x faster. Eq. (12) drives the observer
+  with the control law at its own state, so M^-1 Kd is one of its rates and must stay inside
+  RK4's region: max_q eig(M^-1 Kd) Ts <= LK_RATE_TS. With m_i = max_q M_ii that fails on
+  coupled arms with light wrists (Panda: 12, SO-101: 7.7); with the effective inertia
+  1 / max_q (M^-1)_ii it always holds but is far too soft where M varies 100x over the range
+  (SO-101's base). So me_i = (1 / max_q (M^-1)_ii)^(1 - a) m_i^a with the largest a in [0, 1]
+  that keeps the bound (bisection); all w_i are scaled down if even a = 0 breaks it. L1 = L2 = 1; lambda0 = min_i w_i / 4; T^s at the
   torque limit.
 * Craig / EKF: acceleration gains kp_i = w_i^2, kv_i = 2 w_i; psi_i = w_i / 4 (SPR of
   (s + psi) / (s^2 + kv s + kp) needs 0 < psi < kv); observer poles at
@@ -39,8 +41,10 @@ The rules (reasons in docs/gains.md):
   the first steps. Q1_i = m_i^2 w_o,i^4 R_i (the steady-state filter of a double integrator with
   acceleration intensity Q1 / m^2 and measurement intensity R has its poles at
   (Q1 / (m^2 R))^(1/4) = w_o: the same observer bandwidth as Craig's); P0 = that filter's
-  steady state for q and qdot (sqrt(2) R w_o, sqrt(2) R w_o^3), P0_REL for theta (times
-  theta0^2, the parameter scale), and
+  steady state for q and qdot (sqrt(2) R w_e, sqrt(2) R w_e^3), P0_THETA = P0_REL / 10 for
+  theta (times theta0^2, the parameter scale: a filter that starts less sure of its
+  parameters moves them in the first steps of a reference step far enough to make M(theta_hat)
+  indefinite, scara4 and carleton), and
   Q2 = P0_REL / DRIFT_TIME (times theta0^2).
 * Adaptation gains, per parameter Gamma_i = gamma * s_i with s_i = max(|theta0_i|,
   1e-2 max|theta0|)^2 (pyadapt.controller.parameter_scale), gamma such that the fastest
@@ -72,7 +76,8 @@ SAMPLES_PER_TAU = 25        # samples per closed-loop time constant (w <= 1 / (2
 NO_LIMIT_SATURATION = 150.0  # Lee-Khalil T^s level of a robot without torque limits (the paper's)
 V_SLOW = 0.1                # rad/s: the slow motion quantisation noise is correlated over
 V_REF, A_REF = 0.5, 2.0     # rad/s, rad/s^2: the motions the adaptation rate is set for
-P0_REL = 0.01               # initial relative parameter variance (~30 % errors)
+P0_REL = 0.01               # relative parameter-error variance the EKF's R allows for (10 %)
+P0_THETA = 0.001            # the EKF's initial relative parameter variance (P0 of theta)
 DRIFT_TIME = 1000.0         # s: the EKF's parameter random walk doubles P0_REL over this time
 LK_RATE_TS = 1.0            # max_q eig(M^-1 Kd) * Ts (RK4's real-axis limit is 2.79)
 ADAPT_RATIO = 100.0         # fastest relative adaptation mode = min_i w_i / ADAPT_RATIO
@@ -285,10 +290,30 @@ def model_based_gains(spec, deriv, samples: int = SAMPLES, seed: int = SEED) -> 
     eps = _round(max(Ts, float(eps_noise.max())))
     w_lk = np.minimum(w_lk, 1.0 / (5.0 * eps))
     # the observer's fastest torque-feedback mode, max_q eig(M^-1 Kd), inside RK4's region
-    # with margin: rate * Ts <= LK_RATE_TS (all joints' bandwidths scaled down together)
-    rate = max(float(np.max(np.real(np.linalg.eigvals(np.linalg.solve(M, np.diag(2.0 * m_eff * w_lk))))))
-               for M in Ms)
-    w_lk = _round(w_lk * min(1.0, LK_RATE_TS / (rate * Ts)))
+    # with margin (rate * Ts <= LK_RATE_TS): the inertias are raised from m_eff towards the
+    # diagonal's maximum, m = m_eff^(1 - a) m_max^a, with the largest a that keeps the bound
+    # (bisection), and if even m_eff breaks it all bandwidths are scaled down together
+    def rate(mm, ww):
+        return max(float(np.max(np.real(np.linalg.eigvals(np.linalg.solve(M, np.diag(
+            2.0 * mm * ww)))))) for M in Ms)
+
+    lo, hi = 0.0, 1.0
+    if rate(m, w_lk) * Ts <= LK_RATE_TS:
+        lo = 1.0
+    else:
+        for _ in range(12):
+            mid = 0.5 * (lo + hi)
+            if rate(m_eff ** (1 - mid) * m ** mid, w_lk) * Ts <= LK_RATE_TS:
+                lo = mid
+            else:
+                hi = mid
+    m_eff = m_eff ** (1 - lo) * m ** lo
+    w_lk = w_lk * min(1.0, LK_RATE_TS / (rate(m_eff, w_lk) * Ts))
+    # the noise bound on eps with the final inertias (raising them raises kd)
+    eps_noise = np.where(limited, 2.0 * m_eff * w_lk * sigma / (RHO * np.where(limited, tau, 1.0)),
+                         0.0)
+    eps = _round(max(eps, float(eps_noise.max())))
+    w_lk = _round(np.minimum(w_lk, 1.0 / (5.0 * eps)))
     kp_lk, kd_lk = _round(m_eff * w_lk ** 2), _round(2.0 * m_eff * w_lk)
     lambda0 = _round(w_lk.min() / 4.0)
     sat = np.where(limited, tau, NO_LIMIT_SATURATION)
@@ -337,7 +362,7 @@ def model_based_gains(spec, deriv, samples: int = SAMPLES, seed: int = SEED) -> 
     # P_vv = sqrt(2) R w_o^3 (starting far above it makes the first Riccati steps, at rate
     # P_qq / R, leave RK4's stability region)
     P0 = _round(np.concatenate([math.sqrt(2.0) * R * w_e, math.sqrt(2.0) * R * w_e ** 3,
-                                np.full(p, P0_REL)]))
+                                np.full(p, P0_THETA)]))
     Q2 = _round(P0_REL / DRIFT_TIME)
     P0_state = P0.copy()
     P0_state[2 * n:] *= s

@@ -123,7 +123,8 @@ def trial_runs(exp_dict: dict, settings: dict) -> list:
             traj = dict(e["trajectory"])
             if "amplitude" in traj or traj.get("kind") in ("square", "sines"):
                 base = traj.get("amplitude", 1.0 if traj.get("kind") == "square" else 0.3)
-                traj["amplitude"] = (np.asarray(base, float) * amp).tolist()
+                scaled = np.asarray(base, float) * amp
+                traj["amplitude"] = float(scaled) if scaled.ndim == 0 else scaled.tolist()
             if traj.get("kind") == "sines":
                 n = len(np.atleast_1d(traj["amplitude"]))
                 omega = np.asarray(traj.get("omega", [0.5 + 0.15 * i for i in range(n)]), float)

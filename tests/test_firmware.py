@@ -107,11 +107,9 @@ def parse_stats(out):
     return found
 
 
-@pytest.fixture(scope="module")
-def firmware_loop(tmp_path_factory):
+def build_firmware_loop(build, robot):
     need("cmake", "gcc")
-    build = tmp_path_factory.mktemp("fw")
-    proc = subprocess.run(["cmake", "-S", str(EXAMPLES), "-B", str(build), "-DROBOT=carleton"],
+    proc = subprocess.run(["cmake", "-S", str(EXAMPLES), "-B", str(build), f"-DROBOT={robot}"],
                           capture_output=True, text=True)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     proc = subprocess.run(["cmake", "--build", str(build)], capture_output=True, text=True)
@@ -121,19 +119,52 @@ def firmware_loop(tmp_path_factory):
     return exe
 
 
-@pytest.mark.parametrize("controller", ["craig", "lk", "ekf"])
-def test_firmware_loop_runs_at_500_hz(firmware_loop, controller):
-    proc = subprocess.run([str(firmware_loop), "3", controller], capture_output=True, text=True,
-                          timeout=60)
+@pytest.fixture(scope="module")
+def firmware_loop(tmp_path_factory):
+    return build_firmware_loop(tmp_path_factory.mktemp("fw"), "carleton")
+
+
+def defaults_of(robot):
+    """Sample time (ns), encoder bits and n from the generated defaults header."""
+    text = (GENERATED / robot / f"{robot}_defaults.h").read_text()
+    ts = int(re.search(rf"#define {robot.upper()}_DEFAULT_TS_NS (\d+)L", text).group(1))
+    bits = int(re.search(rf"#define {robot.upper()}_ENCODER_BITS (\d+)", text).group(1))
+    n = int(re.search(r"\(n = (\d+)", (GENERATED / robot / f"{robot}_control.h").read_text())
+            .group(1))
+    return ts, bits, n
+
+
+def check_firmware_run(exe, robot, controller, seconds):
+    proc = subprocess.run([str(exe), str(seconds), controller], capture_output=True, text=True,
+                          timeout=120)
     print(proc.stdout)
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "result: PASS" in proc.stdout
+    ts_ns, _bits, n = defaults_of(robot)
     stats = parse_stats(proc.stdout)
-    assert abs(int(stats["samples"][0]) - 1500) <= 1
+    assert abs(int(stats["samples"][0]) - round(seconds * 1e9 / ts_ns)) <= 1
+    assert f"Ts {ts_ns} ns" in proc.stdout
     median, p99, worst = (int(v) for v in stats["step"])
-    assert 0 < median < 100_000 and median <= p99 <= worst
+    assert 0 < median < ts_ns and median <= p99 <= worst
     assert int(stats["not_ok"][0]) == 0
     peaks = [float(v) for v in stats["peak"][0].split()]
-    assert len(peaks) == 2 and max(peaks) < 0.5
+    assert len(peaks) == n and max(peaks) < 0.25
+
+
+@pytest.mark.parametrize("controller", ["craig", "lk", "ekf"])
+def test_firmware_loop_runs_at_500_hz(firmware_loop, controller):
+    check_firmware_run(firmware_loop, "carleton", controller, 3)
+
+
+# every other bundled robot, with its own generated defaults (the big URDF models take a
+# while to compile: slow)
+@pytest.mark.parametrize("robot", [pytest.param(r, marks=pytest.mark.slow)
+                                   if r in ("ur5", "panda", "so101") else r
+                                   for r in BUNDLED if r != "carleton"])
+def test_firmware_loop_uses_the_generated_defaults(robot, tmp_path):
+    exe = build_firmware_loop(tmp_path / "fw", robot)
+    for controller in ("craig", "lk", "ekf"):
+        check_firmware_run(exe, robot, controller, 3)
 
 
 def test_firmware_loop_rejects_bad_arguments(firmware_loop):

@@ -9,8 +9,8 @@
 void carleton_lk_default_config(carleton_lk_config *cfg)
 {
     static const carleton_real gamma[3] = {CARLETON_R(0.5684000000000001), CARLETON_R(0.5684000000000001), CARLETON_R(0.03552500000000001)};
-    static const carleton_real kp[2] = {CARLETON_R(38.4), CARLETON_R(38.4)};
-    static const carleton_real kd[2] = {CARLETON_R(5.366), CARLETON_R(5.366)};
+    static const carleton_real kp[2] = {CARLETON_R(35.97), CARLETON_R(35.97)};
+    static const carleton_real kd[2] = {CARLETON_R(5.364), CARLETON_R(5.364)};
     static const carleton_real L1[2] = {CARLETON_R(1.0), CARLETON_R(1.0)};
     static const carleton_real L2[2] = {CARLETON_R(1.0), CARLETON_R(1.0)};
     static const carleton_real saturation[2] = {CARLETON_R(8.5), CARLETON_R(8.5)};
@@ -29,8 +29,8 @@ void carleton_lk_default_config(carleton_lk_config *cfg)
     memcpy(cfg->theta0, theta0, sizeof theta0);
     memcpy(cfg->lower, lower, sizeof lower);
     memcpy(cfg->upper, upper, sizeof upper);
-    cfg->lambda0 = CARLETON_R(3.578);
-    cfg->epsilon = CARLETON_R(0.01398);
+    cfg->lambda0 = CARLETON_R(3.353);
+    cfg->epsilon = CARLETON_R(0.01491);
     cfg->delta = CARLETON_R(0.05);
     cfg->Ts = CARLETON_R(0.002);
 }
@@ -70,7 +70,7 @@ void carleton_ekf_default_config(carleton_ekf_config *cfg)
     static const carleton_real R[2] = {CARLETON_R(2.864e-08), CARLETON_R(2.915e-08)};
     static const carleton_real Q1[2] = {CARLETON_R(4.215e-05), CARLETON_R(4.29e-05)};
     static const carleton_real Q2[3] = {CARLETON_R(4.000000000000001e-07), CARLETON_R(4.000000000000001e-07), CARLETON_R(2.5000000000000005e-08)};
-    static const carleton_real P0[7] = {CARLETON_R(5.61e-07), CARLETON_R(5.71e-07), CARLETON_R(0.0001076), CARLETON_R(0.0001095), CARLETON_R(0.0004000000000000001), CARLETON_R(0.0004000000000000001), CARLETON_R(2.5000000000000005e-05)};
+    static const carleton_real P0[7] = {CARLETON_R(5.61e-07), CARLETON_R(5.71e-07), CARLETON_R(0.0001076), CARLETON_R(0.0001095), CARLETON_R(4.000000000000001e-05), CARLETON_R(4.000000000000001e-05), CARLETON_R(2.5000000000000006e-06)};
     static const carleton_real torque_limit[2] = {CARLETON_R(8.5), CARLETON_R(8.5)};
     static const carleton_real theta0[3] = {CARLETON_R(0.2), CARLETON_R(0.2), CARLETON_R(0.05)};
     memset(cfg, 0, sizeof *cfg);   /* fields without a rule: zero */

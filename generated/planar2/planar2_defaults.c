@@ -8,9 +8,9 @@
 
 void planar2_lk_default_config(planar2_lk_config *cfg)
 {
-    static const planar2_real gamma[2] = {PLANAR2_R(0.522675), PLANAR2_R(2.0907)};
-    static const planar2_real kp[2] = {PLANAR2_R(2400.0), PLANAR2_R(533.6)};
-    static const planar2_real kd[2] = {PLANAR2_R(120.0), PLANAR2_R(26.68)};
+    static const planar2_real gamma[2] = {PLANAR2_R(3.3637500000000005), PLANAR2_R(13.455000000000002)};
+    static const planar2_real kp[2] = {PLANAR2_R(15450.0), PLANAR2_R(3433.0)};
+    static const planar2_real kd[2] = {PLANAR2_R(772.3), PLANAR2_R(171.7)};
     static const planar2_real L1[2] = {PLANAR2_R(1.0), PLANAR2_R(1.0)};
     static const planar2_real L2[2] = {PLANAR2_R(1.0), PLANAR2_R(1.0)};
     static const planar2_real saturation[2] = {PLANAR2_R(150.0), PLANAR2_R(150.0)};
@@ -70,7 +70,7 @@ void planar2_ekf_default_config(planar2_ekf_config *cfg)
     static const planar2_real R[2] = {PLANAR2_R(3.008e-09), PLANAR2_R(3.008e-09)};
     static const planar2_real Q1[2] = {PLANAR2_R(1.403), PLANAR2_R(0.0693)};
     static const planar2_real Q2[2] = {PLANAR2_R(2.25e-05), PLANAR2_R(9e-05)};
-    static const planar2_real P0[6] = {PLANAR2_R(1.702e-07), PLANAR2_R(1.702e-07), PLANAR2_R(0.0002723), PLANAR2_R(0.0002723), PLANAR2_R(0.0225), PLANAR2_R(0.09)};
+    static const planar2_real P0[6] = {PLANAR2_R(1.702e-07), PLANAR2_R(1.702e-07), PLANAR2_R(0.0002723), PLANAR2_R(0.0002723), PLANAR2_R(0.0022500000000000003), PLANAR2_R(0.009000000000000001)};
     static const planar2_real torque_limit[2] = {PLANAR2_R(0.0), PLANAR2_R(0.0)};
     static const planar2_real theta0[2] = {PLANAR2_R(1.5), PLANAR2_R(3.0)};
     memset(cfg, 0, sizeof *cfg);   /* fields without a rule: zero */
