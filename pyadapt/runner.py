@@ -23,6 +23,7 @@ import numpy as np
 from .experiment import Experiment, ExperimentError, validate
 from .metrics import highpass_rms
 
+WAIT_FOR_WORKERS = 60   # s: an existing scheduler must have a worker by then
 EXPERIMENT_KEYS = ("robot", "controller", "mode", "duration", "Ts", "plant_substeps", "seed",
                    "trajectory", "noise", "params", "description", "divergence_error")
 
@@ -127,6 +128,12 @@ class Runner:
             except (OSError, TimeoutError) as exc:
                 raise ExperimentError("--scheduler", None,
                                       f"cannot connect to {scheduler!r}: {exc}") from None
+            try:
+                self.client.wait_for_workers(1, timeout=WAIT_FOR_WORKERS)
+            except TimeoutError:
+                self.client.close()
+                raise ExperimentError("--scheduler", None, f"{scheduler!r} has no workers "
+                                      f"(waited {WAIT_FOR_WORKERS} s)") from None
         else:
             if workers < 1:
                 raise ExperimentError("--workers", None, "need at least one worker")

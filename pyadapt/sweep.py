@@ -126,8 +126,8 @@ def sweep(path, out, scheduler=None, workers=2, progress=True) -> dict:
         bar = tqdm(total=len(runs), desc="sweep runs", unit="run")
     t0 = time.perf_counter()
     with Runner(scheduler, workers) as runner:
-        n_workers = runner.n_workers
         results = runner.map(run_closed_loop, runs, bar)
+        n_workers = runner.n_workers
     wall = time.perf_counter() - t0
     if bar is not None:
         bar.close()

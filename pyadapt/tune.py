@@ -241,7 +241,6 @@ def tune(path, out, scheduler=None, workers=2, trials=None, progress=True) -> di
         bar = tqdm(total=(s["trials"] - done) * n_runs, desc="tune runs", unit="run")
     t0 = time.perf_counter()
     with Runner(scheduler, workers) as runner:
-        n_workers = runner.n_workers
         while done < s["trials"]:
             batch = [study.ask(dist) for _ in range(min(s["batch"], s["trials"] - done))]
             runs, owners = [], []
@@ -258,6 +257,7 @@ def tune(path, out, scheduler=None, workers=2, trials=None, progress=True) -> di
                     tr.set_user_attr(k, v)
                 study.tell(tr, summ["objective"])
             done += len(batch)
+        n_workers = runner.n_workers
     wall = time.perf_counter() - t0
     if bar is not None:
         bar.close()

@@ -1,0 +1,197 @@
+"""`pyadapt tune` and `pyadapt sweep` on Dask: a real LocalCluster with 2 worker processes,
+and separately `dask scheduler` + `dask worker` subprocesses reached by address."""
+import csv
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pyadapt.cli import main
+from pyadapt.experiment import load_experiment, run_experiment
+from pyadapt.runner import experiment_to_dict, run_closed_loop
+
+EXPERIMENT = """robot = "scara4"
+controller = "craig"
+duration = 2.0
+Ts = 0.002
+[trajectory]
+kind = "sines"
+amplitude = [0.3, 0.3, 0.05, 0.3]
+y0 = [0.0, 0.0, 0.1, 0.0]
+[noise]
+kind = "quantize"
+bits = 16
+[params]
+kp = 400.0
+kd = 40.0
+psi = 5.0
+K1 = 200.0
+K2 = 40000.0
+gamma = 0.0003
+scale_by_initial = true
+[tune]
+trials = 4
+batch = 2
+seed = 3
+amplitudes = [1.0]
+seeds = [1, 2]
+[sweep]
+initial_error = [0.0, 0.3]
+seeds = [1, 2]
+payload = [0.0, 1.0]
+"""
+
+
+@pytest.fixture
+def experiment(tmp_path):
+    path = tmp_path / "exp.toml"
+    path.write_text(EXPERIMENT)
+    return path
+
+
+def read_trials(folder):
+    with open(folder / "trials.csv") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_run_closed_loop_matches_simulate(experiment):
+    """The runner's metrics from its own C call == those of the logged simulate() run."""
+    exp = load_experiment(experiment)
+    res = run_closed_loop({"experiment": experiment_to_dict(exp)})
+    result, _ = run_experiment(exp, backend="c")
+    half = len(result.t) // 2
+    rms = np.sqrt(np.mean(result.error[half:] ** 2))
+    assert res["rms_error"] == pytest.approx(rms, rel=1e-12)
+    assert res["peak_error"] == pytest.approx(np.abs(result.error[half:]).max(), rel=1e-12)
+    assert not res["diverged"] and res["status_events"] == 0
+
+
+def test_tune_local_cluster_outputs_and_resume(experiment, tmp_path, capsys):
+    out = tmp_path / "tune"
+    assert main(["tune", str(experiment), "--out", str(out), "--workers", "2",
+                 "--no-progress"]) == 0
+    assert "factor" in capsys.readouterr().out
+    for f in ("best.toml", "best_config.h", "trials.csv", "summary.json", "study.db",
+              "objective_history.png", "pareto.png"):
+        assert (out / f).is_file(), f
+    rows = read_trials(out)
+    assert len(rows) == 4
+    assert [float(rows[0][k]) for k in ("bandwidth", "observer", "psi", "gamma")] == [1.0] * 4
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["workers"] == 2 and summary["trials"] == 4
+    objectives = [float(r["objective"]) for r in rows]
+    assert summary["best_objective"] == min(objectives)
+    assert summary["factor"] == pytest.approx(objectives[0] / min(objectives))
+    # the best file is an experiment file that reproduces the best trial's first run
+    best = load_experiment(out / "best.toml")
+    assert best.controller == "craig" and "scara4_craig_tuned_config" in \
+        (out / "best_config.h").read_text()
+    # resume: two more trials, the first four untouched
+    assert main(["tune", str(experiment), "--out", str(out), "--trials", "6",
+                 "--no-progress"]) == 0
+    again = read_trials(out)
+    assert len(again) == 6 and again[:4] == rows
+
+
+def _start(cmd, log):
+    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+
+
+@pytest.mark.slow
+def test_tune_through_a_scheduler_address_gives_the_local_numbers(experiment, tmp_path):
+    """`dask scheduler` + `dask worker` subprocesses on 127.0.0.1 (they exit by themselves:
+    idle timeout, death timeout; stopped here in any case): same trials as the LocalCluster."""
+    dask = Path(sys.executable).with_name("dask")
+    if not dask.exists():
+        dask = shutil.which("dask")
+    if not dask:
+        pytest.skip("dask CLI not found")
+    local = tmp_path / "local"
+    assert main(["tune", str(experiment), "--out", str(local), "--no-progress"]) == 0
+    sched_file = tmp_path / "scheduler.json"
+    log = open(tmp_path / "dask.log", "w")
+    procs = [_start([str(dask), "scheduler", "--host", "127.0.0.1", "--port", "0",
+                     "--no-dashboard", "--scheduler-file", str(sched_file),
+                     "--idle-timeout", "120"], log)]
+    try:
+        deadline = time.time() + 60
+        while not sched_file.exists() and time.time() < deadline:
+            time.sleep(0.2)
+        assert sched_file.exists(), (tmp_path / "dask.log").read_text()
+        address = json.loads(sched_file.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        procs.append(_start([str(dask), "worker", address, "--nworkers", "2", "--nthreads",
+                             "1", "--no-dashboard", "--death-timeout", "60"], log))
+        remote = tmp_path / "remote"
+        assert main(["tune", str(experiment), "--out", str(remote), "--scheduler", address,
+                     "--no-progress"]) == 0
+        assert main(["sweep", str(experiment), "--out", str(tmp_path / "sw"), "--scheduler",
+                     address, "--no-progress"]) == 0
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        log.close()
+    assert read_trials(remote) == read_trials(local)
+    assert json.loads((remote / "summary.json").read_text())["workers"] >= 1
+
+
+def test_sweep_grid_outputs_and_payload_is_reported(experiment, tmp_path, capsys):
+    out = tmp_path / "sweep"
+    assert main(["sweep", str(experiment), "--out", str(out), "--no-progress"]) == 0
+    assert "skipped payload" in capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["runs"] == 4 and summary["skipped"][0]["factor"] == "payload"
+    levels = {r["level"]: r for r in summary["by_factor"]["initial_error"]}
+    assert set(levels) == {0.0, 0.3} and all(r["runs"] == 2 for r in levels.values())
+    with open(out / "runs.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 4 and {r["seeds"] for r in rows} == {"1", "2"}
+    assert summary["success_rate"] == sum(r["success"] == "True" for r in rows) / 4
+    for f in ("success_by_factor.png", "error_by_factor.png"):
+        assert (out / f).is_file()
+
+
+@pytest.mark.parametrize("table,message", [
+    ("[tune]\ntrials = 0\n", "tune.trials"),
+    ("[tune]\nknobs = [\"nope\"]\n", "tune.knobs"),
+    ("[tune]\nspeed = 1\n", "tune.speed"),
+])
+def test_tune_bad_settings_exit_2(tmp_path, capsys, table, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(EXPERIMENT.split("[tune]")[0] + table)
+    out = tmp_path / "out"
+    assert main(["tune", str(path), "--out", str(out), "--no-progress"]) == 2
+    assert message in capsys.readouterr().err and not out.exists()
+
+
+def test_sweep_bad_settings_exit_2(tmp_path, capsys):
+    path = tmp_path / "bad.toml"
+    path.write_text(EXPERIMENT.split("[tune]")[0] + "[sweep]\ndesign = \"lhs\"\n")
+    assert main(["sweep", str(path), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    assert "sweep.design" in capsys.readouterr().err
+
+
+def test_study_needs_the_c_core(tmp_path, capsys):
+    path = tmp_path / "cont.toml"
+    path.write_text(EXPERIMENT.replace('Ts = 0.002', 'Ts = 0.002\nmode = "continuous"'))
+    assert main(["tune", str(path), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    assert "mode" in capsys.readouterr().err
+
+
+def test_uniform_noise_seeds_change_the_runs(experiment):
+    exp = experiment_to_dict(load_experiment(experiment))
+    exp["noise"] = {"kind": "uniform", "bits": 12}
+    a = run_closed_loop({"experiment": {**exp, "seed": 1}})
+    b = run_closed_loop({"experiment": {**exp, "seed": 2}})
+    c = run_closed_loop({"experiment": {**exp, "seed": 1}})
+    assert a["rms_error"] != b["rms_error"] and a["rms_error"] == c["rms_error"]
