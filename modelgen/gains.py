@@ -8,54 +8,31 @@ efforts). Output: one `GainSet` whose numbers go both into experiment files
 (`pyadapt gains`) and into the generated C initialisers `<name>_<ctrl>_default_config()`
 (modelgen/emit_defaults.py), so Python and firmware start from the same values.
 
-The rules (reasons in docs/gains.md):
+The rules (the reasons and the failures that shaped them: docs/gains.md). m_i = max_q M_ii,
+sigma = lsb / sqrt(12) (lsb = 2 pi / 2^bits), tau_i the torque limit (noise bounds are skipped
+for a joint without one):
 
-* sigma = lsb / sqrt(12) with lsb = 2 pi / 2^bits: the standard deviation of quantisation.
-* Closed-loop bandwidth per joint: w_i = min(1 / (SAMPLES_PER_TAU * Ts),
-  sqrt(RHO * tau_i / (10 m_i sigma))) with m_i = max_q M_ii(q): the sampling bound keeps the
-  zero-order hold's delay small; the noise bound keeps the torque noise that a 5x faster
-  observer passes (kd_i sigma / eps with eps = 1 / (5 w_i)) below RHO of the torque limit.
-* Lee-Khalil: kp_i = me_i w_i^2, kd_i = 2 me_i w_i, eps = max(Ts, max_i 2 me_i w_i sigma /
-  (RHO tau_i)) (never below Ts: the sampled scheme's RK4 step is stable there, |R| = 0.61),
-  then w_i <= 1 / (5 eps) so that the observer stays 5x faster. Eq. (12) drives the observer
-  with the control law at its own state, so M^-1 Kd is one of its rates and must stay inside
-  RK4's region: max_q eig(M^-1 Kd) Ts <= LK_RATE_TS. With m_i = max_q M_ii that fails on
-  coupled arms with light wrists (Panda: 12, SO-101: 7.7); with the effective inertia
-  1 / max_q (M^-1)_ii it always holds but is far too soft where M varies 100x over the range
-  (SO-101's base). So me_i = (1 / max_q (M^-1)_ii)^(1 - a) m_i^a with the largest a in [0, 1]
-  that keeps the bound (bisection); all w_i are scaled down if even a = 0 breaks it. L1 = L2 = 1; lambda0 = min_i w_i / 4; T^s at the
-  torque limit.
-* Craig / EKF: acceleration gains kp_i = w_i^2, kv_i = 2 w_i; psi_i = w_i / 4 (SPR of
-  (s + psi) / (s^2 + kv s + kp) needs 0 < psi < kv); observer poles at
-  w_o,i = min(10 w_i, 1 / Ts, RHO tau_i / (2 m_i w_i sigma)) with damping 0.5:
-  K1 = w_o, K2 = w_o^2.
-* EKF: R_i = max(sigma^2 max(Ts, lsb / V_SLOW), da_i^2 / w_e,i^5) with the EKF bandwidth
-  w_e,i = min(w_i, EKF_WO_TS / Ts). sigma^2 Ts is the quantisation noise as the intensity the
-  continuous-time filter uses (the per-sample variance is sigma^2); a joint moving slower than
-  one LSB per sample keeps its quantisation error for lsb / v, so coarse encoders count it as
-  correlated over lsb / V_SLOW. The model
-  itself is uncertain: parameter errors of relative variance P0_REL give accelerations of
-  variance da_i^2 (sampled), which the filter can only take as process noise of intensity
-  ~ da_i^2 / w_o; with fine encoders that is far above the quantisation, and an R sized to
-  the quantisation alone makes the measurement rate P_qq / R leave RK4's stability region in
-  the first steps. Q1_i = m_i^2 w_o,i^4 R_i (the steady-state filter of a double integrator with
-  acceleration intensity Q1 / m^2 and measurement intensity R has its poles at
-  (Q1 / (m^2 R))^(1/4) = w_o: the same observer bandwidth as Craig's); P0 = that filter's
-  steady state for q and qdot (sqrt(2) R w_e, sqrt(2) R w_e^3), P0_THETA = P0_REL / 10 for
-  theta (times theta0^2, the parameter scale: a filter that starts less sure of its
-  parameters moves them in the first steps of a reference step far enough to make M(theta_hat)
-  indefinite, scara4 and carleton), and
-  Q2 = P0_REL / DRIFT_TIME (times theta0^2).
-* Adaptation gains, per parameter Gamma_i = gamma * s_i with s_i = max(|theta0_i|,
-  1e-2 max|theta0|)^2 (pyadapt.controller.parameter_scale), gamma such that the fastest
-  quasi-static relative adaptation mode runs at w_a = min_i w_i / ADAPT_RATIO (100: the
-  quasi-static picture ignores the observer's transients, and a tenth of the tracking loop's
-  bandwidth still let Lee-Khalil drift on arm3):
-  Lee-Khalil  u' = -gamma (Y D)^T Kd^-1 (Y D) u,
-  Craig       u' = -gamma (Y D)^T M^-1 Psi Kp^-1 M^-1 (Y D) u,
-  with D = diag(sqrt(s)), u the relative parameter error, and the matrices averaged over the
-  sampled states (q in the ranges, |qdot| <= V_REF, |qdd| <= A_REF; for Craig the
-  acceleration plus the noise w_o^2 sigma of its observer's acceleration estimate).
+* bandwidth w_i = min(1 / (SAMPLES_PER_TAU Ts), sqrt(RHO tau_i / (10 m_i sigma)));
+* Lee-Khalil: kp_i = me_i w_i^2, kd_i = 2 me_i w_i; eps = max(Ts, max_i 2 me_i w_i sigma /
+  (RHO tau_i)) and w_i <= 1 / (5 eps); me_i = (1 / max_q (M^-1)_ii)^(1 - a) m_i^a with the
+  largest a in [0, 1] for which max_q eig(M^-1 Kd) Ts <= LK_RATE_TS (bisection; all w_i
+  scaled down if a = 0 breaks it); L1 = L2 = 1; lambda0 = min_i w_i / 4; T^s = tau_i;
+* Craig: observer w_o,i = min(10 w_i, 1 / Ts, RHO tau_i / (2 m_i w_i sigma)), K1 = w_o,
+  K2 = w_o^2 (damping 0.5); loop w_c,i = min(w_i, w_o,i / 5), kp = w_c^2, kv = 2 w_c,
+  psi = w_c / 4 (SPR of (s + psi) / (s^2 + kv s + kp): 0 < psi < kv);
+* EKF: kp, kv as Craig; bandwidth w_e,i = min(w_c,i, EKF_WO_TS / Ts);
+  R_i = max(sigma^2 max(Ts, lsb / V_SLOW), da_i^2 / w_e,i^5) (quantisation as an intensity,
+  or the model's own uncertainty: da_i^2 the sampled acceleration variance of parameter
+  errors of relative variance P0_REL); Q1_i = m_i^2 w_e,i^4 R_i (a double integrator's
+  steady-state filter then has its poles at w_e); P0 = that filter's steady state for q and
+  qdot (sqrt(2) R w_e, sqrt(2) R w_e^3) and P0_THETA for theta; Q2 = P0_REL / DRIFT_TIME
+  (theta parts times the parameter scale s_i);
+* adaptation: Gamma_i = gamma s_i, s_i = max(|theta0_i|, 1e-2 max|theta0|)^2 (as
+  pyadapt.controller.parameter_scale), gamma such that the fastest quasi-static relative
+  adaptation mode runs at min_i w_i / ADAPT_RATIO: Lee-Khalil u' = -gamma (Y D)^T Kd^-1 (Y D) u,
+  Craig u' = -gamma (Y D)^T M^-1 Psi Kp^-1 M^-1 (Y D) u (D = diag(sqrt(s)), averaged over the
+  sampled states: q in the ranges, |qdot| <= V_REF, |qdd| <= A_REF, for Craig plus the noise
+  w_o^2 sigma of its observer's acceleration estimate).
 
 Gains are rounded to 4 significant digits, so the generated files stay byte-identical.
 """

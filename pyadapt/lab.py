@@ -70,16 +70,16 @@ def paper_runs(duration=150.0):
 
 
 def make_controller(model, run: LabRun):
-    p = dict(run.params)
+    p = dict(run.params)   # overrides any of the paper's values (e.g. a tuned set)
     if run.controller == "lee-khalil":
-        return LeeKhalil(model, LeeKhalilConfig(gamma=run.gamma, epsilon=0.01, L1=1.0, L2=1.0,
-                                                saturation=8.5, **GAINS, **p))
+        return LeeKhalil(model, LeeKhalilConfig(**{**dict(gamma=run.gamma, epsilon=0.01, L1=1.0,
+                                                          L2=1.0, saturation=8.5, **GAINS), **p}))
     if run.controller == "craig":
-        return Craig(model, CraigConfig(gamma=run.gamma, K1=20.0, K2=500.0, psi=1.0,
-                                        **GAINS, **p))
-    cfg = dict(R=2e-4, Q1=0.8, Q2=1e-3, P0=[0.1] * (2 * model.n + model.p), Ts=TS)
+        return Craig(model, CraigConfig(**{**dict(gamma=run.gamma, K1=20.0, K2=500.0, psi=1.0,
+                                                  **GAINS), **p}))
+    cfg = dict(R=2e-4, Q1=0.8, Q2=1e-3, P0=[0.1] * (2 * model.n + model.p), Ts=TS, **GAINS)
     cfg.update(p)
-    return EKF(model, EKFConfig(**GAINS, **cfg))
+    return EKF(model, EKFConfig(**cfg))
 
 
 def run_lab(run: LabRun, backend="python"):

@@ -41,6 +41,14 @@ def cmd_gains(args) -> int:
             print(f"  {c}: diverged={res['diverged']} status_events={res['status_events']} "
                   f"rms error {res['rms_error']:.3g} peak {res['peak_error']:.3g} "
                   f"torque HF/limit {res['hf_rel']:.3g} saturation {res['saturation']:.3g}")
+    if args.lab:
+        from .labgains import compare, format_rows, load_tuned
+        if model.name != "carleton":
+            raise ExperimentError("--lab", None, "the lab twin is of the Carleton robot")
+        rows = compare({c: gs.experiment_params(c) for c in controllers},
+                       load_tuned(args.tuned or []), duration=args.lab_duration)
+        print(f"Carleton lab twin, {args.lab_duration:g} s of the Warshaw trajectory:")
+        print(format_rows(rows))
     return 0
 
 
@@ -91,6 +99,10 @@ def add_parsers(sub):
                                  "out/gains/<robot>_<controller>.toml)")
     g.add_argument("--duration", type=float, default=30.0, help="run length in the file, s")
     g.add_argument("--check", action="store_true", help="also run each file in C and report")
+    g.add_argument("--lab", action="store_true", help="carleton: compare with the paper's "
+                   "hand-tuned gains on the lab twin (pyadapt/labgains.py)")
+    g.add_argument("--tuned", nargs="*", help="with --lab: `pyadapt tune` output folders")
+    g.add_argument("--lab-duration", type=float, default=150.0, help="with --lab: s")
     g.set_defaults(func=cmd_gains)
     for name, fn, helptext in (("tune", cmd_tune, "Optuna search of the gains (Dask runs)"),
                                ("sweep", cmd_sweep, "Monte Carlo robustness sweep (Dask runs)")):

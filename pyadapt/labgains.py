@@ -1,0 +1,73 @@
+"""Gains on the Carleton lab twin: the paper's hand-tuned sets (Sec. 6: Lee-Khalil Gamma = 0.3,
+Craig Gamma = 0.1, the EKF's Q1/R) against the model-based starting gains and, when given, the
+sets `pyadapt tune` found (tuned on the rigid model in C; the twin adds what the model lacks:
+structural modes, friction, the 12-bit DAC and tachometer), with the protocol of
+`pyadapt.lab` (PD phase, then the Warshaw trajectory).
+
+Columns per run: error band (the widest steady-state band |max - min| of the resolver error over
+the last 40 % of the run, over the links), torque HF RMS (above 5 Hz, the largest link) and
+saturation (the largest link's fraction of samples at the actuator limit).
+`pyadapt gains carleton --lab [--tuned DIR ...]` runs it (`--duration` s of the trajectory).
+"""
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+from .experiment import ExperimentError
+from .lab import LabRun, lab_metrics, run_lab
+
+PAPER_IDS = {"lee-khalil": ("lk-g0.3", 0.3), "craig": ("craig-g0.1", 0.1), "ekf": ("ekf", None)}
+
+
+def columns(m: dict) -> dict:
+    if m.get("diverged"):
+        return {"diverged": True, "error_band": None, "torque_hf_rms": None, "saturation": None}
+    band = max(hi - lo for hi, lo in m["steady_error_bounds"])
+    return {"diverged": False, "error_band": band, "torque_hf_rms": max(m["torque_hf_rms"]),
+            "saturation": max(m["saturation_fraction"])}
+
+
+def compare(model_gains: dict, tuned: dict, duration=150.0, backend="c") -> list:
+    """Rows {controller, set, error_band, torque_hf_rms, saturation, diverged}; `model_gains`
+    and `tuned` map a controller to its [params] table."""
+    rows = []
+    for controller, (pid, gamma) in PAPER_IDS.items():
+        sets = [("paper", LabRun(pid, controller, gamma, duration=duration))]
+        if controller in model_gains:
+            p = dict(model_gains[controller])
+            sets.append(("model-based", LabRun(f"{controller}-model", controller,
+                                               p.pop("gamma", None), p, duration)))
+        if controller in tuned:
+            p = dict(tuned[controller])
+            sets.append(("tuned", LabRun(f"{controller}-tuned", controller, p.pop("gamma", None),
+                                         p, duration)))
+        for label, run in sets:
+            res = run_lab(run, backend=backend)
+            rows.append({"controller": controller, "set": label, **columns(lab_metrics(run, res))})
+    return rows
+
+
+def load_tuned(folders) -> dict:
+    """{controller: params} from `pyadapt tune` output folders (their best.toml)."""
+    out = {}
+    for folder in folders:
+        path = Path(folder) / "best.toml"
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ExperimentError(path, None, "no best.toml: not a `pyadapt tune` folder") from None
+        out[data["controller"]] = data["params"]
+    return out
+
+
+def format_rows(rows) -> str:
+    lines = ["| controller | gains | error band (rad) | torque HF RMS (Nm) | saturation |",
+             "|---|---|---:|---:|---:|"]
+    for r in rows:
+        if r["diverged"]:
+            lines.append(f"| {r['controller']} | {r['set']} | diverged | | |")
+        else:
+            lines.append(f"| {r['controller']} | {r['set']} | {r['error_band']:.4f} | "
+                         f"{r['torque_hf_rms']:.4f} | {r['saturation']:.3f} |")
+    return "\n".join(lines)
