@@ -34,7 +34,10 @@ def _kernel_args(model, rng):
     qd, v, a = rng.normal(0, 2, (3, model.n))
     # grouped base parameters of serial robots keep M positive definite only near the truth
     spread = 0.05 if model.spec.kind in ("serial", "urdf") else 0.5
-    th = model.theta_true * rng.uniform(1 - spread, 1 + 2 * spread, model.p)
+    for _ in range(1000):   # (light wrists, so101: even +-5 % can be indefinite at some q)
+        th = model.theta_true * rng.uniform(1 - spread, 1 + 2 * spread, model.p)
+        if np.linalg.eigvalsh(model.mass_matrix(q, th)).min() > 0:
+            break
     x = np.concatenate([q, qd, th])
     tau = rng.normal(0, 3, model.n)
     return {"mass_matrix": (q, th), "coriolis_matrix": (q, qd, th), "gravity": (q, th),
