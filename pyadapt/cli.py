@@ -1,4 +1,4 @@
-"""pyadapt command line: simulate, reproduce, bench and the sensor-fault campaign (faults).
+"""pyadapt command line: simulate, reproduce, bench, faults, gains, tune and sweep.
 
 Exit codes: 0 success, 2 bad input or a diverged `simulate` run, 1 internal failure.
 """
@@ -177,6 +177,8 @@ def main(argv=None) -> int:
     f.add_argument("--json", action="store_true", help="one JSON row per episode")
     f.add_argument("--no-progress", action="store_true", help="no progress bar")
     f.set_defaults(func=cmd_faults)
+    from .studies_cli import add_parsers   # gains, tune, sweep
+    add_parsers(sub)
     args = parser.parse_args(argv)
     try:
         return args.func(args)
