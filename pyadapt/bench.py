@@ -64,8 +64,8 @@ def step_times(robot, controller, real="double", steps=1_000_000, setup=None, bi
     lsb = PositionSensor("quantize", bits=bits).lsb
     native = NativeController(model, ctrl, Ts, real)
     native.reset(rq[0], Reference(rq[0], rqd[0], rqdd[0]))
-    done, q, _, _, _ = native.simulate(model.theta_true, ref, None, lsb, rq[0], steps, 1, 10.0,
-                                       log_state=False)
+    done, q, _, _, _, _ = native.simulate(model.theta_true, ref, None, lsb, rq[0], steps, 1,
+                                          10.0, log_state=False)
     y = lsb * np.round(q / lsb)
     native.reset(rq[0], Reference(rq[0], rqd[0], rqdd[0]))
     ns = native.bench(y, ref[:done])

@@ -41,8 +41,8 @@ def run_closed_loop(run: dict) -> dict:
     """Execute one run (see the module docstring) in C; returns its metrics:
     rms_error (rad or m, all joints, second half), peak_error, torque_hf_rms (per joint, above
     10 Hz, second half), hf_rel (mean of torque_hf_rms / torque scale), saturation (fraction of
-    samples with a joint at its torque limit), status_events (steps whose status was an error
-    or the covariance warning), diverged, diverged_at, seconds (wall time)."""
+    samples with a joint at its torque limit), status_events (steps whose status was not PA_OK:
+    an error, a rejected sample or the covariance warning), diverged, diverged_at, seconds (wall time)."""
     from .controller import Reference
     from .native import NativeController
     from .trajectories import make_trajectory
@@ -71,7 +71,7 @@ def run_closed_loop(run: dict) -> dict:
         lsb = sensor.lsb
     theta_plant = model.theta_true if run.get("theta_plant") is None else \
         np.asarray(run["theta_plant"], float)
-    done, q, _qd, tau, _ = native.simulate(theta_plant, ref, noise, lsb, rq[0].copy(), steps,
+    done, q, _qd, tau, _, status = native.simulate(theta_plant, ref, noise, lsb, rq[0].copy(), steps,
                                            exp.plant_substeps, exp.divergence_error,
                                            log_state=False)
     diverged = bool(native.last_diverged)
@@ -83,7 +83,7 @@ def run_closed_loop(run: dict) -> dict:
     sat = 0.0
     if limit is not None and done:
         sat = float(np.mean(np.any(np.abs(tau[:done]) >= limit * (1 - 1e-9), axis=1)))
-    events = int(native.c.errors) + int(getattr(native.c, "cov_events", 0))
+    events = int(np.count_nonzero(status[:done] != 0))   # steps with any status but PA_OK
     finite = bool(err.size) and bool(np.all(np.isfinite(err)))
     return {
         "rms_error": float(np.sqrt(np.mean(err ** 2))) if finite else math.inf,
