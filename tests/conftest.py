@@ -29,12 +29,18 @@ def random_states(model, count, seed):
                rng.normal(0, 2, model.n), rng.normal(0, 5, model.n))
 
 
-def perturbed_theta(model, rng):
+def perturbed_theta(model, rng, q=None):
     """True parameters scaled by random factors: 0.7..1.5 for the paper's lumped parameters;
     0.95..1.1 for grouped base parameters of serial robots, which keep M positive definite
-    only near the truth."""
+    only near the truth. With q: redrawn until M(q) keeps at least half its smallest
+    eigenvalue at the truth (light wrists, so101, lose it even at +-5 %)."""
     spread = (0.95, 1.1) if model.spec.kind in ("serial", "urdf") else (0.7, 1.5)
-    return model.theta_true * rng.uniform(*spread, model.p)
+    floor = None if q is None else 0.5 * np.linalg.eigvalsh(model.mass_matrix(q, model.theta_true)).min()
+    for _ in range(1000):
+        th = model.theta_true * rng.uniform(*spread, model.p)
+        if floor is None or np.linalg.eigvalsh(model.mass_matrix(q, th)).min() > floor:
+            return th
+    return th
 
 
 def rel(x, ref):

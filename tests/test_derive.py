@@ -84,12 +84,16 @@ def test_mass_matrix_positive_definite_and_symmetric(robot):
 def test_ekf_jacobian_matches_central_differences(robot):
     rng = np.random.default_rng(4)
     for q, qd, _, _ in random_states(robot, 100, seed=5):
-        x = np.concatenate([q, qd, perturbed_theta(robot, rng)])
+        x = np.concatenate([q, qd, perturbed_theta(robot, rng, q)])
         tau = rng.normal(0, 2, robot.n)
         F = robot.ekf_jacobian(x, tau)
         Ffd = np.zeros_like(F)
+        theta_scale = np.abs(x[2 * robot.n:]).max()
         for j in range(x.size):
-            h = 1e-6 * max(1.0, abs(x[j]))
+            # parameters: a step relative to their own size (so101's base parameters are
+            # 1e-7..1e-2: a step of 1e-6 is larger than some of them)
+            h = 1e-6 * (max(1.0, abs(x[j])) if j < 2 * robot.n
+                        else max(abs(x[j]), 1e-3 * theta_scale))
             xp, xm = x.copy(), x.copy()
             xp[j] += h
             xm[j] -= h

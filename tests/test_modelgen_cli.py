@@ -22,7 +22,7 @@ def test_build_prints_generation_time(tmp_path):
     assert "planar2: n=2 p=2" in proc.stdout and "generated in" in proc.stdout
     assert sorted(p.name for p in (tmp_path / "planar2").iterdir()) == [
         "CMakeLists.txt", "Makefile", "model.json", "planar2_control.c", "planar2_control.h",
-        "planar2_model.c", "planar2_model.h"]
+        "planar2_defaults.c", "planar2_defaults.h", "planar2_model.c", "planar2_model.h"]
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp folders left
 
 
