@@ -94,20 +94,11 @@ static void craig_update(const void *vc, pa_real z[])
 static const pa_ops craig_ops = {PA_CR_NZ, 2 * PA_N, craig_torque, craig_deriv, craig_predict,
                                  position_reinit_joint, craig_restart, craig_update, 0};
 
-static pa_common craig_common(const PA_FN(craig_config) *cfg)
-{
-    pa_common cm;
-    cm.torque_limit = cfg->torque_limit; cm.y_min = cfg->y_min; cm.y_max = cfg->y_max;
-    cm.y_jump = cfg->y_jump; cm.y_stuck = cfg->y_stuck; cm.theta0 = cfg->theta0; cm.Ts = cfg->Ts;
-    cm.reinit_after = cfg->reinit_after;
-    return cm;
-}
-
 int PA_FN(craig_init)(PA_FN(craig) *c, const PA_FN(craig_config) *cfg)
 {
     pa_common cm;
     if (c == 0 || cfg == 0) return PA_ERR_CONFIG;
-    cm = craig_common(cfg);
+    cm = PA_COMMON(cfg);
     if (common_invalid(&cm, cfg->lower, cfg->upper)) return PA_ERR_CONFIG;
     if (!finite_positive(&cfg->delta, 1) || !finite_nonneg(cfg->gamma, PA_P)
         || !finite_nonneg(cfg->kp, PA_N) || !finite_nonneg(cfg->kv, PA_N)
@@ -140,7 +131,7 @@ int PA_FN(craig_reset)(PA_FN(craig) *c, const pa_real y0[])
 int PA_FN(craig_step)(PA_FN(craig) *c, const pa_real y[], const pa_real q_d[],
                       const pa_real qd_d[], const pa_real qdd_d[], pa_real tau[])
 {
-    const pa_common cm = craig_common(&c->cfg);
+    const pa_common cm = PA_COMMON(&c->cfg);
     c->steps++;
     return guarded_step(c, &craig_ops, &cm, c->z, &c->guard, y, q_d, qd_d, qdd_d, tau,
                         &c->errors);

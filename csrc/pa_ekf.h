@@ -136,20 +136,11 @@ static void ekf_update(const void *vc, pa_real z[])
 static const pa_ops ekf_ops = {PA_EKF_NZ, 2 * PA_N, ekf_torque, ekf_deriv, craig_predict,
                                ekf_reinit_joint, ekf_restart, ekf_update, ekf_gate};
 
-static pa_common ekf_common(const PA_FN(ekf_config) *cfg)
-{
-    pa_common cm;
-    cm.torque_limit = cfg->torque_limit; cm.y_min = cfg->y_min; cm.y_max = cfg->y_max;
-    cm.y_jump = cfg->y_jump; cm.y_stuck = cfg->y_stuck; cm.theta0 = cfg->theta0; cm.Ts = cfg->Ts;
-    cm.reinit_after = cfg->reinit_after;
-    return cm;
-}
-
 int PA_FN(ekf_init)(PA_FN(ekf) *c, const PA_FN(ekf_config) *cfg)
 {
     pa_common cm;
     if (c == 0 || cfg == 0) return PA_ERR_CONFIG;
-    cm = ekf_common(cfg);
+    cm = PA_COMMON(cfg);
     if (common_invalid(&cm, cfg->lower, cfg->upper)) return PA_ERR_CONFIG;
     if (!finite_positive(cfg->R, PA_N) || !finite_nonneg(cfg->Q1, PA_N)
         || !finite_nonneg(cfg->Q2, PA_P) || !finite_positive(cfg->P0, PA_NX)
@@ -181,7 +172,7 @@ int PA_FN(ekf_reset)(PA_FN(ekf) *c, const pa_real y0[])
 int PA_FN(ekf_step)(PA_FN(ekf) *c, const pa_real y[], const pa_real q_d[], const pa_real qd_d[],
                     const pa_real qdd_d[], pa_real tau[])
 {
-    const pa_common cm = ekf_common(&c->cfg);
+    const pa_common cm = PA_COMMON(&c->cfg);
     pa_real L[PA_NX * PA_NX];
     int a, status;
     c->steps++;

@@ -104,21 +104,12 @@ static void lk_update(const void *vc, pa_real z[])
 static const pa_ops lk_ops = {PA_LK_NZ, 2 * PA_N, lk_torque, lk_deriv, lk_predict,
                               lk_reinit_joint, lk_restart, lk_update, 0};
 
-static pa_common lk_common(const PA_FN(lk_config) *cfg)
-{
-    pa_common cm;
-    cm.torque_limit = cfg->torque_limit; cm.y_min = cfg->y_min; cm.y_max = cfg->y_max;
-    cm.y_jump = cfg->y_jump; cm.y_stuck = cfg->y_stuck; cm.theta0 = cfg->theta0; cm.Ts = cfg->Ts;
-    cm.reinit_after = cfg->reinit_after;
-    return cm;
-}
-
 int PA_FN(lk_init)(PA_FN(lk) *c, const PA_FN(lk_config) *cfg)
 {
     pa_common cm;
     int i;
     if (c == 0 || cfg == 0) return PA_ERR_CONFIG;
-    cm = lk_common(cfg);
+    cm = PA_COMMON(cfg);
     if (common_invalid(&cm, cfg->lower, cfg->upper)) return PA_ERR_CONFIG;
     if (!finite_positive(&cfg->epsilon, 1) || !finite_positive(&cfg->delta, 1)
         || !finite_positive(&cfg->lambda0, 1) || !finite_nonneg(cfg->gamma, PA_P)
@@ -157,7 +148,7 @@ int PA_FN(lk_reset)(PA_FN(lk) *c, const pa_real y0[], const pa_real q_d0[])
 int PA_FN(lk_step)(PA_FN(lk) *c, const pa_real y[], const pa_real q_d[], const pa_real qd_d[],
                    const pa_real qdd_d[], pa_real tau[])
 {
-    const pa_common cm = lk_common(&c->cfg);
+    const pa_common cm = PA_COMMON(&c->cfg);
     c->steps++;
     return guarded_step(c, &lk_ops, &cm, c->z, &c->guard, y, q_d, qd_d, qdd_d, tau, &c->errors);
 }

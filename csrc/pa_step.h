@@ -87,6 +87,11 @@ typedef struct {
     long reinit_after;
 } pa_common;
 
+/* The shared fields of any controller config struct (each has them under these names). */
+#define PA_COMMON(cfg)                                                                 \
+    ((pa_common){(cfg)->torque_limit, (cfg)->y_min, (cfg)->y_max, (cfg)->y_jump,    \
+                 (cfg)->y_stuck, (cfg)->theta0, (cfg)->Ts, (cfg)->reinit_after})
+
 /* ctx: the controller (its config and precomputed gains). */
 typedef int (*pa_deriv_fn)(const void *ctx, const pa_inputs *in, const pa_real T[],
                            const pa_real z[], pa_real dz[]);
