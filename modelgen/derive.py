@@ -4,7 +4,7 @@ For a spec with joints q (n) and parameters theta (p):
 
 * M(q, theta): given (kind "mass-matrix"), symmetric and linear in theta;
 * C(q, qd, theta): Christoffel form, C_kj = sum_i 1/2 (dM_kj/dq_i + dM_ki/dq_j - dM_ij/dq_k) qd_i,
-  so that Mdot - 2C is skew-symmetric (paper Eq. (1); DESIGN section 5: Eq. (3) is *not* this form);
+  so that Mdot - 2C is skew-symmetric (paper Eq. (1); the paper's Eq. (3) is *not* this form);
 * G(q, theta) = dV/dq;
 * Slotine-Li regressor Y(q, qd, v, a) with Y theta = M(q) a + C(q, qd) v + G(q), by linear extraction;
 * EKF pieces on x = [q, qd, theta] (Eqs. 18-21): the residual r(q, qd, a) = M a + C(q, qd) qd + G,

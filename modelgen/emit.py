@@ -1,4 +1,4 @@
-"""C99 emission of the model kernels and `model.json` (DESIGN.md section 3).
+"""C99 emission of the model kernels and `model.json`.
 
 `build(spec, outdir)` writes `generated/<name>/` atomically: files are produced in a temporary
 folder next to the target and moved into place only when complete. Output is deterministic:

@@ -1,4 +1,4 @@
-"""Build files of `generated/<name>/`: a CMakeLists.txt and a GNU Makefile (DESIGN.md section 3).
+"""Build files of `generated/<name>/`: a CMakeLists.txt and a GNU Makefile.
 
 Both build the static library `lib<name>_pyadapt.a` from `<name>_model.c` and `<name>_control.c`
 with the hand-written `csrc/` headers, as C99, with no dependency beyond libm. The text depends

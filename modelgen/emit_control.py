@@ -1,4 +1,4 @@
-"""C glue for the controller steps (DESIGN section 3): <name>_control.h and <name>_control.c.
+"""C glue for the controller steps: <name>_control.h and <name>_control.c.
 
 The controllers' logic is hand-written once, robot-agnostic, in csrc/pa_control_impl.h; this
 module emits only the name-prefixed structs (fixed sizes from n and p), the prototypes and the

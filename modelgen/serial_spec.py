@@ -1,4 +1,4 @@
-"""`[model]` of kinds "serial" (DH tables) and "urdf" (DESIGN.md section 2).
+"""`[model]` of kinds "serial" (DH tables) and "urdf".
 
 serial::
 

@@ -1,4 +1,4 @@
-"""Robot spec loading and validation (DESIGN.md section 2).
+"""Robot spec loading and validation.
 
 A spec is a TOML file. `load_spec` parses it, validates every key and returns a `Spec`.
 Every problem raises `SpecError` naming the file, the key and what is wrong; nothing is

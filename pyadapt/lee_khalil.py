@@ -9,7 +9,7 @@ Control, Eq. (9) with the observer's estimates replacing e, de/dt (Sec. 3):
     T        = M^(q_hat) qdd_d + C^(q_hat, qdot_r) qdot_d + G^(q_hat) - Kd x2_hat - Kp x1_hat
              = Y(q_hat, qdot_r, qdot_d, qdd_d) theta_hat - Kd x2_hat - Kp x1_hat
     T^s      = sat(T) at the controller's saturation level (prevents observer peaking)
-The C^(q, qdot_r) qdot_d term needs the Christoffel form of C (DESIGN section 5).
+The C^(q, qdot_r) qdot_d term needs the Christoffel form of C (the paper's Eq. (3) is not it).
 
 Adaptation with projection, Eq. (10): phi = -Y_r^T(q_hat, qdot_r, qdot_d, qdd_d) s,
 s = x2_hat + lambda x1_hat, and per parameter

@@ -2,7 +2,7 @@
 
 `RobotModel` lambdifies the expressions of `modelgen.derive` (M, C, G, Y and the EKF residual
 derivatives) into scalar `math` code. Everything that needs M^-1 uses a numeric solve, exactly
-as the generated C does (DESIGN section 3):
+as the generated C does:
 
 * forward dynamics, Eq. (19): qdd = M^-1 (tau - C(q, qd) qd - G(q));
 * EKF model on x = [q, qd, theta], Eq. (18): f = [qd, qdd, 0];

@@ -3,7 +3,7 @@
 `load_model_lib(name, real="double")` compiles `generated/<name>/*.c` with `csrc/` into a
 Python extension on first use and caches it under `build/native/` (or `$PYADAPT_CACHE`),
 keyed by a hash of the sources, the real type and the compiler flags. The extension exposes
-the model kernels of DESIGN section 3; `ModelKernels` wraps them with numpy arrays.
+the model kernels (README, "modelgen"); `ModelKernels` wraps them with numpy arrays.
 """
 from __future__ import annotations
 

@@ -30,7 +30,7 @@ def test_planar2_mass_matrix_is_eq2_and_c_qd_is_eq3():
     qd = sp.Matrix(d.qd)
     assert _zero(d.M - eq2)
     assert _zero(d.C * qd - eq3 * qd)
-    # Eq. (3) itself is not the Christoffel matrix (DESIGN section 5) ...
+    # Eq. (3) itself is not the Christoffel matrix ...
     assert not _zero(d.C - eq3)
     # ... and only the Christoffel form makes Mdot - 2C skew-symmetric
     mdot = d.M.diff(q1) * qd1 + d.M.diff(q2) * qd2
