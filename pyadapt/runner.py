@@ -100,6 +100,23 @@ def run_closed_loop(run: dict) -> dict:
     }
 
 
+def study_settings(path, table_name: str, defaults: dict) -> dict:
+    """The experiment file's `[tune]` or `[sweep]` table over `defaults`; unknown keys and a
+    table that is not one are bad input naming the key."""
+    import tomllib
+    from pathlib import Path
+
+    data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    table = data.get(table_name, {})
+    if not isinstance(table, dict):
+        raise ExperimentError(path, table_name, "expected a table")
+    extra = sorted(set(table) - set(defaults))
+    if extra:
+        raise ExperimentError(path, f"{table_name}.{extra[0]}",
+                              f"unknown key (allowed: {', '.join(sorted(defaults))})")
+    return {**defaults, **table}
+
+
 def _controller_classes(name):
     from .experiment import CONTROLLERS
     return CONTROLLERS[name]

@@ -27,13 +27,13 @@ import itertools
 import json
 import math
 import time
-import tomllib
 from pathlib import Path
 
 import numpy as np
 
 from .experiment import ExperimentError, load_experiment
-from .runner import Runner, check_c_experiment, experiment_to_dict, run_closed_loop
+from .runner import (Runner, check_c_experiment, experiment_to_dict, run_closed_loop,
+                     study_settings)
 
 FACTORS = ("initial_error", "encoder_bits", "amplitude", "seeds", "payload")
 DEFAULTS = {"design": "grid", "samples": 40, "seed": 0, "initial_error": [0.0, 0.3],
@@ -43,15 +43,7 @@ PAYLOAD_AVAILABLE = False   # the plant has no payload model yet (the spec's tru
 
 
 def load_settings(path) -> dict:
-    data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    table = data.get("sweep", {})
-    if not isinstance(table, dict):
-        raise ExperimentError(path, "sweep", "expected a table")
-    extra = sorted(set(table) - set(DEFAULTS))
-    if extra:
-        raise ExperimentError(path, f"sweep.{extra[0]}",
-                              f"unknown key (allowed: {', '.join(sorted(DEFAULTS))})")
-    s = {**DEFAULTS, **table}
+    s = study_settings(path, "sweep", DEFAULTS)
     if s["design"] not in ("grid", "random"):
         raise ExperimentError(path, "sweep.design", "expected 'grid' or 'random'")
     for key in ("samples",):

@@ -49,13 +49,13 @@ import csv
 import json
 import math
 import time
-import tomllib
 from pathlib import Path
 
 import numpy as np
 
 from .experiment import ExperimentError, load_experiment
-from .runner import Runner, check_c_experiment, experiment_to_dict, run_closed_loop
+from .runner import (Runner, check_c_experiment, experiment_to_dict, run_closed_loop,
+                     study_settings)
 
 KNOBS = {
     "lee-khalil": ("bandwidth", "damping", "epsilon", "lambda0", "gamma"),
@@ -158,15 +158,7 @@ def summarize(results: list, s: dict) -> dict:
 
 
 def load_settings(path) -> dict:
-    data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    table = data.get("tune", {})
-    if not isinstance(table, dict):
-        raise ExperimentError(path, "tune", "expected a table")
-    extra = sorted(set(table) - set(DEFAULTS))
-    if extra:
-        raise ExperimentError(path, f"tune.{extra[0]}",
-                              f"unknown key (allowed: {', '.join(sorted(DEFAULTS))})")
-    s = {**DEFAULTS, **table}
+    s = study_settings(path, "tune", DEFAULTS)
     for key in ("trials", "batch"):
         if isinstance(s[key], bool) or not isinstance(s[key], int) or s[key] < 1:
             raise ExperimentError(path, f"tune.{key}", "expected a positive integer")
