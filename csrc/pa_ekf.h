@@ -134,7 +134,7 @@ static void ekf_update(const void *vc, pa_real z[])
 }
 
 static const pa_ops ekf_ops = {PA_EKF_NZ, 2 * PA_N, ekf_torque, ekf_deriv, craig_predict,
-                               ekf_reinit_joint, ekf_restart, ekf_update, ekf_gate};
+                               ekf_reinit_joint, ekf_restart, ekf_update, ekf_gate, 0};
 
 int PA_FN(ekf_init)(PA_FN(ekf) *c, const PA_FN(ekf_config) *cfg)
 {

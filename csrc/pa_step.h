@@ -14,7 +14,11 @@
  *     its model), and the adaptation is frozen for the sample: the estimate is not updated by
  *     it. After more than reinit_after consecutive rejections of a joint whose sample is finite
  *     and in range, that joint's position estimate is re-initialised from the measurement
- *     (counted in recoveries) and the sample is accepted. Status PA_WARN_OUTLIER.
+ *     (counted in recoveries) and the sample is accepted. Status PA_WARN_OUTLIER. Lee-Khalil and
+ *     Craig also re-sync a joint at its first accepted sample after a run of rejections: its
+ *     position estimate, extrapolated blind over the run, is set to the measurement (velocity
+ *     kept), so the observer does not absorb the accumulated error in one high-gain sample
+ *     (the EKF does not: its covariance grew over the run, and its gain already trusts y).
  *  3. Torque. T_k = saturate(law(z_k, y_k, r_k)) at the actuator limits, held over the sample.
  *     If it is not finite, the gravity hold is returned instead.
  *  4. State. z_{k+1} = discrete_update(RK4 step of length Ts of dz/dt = derivative(z, y_k, r_k,
@@ -116,6 +120,8 @@ typedef struct {
     /* optional joint gate on the accepted rows (EKF chi-square); 1: accept them */
     int (*gate)(const void *ctx, const pa_real z[], const pa_real y[], const pa_real yhat[],
                 const int accept[]);
+    /* 1: the first accepted sample after rejections re-syncs the joint (reinit_joint) */
+    int resync;
 } pa_ops;
 
 /* sum_k x[k] y[k] with four partial sums (instruction-level parallelism for the long rows of
@@ -326,6 +332,9 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
             } else {
                 rejected = 1;
             }
+        } else if (g->reject_run[i] > 0 && ops->resync) {
+            ops->reinit_joint(ctx, &in, z, i, y[i]);   /* back after rejections: re-sync */
+            yhat[i] = y[i];
         }
         if (accept[i]) {
             g->reject_run[i] = 0;

@@ -27,7 +27,9 @@ Fault rules of the output-feedback controllers (``guarded_step``; status codes i
    adds a chi-square innovation gate. A
    rejected joint's y is replaced by the prediction and the adaptation is frozen for the sample
    (PA_WARN_OUTLIER). After more than ``reinit_after`` rejections in a row of a finite, in-range
-   sample, that joint's position estimate is re-initialised from it (a recovery).
+   sample, that joint's position estimate is re-initialised from it (a recovery). Lee-Khalil
+   and Craig re-sync a joint (position estimate := y) at its first accepted sample after
+   rejections, so their observers never absorb a blind run's drift in one sample.
 3. T_k from the gated measurement; the gravity hold if it is not finite.
 4. If the RK4 step fails (estimated M not positive definite, a non-finite value, or the new
    position estimate of an accepted joint more than 2 y_jump from its measurement: the step blew
@@ -136,6 +138,7 @@ class Controller:
     needs_acceleration = False   # and meas.qdd (given after the torque is known)
 
     guarded = False              # the output-feedback controllers: the fault rules above
+    resync = True                # re-sync a joint at its first accepted sample after rejections
     theta_at = 0                 # offset of theta in z (guarded controllers)
 
     def __init__(self, model):
@@ -260,6 +263,9 @@ class Controller:
                     self.recoveries += 1
                 else:
                     rejected = True
+            elif self.reject_run[i] > 0 and self.resync:
+                self.reinit_joint(z, i, y[i], ref)     # back after rejections: re-sync
+                yhat[i] = y[i]
             if accept[i]:
                 self.reject_run[i] = 0
                 self.y_last[i] = y[i]

@@ -115,6 +115,8 @@ class EKF(Controller):
         x[2 * self.n:] = np.clip(x[2 * self.n:], self.lower, self.upper)
         return np.concatenate([x, (0.5 * (P + P.T)).ravel()])
 
+    resync = False   # its covariance grew over the rejections: the gain already trusts y
+
     def reinit_joint(self, z, i, y, ref):
         z[i] = y
         P = z[self.nx:].reshape(self.nx, self.nx)   # a view: rows and column i of P := P0

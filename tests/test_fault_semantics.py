@@ -245,3 +245,30 @@ def test_metrics_report_mass_eigenvalue_statuses_outliers_and_recoveries(tmp_pat
     M = [model.mass_matrix(q, t) for q, t in zip(c.estimates["q_hat"], c.theta_hat)]
     assert m["min_mass_eig"] == pytest.approx(min(np.linalg.eigvalsh(x).min() for x in M))
     assert m["min_mass_eig"] > 0 and m["recoveries"] == 0
+
+
+@pytest.mark.parametrize("controller", ["lee-khalil", "craig"])
+def test_first_sample_after_a_dropout_resyncs_the_joint(controller):
+    """Lee-Khalil and Craig set a joint's position estimate to the first accepted sample after a
+    run of rejections (the blind extrapolation is discarded); Python and C alike."""
+    model = load_robot("planar2")
+    ctrl = _controller(model, controller, y_jump=0.5, reinit_after=1000)
+    native = NativeController(model, ctrl, 2e-3)
+    zero = Reference(np.zeros(2), np.zeros(2), np.zeros(2))
+    for c in (ctrl, native):
+        c.reset(np.zeros(2), zero)
+    ref = Reference(np.array([0.0, 0.0]), np.zeros(2), np.zeros(2))
+    for c in (ctrl, native):
+        for _ in range(30):                        # joint 1 blind for 30 samples
+            c.step(Measurement(np.array([0.0, np.nan])), ref, 2e-3)
+            assert c.last_status == st.PA_WARN_OUTLIER
+    y = np.array([0.0, 0.3])                       # back, 0.3 rad from the blind estimate
+    before = ctrl.predict(ctrl.z.copy(), ref)[1]
+    assert abs(before - 0.3) > 0.2
+    for c in (ctrl, native):
+        c.step(Measurement(y), ref, 2e-3)
+        assert c.last_status == st.PA_OK
+    np.testing.assert_allclose(native.z, ctrl.z, rtol=1e-9, atol=1e-12)
+    # one RK4 step from the re-synced estimate: within a velocity * Ts of the measurement
+    after = ctrl.predict(ctrl.z.copy(), ref)[1]
+    assert abs(after - 0.3) < 0.01
