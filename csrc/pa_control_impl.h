@@ -9,6 +9,7 @@
  * and including pa_linalg.h. The structs are declared in the generated <name>_control.h.
  *
  * One file per concern, each readable top to bottom:
+ *   pa_physical.h     physically consistent estimates (parameters = "physical" only)
  *   pa_step.h         the step machinery every controller shares: measurement gate, torque,
  *                     RK4 with the inputs held, fault semantics (documented there)
  *   pa_lee_khalil.h   Eqs. (9)-(12)
@@ -18,6 +19,7 @@
  *                     leave it out of firmware)
  */
 
+#include "pa_physical.h"
 #include "pa_step.h"
 #include "pa_lee_khalil.h"
 #include "pa_craig.h"

@@ -89,6 +89,7 @@ static void craig_update(const void *vc, pa_real z[])
         if (*th <= cfg->lower[j] - cfg->delta) *th = cfg->lower[j];
         if (*th >= cfg->upper[j] + cfg->delta) *th = cfg->upper[j];
     }
+    PA_PROJECT_PHYSICAL(z + 2 * PA_N);
 }
 
 static const pa_ops craig_ops = {PA_CR_NZ, 2 * PA_N, craig_torque, craig_deriv, craig_predict,

@@ -131,6 +131,7 @@ static void ekf_update(const void *vc, pa_real z[])
         }
     for (a = 0; a < PA_P; ++a)
         z[2 * PA_N + a] = clamp(z[2 * PA_N + a], cfg->lower[a], cfg->upper[a]);
+    PA_PROJECT_PHYSICAL(z + 2 * PA_N);
 }
 
 static const pa_ops ekf_ops = {PA_EKF_NZ, 2 * PA_N, ekf_torque, ekf_deriv, craig_predict,

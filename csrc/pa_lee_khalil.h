@@ -99,6 +99,7 @@ static void lk_update(const void *vc, pa_real z[])
     for (j = 0; j < PA_P; ++j)
         z[2 * PA_N + j] = clamp(z[2 * PA_N + j], cfg->lower[j] - cfg->delta,
                                 cfg->upper[j] + cfg->delta);
+    PA_PROJECT_PHYSICAL(z + 2 * PA_N);
 }
 
 static const pa_ops lk_ops = {PA_LK_NZ, 2 * PA_N, lk_torque, lk_deriv, lk_predict,

@@ -163,20 +163,23 @@ static int positive_definite(const pa_real A[], pa_real work[])
 
 /* Classical RK4 step of length h for a state of size n <= PA_EKF_NZ; -1 if a stage fails. */
 static int rk4(pa_deriv_fn f, const void *ctx, const pa_inputs *in, const pa_real T[],
-               const pa_real z[], int n, pa_real h, pa_real out[])
+               const pa_real z[], int n, int theta_at, pa_real h, pa_real out[])
 {
     pa_real k[PA_EKF_NZ], acc[PA_EKF_NZ], tmp[PA_EKF_NZ];
     int i, s;
     const pa_real half = PA_R(0.5) * h;
+    (void)theta_at;
     if (f(ctx, in, T, z, k) != 0) return -1;                           /* k1 */
     for (i = 0; i < n; ++i) { acc[i] = k[i]; tmp[i] = z[i] + half * k[i]; }
     for (s = 0; s < 2; ++s) {                                         /* k2, k3 */
+        PA_PROJECT_PHYSICAL(tmp + theta_at);   /* the stages' model is a physical robot too */
         if (f(ctx, in, T, tmp, k) != 0) return -1;
         for (i = 0; i < n; ++i) {
             acc[i] += PA_R(2.0) * k[i];
             tmp[i] = z[i] + (s == 0 ? half : h) * k[i];
         }
     }
+    PA_PROJECT_PHYSICAL(tmp + theta_at);
     if (f(ctx, in, T, tmp, k) != 0) return -1;                         /* k4 */
     for (i = 0; i < n; ++i) out[i] = z[i] + (h / PA_R(6.0)) * (acc[i] + k[i]);
     return all_finite(out, n) ? 0 : -1;
@@ -250,6 +253,7 @@ static int common_invalid(const pa_common *cm, const pa_real lower[], const pa_r
         if (!isfinite(lower[i]) || !isfinite(upper[i]) || !(lower[i] < upper[i])
             || !isfinite(cm->theta0[i]) || cm->theta0[i] < lower[i] || cm->theta0[i] > upper[i])
             return 1;
+    if (!PA_THETA_PHYSICAL(cm->theta0)) return 1;       /* physical set: theta0 consistent */
     return 0;
 }
 
@@ -353,7 +357,7 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
     ok = all_finite(tau, PA_N);
     if (!ok) hold_torque(cm, g, tau);
     memcpy(theta_start, z + ops->theta_at, sizeof theta_start);
-    if (ok && rk4(ops->derivative, ctx, &in, tau, z, ops->nz, cm->Ts, znew) == 0
+    if (ok && rk4(ops->derivative, ctx, &in, tau, z, ops->nz, ops->theta_at, cm->Ts, znew) == 0
         && consistent(ctx, ops, cm, &in, znew, y)) {
         ops->update(ctx, znew);                                  /* 4. normal step */
         memcpy(z, znew, sizeof(pa_real) * (size_t)ops->nz);
@@ -364,7 +368,7 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
     (*errors)++;
     g->fail_run++;
     in.frozen = 1;                                               /* retry, adaptation frozen */
-    if (ok && rk4(ops->derivative, ctx, &in, tau, z, ops->nz, cm->Ts, znew) == 0
+    if (ok && rk4(ops->derivative, ctx, &in, tau, z, ops->nz, ops->theta_at, cm->Ts, znew) == 0
         && consistent(ctx, ops, cm, &in, znew, y)) {
         ops->update(ctx, znew);
         memcpy(z, znew, sizeof(pa_real) * (size_t)ops->nz);

@@ -18,6 +18,7 @@ from .cprint import CPrinter, LiteralRangeError
 from .emit_control import control_header, control_source
 from .emit_defaults import defaults_header, defaults_source
 from .gains import model_based_gains
+from .physical import layout as physical_layout
 from .emit_build import cmake_lists, makefile
 from .derive import Derivation, derive
 from .errors import SpecError
@@ -442,6 +443,9 @@ def model_json(spec: Spec, deriv: Derivation, ops: dict) -> str:
             "rank": rank or None,
             "map": pset.report(),
         }
+        lay = physical_layout(pset)
+        if lay is not None:
+            data["parameter_set"]["physical"] = lay.to_json()
     return json.dumps(data, indent=2, sort_keys=False) + "\n"
 
 

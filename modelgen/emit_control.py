@@ -8,6 +8,7 @@ pyadapt.native can hand them to cffi unchanged.
 """
 from __future__ import annotations
 
+from .physical import layout as physical_layout
 from .spec import Spec
 
 
@@ -174,6 +175,27 @@ def _array(values):
     return ", ".join(f"PA_R({float(v)!r})" for v in values)
 
 
+def _physical_block(spec: Spec) -> str:
+    """The projection's tables for `parameters = "physical"` (csrc/pa_physical.h); else empty."""
+    lay = physical_layout(spec.parameter_set)
+    if lay is None:
+        return ""
+    ints = ", ".join(str(i) for i in lay.at)
+    lines = ["/* parameters = \"physical\": per body, theta index of m, eigenvalue floor of its",
+             " * pseudo-inertia and mass floor (modelgen/physical.py) */",
+             "#define PA_PHYSICAL 1",
+             f"#define PA_PHYS_LINKS {len(lay.at)}",
+             f"#define PA_PHYS_NONNEG {len(lay.nonneg)}",
+             f"static const int pa_phys_at[PA_PHYS_LINKS] = {{{ints}}};",
+             f"static const pa_real pa_phys_eps[PA_PHYS_LINKS] = {{{_array(lay.eps)}}};",
+             f"static const pa_real pa_phys_mass_min[PA_PHYS_LINKS] = "
+             f"{{{_array(lay.mass_min)}}};"]
+    if lay.nonneg:
+        lines.append(f"static const int pa_phys_nonneg[PA_PHYS_NONNEG] = "
+                     f"{{{', '.join(str(i) for i in lay.nonneg)}}};")
+    return "\n".join(lines) + "\n"
+
+
 def control_source(spec: Spec) -> str:
     nm, N, r = spec.name, spec.name.upper(), f"{spec.name}_real"
     limits = spec.torque_limit or [0.0] * spec.n
@@ -205,7 +227,7 @@ typedef {r} pa_real;
 #define PA_REGRESSOR_OFFSET {nm}_regressor_offset
 #define PA_EKF_F {nm}_ekf_f
 #define PA_EKF_MODEL {nm}_ekf_model
-#include "pa_linalg.h"
+{_physical_block(spec)}#include "pa_linalg.h"
 #include "pa_control_impl.h"
 
 void {nm}_spec_parameters({r} theta_true[], {r} theta_initial[], {r} lower[], {r} upper[],

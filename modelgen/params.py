@@ -1,4 +1,5 @@
-"""Parameter sets of serial robots: standard, base (minimal identifiable) or a named subset.
+"""Parameter sets of serial robots: standard, physical (the standard set, kept physically
+consistent by the controllers: modelgen.physical), base (minimal identifiable) or a named subset.
 
 Slots are the per-joint quantities the dynamics are linear in: the 10 standard parameters
 `<joint>_{m, mx, my, mz, ixx, ixy, iyy, ixz, iyz, izz}` of the body moved by the joint (about
@@ -41,7 +42,7 @@ class Slot:
 
 @dataclass(frozen=True)
 class ParameterSet:
-    mode: str                    # "standard" | "base" | "list"
+    mode: str                    # "standard" | "physical" | "base" | "list"
     chain: Chain
     extras: tuple                # enabled extra quantities, e.g. ("ia", "fv")
     slots: tuple                 # all slots (standard order)
@@ -138,8 +139,8 @@ def build_parameter_set(path, chain: Chain, mode, extras) -> ParameterSet:
     slots = all_slots(chain, extras)
     names = [s.name(chain) for s in slots]
     true_slots = [slot_true(chain, s) for s in slots]
-    if mode == "standard":
-        return ParameterSet("standard", chain, tuple(extras), tuple(slots), tuple(true_slots),
+    if mode in ("standard", "physical"):   # physical: the standard set, kept consistent
+        return ParameterSet(mode, chain, tuple(extras), tuple(slots), tuple(true_slots),
                             tuple(range(len(slots))), tuple([0.0] * len(slots)), tuple(names),
                             tuple(true_slots), tuple(((1.0, nm),) for nm in names), {})
     W = sampled_regressor(chain, extras)

@@ -6,7 +6,9 @@ serial::
     kind = "serial"
     convention = "dh"               # or "mdh"
     gravity = [0, -9.81, 0]         # in the base frame
-    parameters = "base"             # "standard" | "base" | ["<joint>_<quantity>", ...]
+    parameters = "base"             # "standard" | "physical" | "base" | ["<joint>_<quantity>", ...]
+                                    # physical: the standard set, every estimate kept physically
+                                    # consistent (modelgen/physical.py)
     extras = ["rotor_inertia", "viscous"]   # optional extra regressor columns (+ "coulomb")
     coulomb_velocity = 0.02         # optional: Coulomb friction fc tanh(qd / 0.02) instead of
                                     # fc sign(qd) (smooth for observers and the EKF Jacobian)
@@ -180,9 +182,9 @@ def load_serial_model(path, kind, model, joints, constants, overrides):
         chain = replace(chain, coulomb_velocity=vs)
     extras = _extras(path, model)
     mode = model.get("parameters", "base")
-    if not (mode in ("standard", "base") or isinstance(mode, list)):
-        raise SpecError(path, "model.parameters", f"expected \"standard\", \"base\" or a list of "
-                        f"link quantities, got {mode!r}")
+    if not (mode in ("standard", "physical", "base") or isinstance(mode, list)):
+        raise SpecError(path, "model.parameters", f"expected \"standard\", \"physical\", \"base\" "
+                        f"or a list of link quantities, got {mode!r}")
     if isinstance(mode, list) and not mode:
         raise SpecError(path, "model.parameters", "the list of unknown quantities is empty")
     pset = build_parameter_set(path, chain, mode, extras)

@@ -1,4 +1,4 @@
-"""pyadapt command line: simulate, reproduce, bench, faults, gains, tune and sweep.
+"""pyadapt command line: simulate, reproduce, bench, faults, physical, gains, tune and sweep.
 
 Exit codes: 0 success, 2 bad input or a diverged `simulate` run, 1 internal failure.
 """
@@ -124,6 +124,26 @@ def cmd_faults(args) -> int:
     return 0
 
 
+def cmd_physical(args) -> int:
+    import json
+
+    from .physical_study import CONTROLLERS, ROBOTS, SETS, format_table, run_study
+
+    choices = {"--robot": (args.robot, ROBOTS), "--controller": (args.controller, CONTROLLERS),
+               "--parameters": (args.parameters, SETS)}
+    for flag, (given, allowed) in choices.items():
+        bad = [g for g in given or () if g not in allowed]
+        if bad:
+            raise ExperimentError(flag, None, f"unknown {bad[0]!r} (allowed: {', '.join(allowed)})")
+    if not args.duration > 0:
+        raise ExperimentError("--duration", None, f"must be positive, got {args.duration}")
+    rows = run_study(tuple(args.robot or ROBOTS), tuple(args.controller or CONTROLLERS),
+                     tuple(args.parameters or SETS), args.duration, args.workers,
+                     progress=not (args.no_progress or args.json))
+    print(json.dumps(rows, indent=1) if args.json else format_table(rows))
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="pyadapt", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -177,6 +197,16 @@ def main(argv=None) -> int:
     f.add_argument("--json", action="store_true", help="one JSON row per episode")
     f.add_argument("--no-progress", action="store_true", help="no progress bar")
     f.set_defaults(func=cmd_faults)
+    ph = sub.add_parser("physical", help="base vs physically consistent parameters on the UR5 "
+                        "and Panda under the settings that drift (pyadapt/physical_study.py)")
+    ph.add_argument("--robot", action="append", help="ur5 and/or panda (default: both)")
+    ph.add_argument("--controller", action="append", help="controller(s) (default: all three)")
+    ph.add_argument("--parameters", action="append", help="physical and/or base (default: both)")
+    ph.add_argument("--duration", type=float, default=300.0, help="seconds per run (default 300)")
+    ph.add_argument("--workers", type=int, default=2, help="parallel processes (default: 2)")
+    ph.add_argument("--json", action="store_true", help="one JSON row per run")
+    ph.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ph.set_defaults(func=cmd_physical)
     from .studies_cli import add_parsers   # gains, tune, sweep
     add_parsers(sub)
     args = parser.parse_args(argv)

@@ -47,6 +47,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from modelgen.physical import body_ok, project
+
 from .integrate import rk4_step
 from .status import PA_ERR_INPUT, PA_ERR_STATE, PA_OK, PA_WARN_OUTLIER
 
@@ -108,14 +110,26 @@ def gate_fields(cfg, n):
     return y_min, y_max, y_jump, y_stuck, int(cfg.reinit_after)
 
 
-def check_theta0(theta0, lower, upper):
-    """The initial estimate must be finite and inside its bounds (as the C *_init checks)."""
+def check_theta0(theta0, lower, upper, physical=None):
+    """The initial estimate must be finite and inside its bounds, and for the physical set
+    physically consistent (as the C *_init checks)."""
     theta0 = np.asarray(theta0, float)
     bad = ~np.isfinite(theta0) | (theta0 < lower) | (theta0 > upper)
     if np.any(bad):
         i = int(np.argmax(bad))
         raise ValueError(f"theta0[{i}] = {theta0[i]} lies outside its bounds "
                          f"[{lower[i]}, {upper[i]}]")
+    if physical is not None:
+        for b, at in enumerate(physical.at):
+            if not body_ok(theta0[at:at + 10], physical.eps[b], physical.mass_min[b]):
+                raise ValueError(f"theta0[{at}:{at + 10}] (body {b}) is not physically "
+                                 f"consistent: its pseudo-inertia must be positive definite "
+                                 f"with margin {physical.eps[b] / 2:g} and its mass at least "
+                                 f"{physical.mass_min[b]:g}")
+        neg = [k for k in physical.nonneg if not theta0[k] >= 0]
+        if neg:
+            raise ValueError(f"theta0[{neg[0]}] = {theta0[neg[0]]}: rotor inertia and friction "
+                             "estimates must be >= 0")
 
 
 def servo_acceleration(kp, kv, ref: Reference, q, qd):
@@ -167,6 +181,20 @@ class Controller:
     def discrete_update(self, z) -> np.ndarray:
         return z
 
+    def _stage(self, zz):
+        """An RK4 stage's state: for the physical set, theta projected (a copy), so that every
+        stage's model is a physical robot (as rk4 in csrc/pa_step.h)."""
+        return zz if self.model.physical is None else self.keep_physical(np.array(zz, float))
+
+    def keep_physical(self, z) -> np.ndarray:
+        """parameters = "physical": theta in z projected onto the consistent set, in place
+        (modelgen.physical; after the box clip or reset, as csrc/pa_physical.h)."""
+        lay = self.model.physical
+        if lay is not None:
+            th = slice(self.theta_at, self.theta_at + self.p)
+            z[th] = project(z[th], lay)
+        return z
+
     def reset(self, y0=None, ref0: Reference | None = None) -> int:
         """Back to the initial state at the first measurement y0; a non-finite y0 leaves the
         previous state intact and returns PA_ERR_INPUT (as the C *_reset)."""
@@ -216,7 +244,8 @@ class Controller:
         """One RK4 step of the state, or None where a stage fails or the result no longer
         explains the accepted measurements y within 2 y_jump (as the C rk4 and consistent)."""
         try:
-            out = rk4_step(lambda _t, zz: self.derivative(zz, meas, ref, T), 0.0, z, Ts)
+            out = rk4_step(lambda _t, zz: self.derivative(self._stage(zz), meas, ref, T), 0.0,
+                           z, Ts)
         except (np.linalg.LinAlgError, FloatingPointError):
             return None
         if not np.all(np.isfinite(out)):

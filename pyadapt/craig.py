@@ -73,7 +73,7 @@ class Craig(Controller):
         if config.position not in ("observer", "measured"):
             raise ValueError(f"craig.position must be 'observer' or 'measured', "
                              f"got {config.position!r}")
-        check_theta0(self.theta0, self.lower, self.upper)
+        check_theta0(self.theta0, self.lower, self.upper, model.physical)
         self.needs_velocity = self.needs_acceleration = config.full_state
         self.guarded = not config.full_state
         self.theta_at = 2 * n
@@ -133,7 +133,7 @@ class Craig(Controller):
         n = self.n
         z = z.copy()
         z[2 * n:] = parameter_reset(z[2 * n:], self.lower, self.upper, self.cfg.delta)
-        return z
+        return self.keep_physical(z)
 
     def restart(self, z, ypos, ref, theta):
         return np.concatenate([ypos, ref.qd, theta])

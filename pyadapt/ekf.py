@@ -70,7 +70,7 @@ class EKF(Controller):
         P0[2 * n:] *= scale
         self.P0 = np.diag(P0)
         self.lower, self.upper = model.bounds[:, 0], model.bounds[:, 1]
-        check_theta0(self.theta0, self.lower, self.upper)
+        check_theta0(self.theta0, self.lower, self.upper, model.physical)
         if not np.isfinite(config.gate_chi2):
             raise ValueError(f"gate_chi2 must be finite, got {config.gate_chi2!r}")
         self.guarded = True
@@ -113,7 +113,7 @@ class EKF(Controller):
         x, P = self._split(z)
         x = x.copy()
         x[2 * self.n:] = np.clip(x[2 * self.n:], self.lower, self.upper)
-        return np.concatenate([x, (0.5 * (P + P.T)).ravel()])
+        return np.concatenate([self.keep_physical(x), (0.5 * (P + P.T)).ravel()])
 
     resync = False   # its covariance grew over the rejections: the gain already trusts y
 

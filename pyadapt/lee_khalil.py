@@ -83,7 +83,7 @@ class LeeKhalil(Controller):
         self.L1, self.L2 = per_item(config.L1, n), per_item(config.L2, n)
         self.sat = per_item(config.saturation, n)
         self.lower, self.upper = model.bounds[:, 0], model.bounds[:, 1]
-        check_theta0(self.theta0, self.lower, self.upper)
+        check_theta0(self.theta0, self.lower, self.upper, model.physical)
         self.needs_velocity = config.full_state
         self.guarded = not config.full_state
         self.theta_at = 2 * n
@@ -145,7 +145,7 @@ class LeeKhalil(Controller):
         z = z.copy()
         d = self.cfg.delta
         z[2 * self.n:] = np.clip(z[2 * self.n:], self.lower - d, self.upper + d)
-        return z
+        return self.keep_physical(z)
 
     def predict(self, z, ref):
         return ref.q + z[:self.n]                          # q_hat = q_d + e_hat

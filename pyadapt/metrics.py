@@ -72,14 +72,35 @@ def estimated_positions(result):
     return result.q
 
 
-def min_mass_eig(result, model):
-    """Smallest eigenvalue of the estimated mass matrix M(q_hat, theta_hat) along the run
-    (negative: the estimate was not a physical robot at some sample)."""
+def mass_eigs(result, model) -> np.ndarray:
+    """Per logged sample, the smallest eigenvalue of the estimated mass matrix
+    M(q_hat, theta_hat) (<= 0: the estimate was not a physical robot there)."""
     q_hat, th = estimated_positions(result), result.theta_hat
     if not len(q_hat):
-        return None
+        return np.zeros(0)
     M = np.array([model.mass_matrix(q, t) for q, t in zip(q_hat, th)])
-    return float(np.linalg.eigvalsh(M).min())
+    return np.linalg.eigvalsh(M)[:, 0]
+
+
+def inconsistent_samples(theta_hat, lay) -> int:
+    """parameters = "physical": logged samples at which some body's pseudo-inertia is not
+    positive definite or an extra is negative (modelgen.physical, evaluated for all samples at
+    once)."""
+    th = np.asarray(theta_hat, float)
+    bad = np.zeros(len(th), dtype=bool)
+    for at in lay.at:
+        m, h = th[:, at], th[:, at + 1:at + 4]
+        ixx, ixy, iyy, ixz, iyz, izz = (th[:, at + k] for k in range(4, 10))
+        I = np.stack([np.stack([ixx, ixy, ixz], -1), np.stack([ixy, iyy, iyz], -1),
+                      np.stack([ixz, iyz, izz], -1)], -2)
+        J = np.zeros((len(th), 4, 4))
+        J[:, :3, :3] = 0.5 * np.trace(I, axis1=1, axis2=2)[:, None, None] * np.eye(3) - I
+        J[:, :3, 3] = J[:, 3, :3] = h
+        J[:, 3, 3] = m
+        bad |= ~(np.linalg.eigvalsh(J)[:, 0] > 0)
+    for k in lay.nonneg:
+        bad |= ~(th[:, k] >= 0)
+    return int(bad.sum())
 
 
 def run_metrics(result, model, cutoff_hz=TORQUE_HF_CUTOFF_HZ) -> dict:
@@ -87,6 +108,7 @@ def run_metrics(result, model, cutoff_hz=TORQUE_HF_CUTOFF_HZ) -> dict:
     n = model.n
     theta_true = model.theta_true
     th = result.theta_hat
+    eig = mass_eigs(result, model)
     return {
         "peak_error": e.max(axis=0).tolist() if e.size else [None] * n,
         "peak_error_time": result.t[e.argmax(axis=0)].tolist() if e.size else [None] * n,
@@ -104,7 +126,10 @@ def run_metrics(result, model, cutoff_hz=TORQUE_HF_CUTOFF_HZ) -> dict:
         "torque_hf_cutoff_hz": cutoff_hz,
         "observer_peak_error": {k: (None if v is None else v.tolist())
                                 for k, v in observer_error(result).items()},
-        "min_mass_eig": min_mass_eig(result, model),
+        "min_mass_eig": float(eig.min()) if eig.size else None,
+        "mass_not_pd_samples": int(np.sum(~(eig > 0))),
+        "physically_inconsistent_samples": (None if model.physical is None else
+                                            inconsistent_samples(th, model.physical)),
         "status_counts": status_counts(result.status),
         "outliers": int(result.outliers),
         "recoveries": int(result.recoveries),

@@ -19,6 +19,7 @@ import numpy as np
 import sympy as sp
 
 import modelgen
+from modelgen.physical import layout as physical_layout
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 ROBOTS_DIR = REPO_ROOT / "robots"
@@ -66,6 +67,8 @@ class RobotModel:
         self.theta_true = np.array([p.true for p in spec.parameters])
         self.theta_initial = np.array([p.initial for p in spec.parameters])
         self.bounds = np.array([p.bounds for p in spec.parameters])
+        # parameters = "physical": the projection's layout (modelgen.physical), else None
+        self.physical = physical_layout(spec.parameter_set)
         self.torque_limit = None if spec.torque_limit is None else np.array(spec.torque_limit)
         q, qd, v, a, th = deriv.q, deriv.qd, deriv.v, deriv.a, deriv.theta
         self._M = _lambdify(q + th, deriv.M)

@@ -1,0 +1,125 @@
+"""Physically consistent link parameters (`[model] parameters = "physical"`).
+
+The estimated vector is every body's 10 standard parameters pi = (m, mx, my, mz, ixx, ixy, iyy,
+ixz, iyz, izz) (about the body frame origin, modelgen.chain) plus the spec's extras. A body is
+physical when its 4x4 pseudo-inertia
+
+    J = [[Sigma, h], [h^T, m]],   Sigma = tr(I)/2 * 1 - I,   h = (mx, my, mz)
+
+is positive definite (Wensing, Kim & Slotine 2018: J > 0 <=> a positive mass distribution with
+these moments; it implies m > 0, principal moments > 0 and the triangle inequalities). If every
+body's J is positive definite the spatial inertias are, so M(q, theta) is positive definite at
+every q (kinetic energy 0 only when every body, hence every joint, is at rest).
+
+After every step the controllers project theta onto
+
+    J_i >= eps_i * 1 (eigenvalues),  m_i >= mass_min_i,  rotor inertia and friction >= 0
+
+by clipping J's eigenvalues at eps_i (the nearest matrix in the Frobenius norm of J), then raising
+J[3, 3] to mass_min_i if needed (adding a positive semidefinite term), then clipping the extras at
+0. A body whose J - eps_i/2 * 1 is already positive definite and whose mass is at least mass_min_i
+is left untouched bit for bit (the hysteresis keeps a projected body from being projected again
+by rounding). The margins come from the spec's own (true) link data, so the true parameters are
+always strictly feasible: eps_i = MARGIN * lambda_min(J_true_i), mass_min_i = MARGIN * m_true_i,
+except that eps_i is at least EPS_FLOOR * the largest true eigenvalue of any body (a massless
+body, a point mass or a thin rod has lambda_min = 0; the floor keeps M strictly positive definite
+and moves such a body by a negligible 1e-9 relative amount).
+
+This module holds the layout (used by the C glue and the Python controllers) and the Python
+reference projection; csrc/pa_physical.h is the C one (a cyclic Jacobi eigen-decomposition with a
+fixed sweep count: bounded, no heap).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+MARGIN = 0.1       # fraction of the true body's smallest pseudo-inertia eigenvalue and mass
+EPS_FLOOR = 1e-9   # relative floor of eps_i (degenerate true bodies)
+JACOBI_SWEEPS = 8  # cyclic Jacobi sweeps of a 4x4 symmetric matrix (quadratic convergence)
+
+
+@dataclass(frozen=True)
+class PhysicalLayout:
+    at: tuple          # per body: index of its m in theta (10 standard parameters from there)
+    eps: tuple         # per body: smallest eigenvalue kept in J
+    mass_min: tuple    # per body: mass floor
+    nonneg: tuple      # theta indices of the extras (rotor inertia, friction): >= 0
+
+    def to_json(self) -> dict:
+        return {"method": "pseudo-inertia eigenvalue projection after every step",
+                "margin": MARGIN, "at": list(self.at), "eps": list(self.eps),
+                "mass_min": list(self.mass_min), "nonneg": list(self.nonneg)}
+
+
+def pseudo_inertia(pi) -> np.ndarray:
+    """The 4x4 pseudo-inertia J of one body's standard parameters."""
+    m, hx, hy, hz, ixx, ixy, iyy, ixz, iyz, izz = (float(v) for v in pi)
+    I = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+    J = np.zeros((4, 4))
+    J[:3, :3] = 0.5 * np.trace(I) * np.eye(3) - I
+    J[:3, 3] = J[3, :3] = (hx, hy, hz)
+    J[3, 3] = m
+    return J
+
+
+def standard_from_pseudo(J) -> np.ndarray:
+    """The standard parameters of a pseudo-inertia (I = tr(Sigma) 1 - Sigma)."""
+    S = 0.5 * (J[:3, :3] + J[:3, :3].T)
+    I = np.trace(S) * np.eye(3) - S
+    h = 0.5 * (J[:3, 3] + J[3, :3])
+    return np.array([J[3, 3], *h, I[0, 0], I[0, 1], I[1, 1], I[0, 2], I[1, 2], I[2, 2]])
+
+
+def layout(pset) -> PhysicalLayout | None:
+    """The projection's layout of a "physical" parameter set (None for the other modes)."""
+    if pset is None or pset.mode != "physical":
+        return None
+    at, eps, mass_min, nonneg = [], [], [], []
+    names = list(pset.names)
+    lams = [np.linalg.eigvalsh(pseudo_inertia(body.pi)) for body in pset.chain.bodies]
+    floor = EPS_FLOOR * max(max(lam.max() for lam in lams), 1e-300)
+    for body, lam in zip(pset.chain.bodies, lams):
+        joint = body.joint
+        at.append(names.index(f"{joint}_m"))
+        eps.append(float(max(MARGIN * lam.min(), floor)))
+        mass_min.append(float(MARGIN * max(float(body.pi[0]), 0.0)))
+        for q in pset.extras:
+            nonneg.append(names.index(f"{joint}_{q}"))
+    return PhysicalLayout(tuple(at), tuple(eps), tuple(mass_min), tuple(nonneg))
+
+
+def body_ok(pi, eps, mass_min) -> bool:
+    """Inside the hysteresis band: J - eps/2 positive definite and m >= mass_min."""
+    if not pi[0] >= mass_min:
+        return False
+    try:
+        np.linalg.cholesky(pseudo_inertia(pi) - 0.5 * eps * np.eye(4))
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
+def project(theta, lay: PhysicalLayout) -> np.ndarray:
+    """theta with every body projected onto its consistent set (module docstring)."""
+    theta = np.array(theta, float)
+    for at, eps, mmin in zip(lay.at, lay.eps, lay.mass_min):
+        pi = theta[at:at + 10]
+        if not np.all(np.isfinite(pi)) or body_ok(pi, eps, mmin):
+            continue
+        lam, V = np.linalg.eigh(pseudo_inertia(pi))
+        J = (V * np.maximum(lam, eps)) @ V.T
+        J[3, 3] = max(J[3, 3], mmin)
+        theta[at:at + 10] = standard_from_pseudo(J)
+    for k in lay.nonneg:
+        theta[k] = max(theta[k], 0.0)
+    return theta
+
+
+def consistent(theta, lay: PhysicalLayout, tol=0.0) -> bool:
+    """Every body's J positive definite (eigenvalues > tol) and the extras >= 0."""
+    for at in lay.at:
+        if not np.linalg.eigvalsh(pseudo_inertia(theta[at:at + 10])).min() > tol:
+            return False
+    return all(theta[k] >= 0 for k in lay.nonneg)

@@ -1,0 +1,104 @@
+"""The physical-parameter study (`pyadapt physical`): base vs physical parameter sets under the
+settings that drift with base parameters.
+
+For the UR5 and the Panda and each controller, the robot's experiment file
+(experiments/<robot>_<controller>.toml) is run on the C core with 14-bit encoders and the
+settings that make the base-parameter laws drift (Lee-Khalil: lambda0 = 0.5, epsilon = 10 ms;
+every controller: scale_by_initial = false, i.e. unscaled Gamma / Q2 / P0), once with the
+bundled base-parameter robot and once with its physical twin (experiments/robots/
+<robot>_physical.toml: the per-link standard parameters, kept physically consistent by the
+projection of modelgen.physical). Each run reports what metrics.json reports: the smallest
+eigenvalue of M(q_hat, theta_hat), the samples where it is not positive, the samples where a
+body's estimate is not physically consistent (physical set), the status counts, and the peak
+tracking error over the whole run and over its last 10 s.
+"""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from .experiment import load_experiment
+from .status import status_counts
+
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+ROBOTS = ("ur5", "panda")
+CONTROLLERS = ("lee-khalil", "craig", "ekf")
+SETS = ("physical", "base")
+BITS = 14
+DRIFT = {"lee-khalil": {"lambda0": 0.5, "epsilon": 0.01, "scale_by_initial": False},
+         "craig": {"scale_by_initial": False},
+         "ekf": {"scale_by_initial": False}}
+
+
+def study_experiment(robot, controller, pset, duration):
+    """The experiment of one run (module docstring)."""
+    exp = load_experiment(EXPERIMENTS / f"{robot}_{controller.replace('-', '_')}.toml")
+    spec = robot if pset == "base" else str(EXPERIMENTS / "robots" / f"{robot}_physical.toml")
+    return dataclasses.replace(exp, robot=spec, duration=duration,
+                               params={**exp.params, **DRIFT[controller]},
+                               noise={"kind": "quantize", "bits": BITS})
+
+
+def run_one(item):
+    """One run on the C core; returns its row."""
+    from .metrics import inconsistent_samples, mass_eigs
+    from .simulate import simulate
+    from .trajectories import make_trajectory
+
+    robot, controller, pset, duration = item
+    exp = study_experiment(robot, controller, pset, duration)
+    model = exp.model()
+    result = simulate(model, exp.make_controller(model), make_trajectory(exp.trajectory, model.n),
+                      exp.make_sensor(), exp.sim_config(), backend="c")
+    eig = mass_eigs(result, model)
+    err = np.abs(result.error).max(axis=1) if result.error.size else np.zeros(0)
+    tail = result.t >= result.t[-1] - 10.0 if result.t.size else np.zeros(0, bool)
+    return {"robot": robot, "controller": controller, "parameters": pset, "p": model.p,
+            "duration": float(len(result.status) * exp.Ts),
+            "min_mass_eig": float(eig.min()) if eig.size else None,
+            "mass_not_pd_samples": int(np.sum(~(eig > 0))),
+            "physically_inconsistent_samples": (None if model.physical is None else
+                                                inconsistent_samples(result.theta_hat,
+                                                                     model.physical)),
+            "status_counts": status_counts(result.status),
+            "peak_error": float(err.max()) if err.size else None,
+            "final_peak_error": float(err[tail].max()) if err.size else None,
+            "diverged": bool(result.diverged)}
+
+
+def run_study(robots=ROBOTS, controllers=CONTROLLERS, sets=SETS, duration=300.0, workers=2,
+              progress=True):
+    from multiprocessing import Pool
+
+    items = [(r, c, s, duration) for r in robots for c in controllers for s in sets]
+    rows = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(items), desc="physical study", unit="run")
+    with Pool(max(1, min(workers, len(items)))) as pool:
+        for row in pool.imap_unordered(run_one, items):
+            rows.append(row)
+            if bar:
+                bar.update()
+    if bar:
+        bar.close()
+    order = {it[:3]: k for k, it in enumerate(items)}
+    return sorted(rows, key=lambda r: order[(r["robot"], r["controller"], r["parameters"])])
+
+
+def format_table(rows) -> str:
+    lines = ["| robot | controller | parameters | p | min eig M̂ | M̂ not PD (samples) | "
+             "inconsistent (samples) | PA_ERR_STATE | peak error (rad) | last 10 s (rad) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        inc = "–" if r["physically_inconsistent_samples"] is None else \
+            r["physically_inconsistent_samples"]
+        div = " (diverged)" if r["diverged"] else ""
+        lines.append(f"| {r['robot']} | {r['controller']} | {r['parameters']} | {r['p']} | "
+                     f"{r['min_mass_eig']:.3g} | {r['mass_not_pd_samples']} | {inc} | "
+                     f"{r['status_counts'].get('PA_ERR_STATE', 0)} | {r['peak_error']:.3g}{div} | "
+                     f"{r['final_peak_error']:.3g} |")
+    return "\n".join(lines)
