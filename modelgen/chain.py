@@ -28,6 +28,7 @@ from .errors import SpecError
 STANDARD_NAMES = ("m", "mx", "my", "mz", "ixx", "ixy", "iyy", "ixz", "iyz", "izz")
 EXTRA_NAMES = ("ia", "fv", "fc")   # rotor inertia, viscous and Coulomb friction (per joint)
 SNAP_TOL = 1e-9   # URDFs print pi/2 to ~11 digits: rotation entries this close to 0/+-1 snap
+INERTIA_RTOL = 1e-9   # principal moments (and triangle slack) down to -1e-9 max|I| count as 0
 
 
 @dataclass(frozen=True)
@@ -87,6 +88,30 @@ def pi_from_inertial(mass, com, inertia_com) -> np.ndarray:
     I_o = np.asarray(inertia_com, float) + mass * S.T @ S
     return np.array([mass, *(mass * c), I_o[0, 0], I_o[0, 1], I_o[1, 1], I_o[0, 2], I_o[1, 2],
                      I_o[2, 2]])
+
+
+def inertial_problem(mass, inertia_com):
+    """Why (mass >= 0, 3x3 rotational inertia about the centre of mass) is not a physical rigid
+    body, or None. A massless body has zero inertia; else the principal moments (eigenvalues)
+    are >= 0 and each is at most the sum of the other two (equivalently the density second
+    moment tr(I)/2 1 - I is PSD), both up to INERTIA_RTOL * max|I|. The matrix is symmetric by
+    construction (built from six numbers)."""
+    I = np.asarray(inertia_com, float)
+    scale = float(np.abs(I).max())
+    if mass == 0:
+        return None if scale == 0 else f"is not zero but the mass is 0 (max |I| = {scale:.6g})"
+    moments = np.linalg.eigvalsh(I)   # ascending
+    shown = ", ".join(f"{m:.6g}" for m in moments)
+    tol = INERTIA_RTOL * scale
+    if moments[0] < -tol:
+        return (f"is not positive semidefinite: principal moments {shown} (about the centre of "
+                "mass; all must be >= 0)")
+    if moments[2] > moments[0] + moments[1] + tol:
+        excess = moments[2] - moments[0] - moments[1]
+        return (f"breaks the triangle inequality: principal moments {shown}, and "
+                f"{moments[2]:.6g} > {moments[0]:.6g} + {moments[1]:.6g} by {excess:.3g} (each "
+                "must be at most the sum of the other two)")
+    return None
 
 
 def pi_parts(pi):
@@ -238,6 +263,10 @@ def chain_from_urdf(path, key_file, urdf_file, data: bytes, root: str, tip: str,
         if mass < 0:
             raise SpecError(path, key_file, f"{urdf_file.name}: link {link_name!r}: "
                             f"negative mass {mass}")
+        problem = inertial_problem(mass, inertia)
+        if problem:
+            raise SpecError(path, key_file, f"{urdf_file.name}: link {link_name!r}: inertia "
+                            f"{problem}")
         local = pi_from_inertial(mass, pi_, Ri @ inertia @ Ri.T)
         total += transform_pi(local, R, p)
         return total + _children_pi(link_name, R, p, visited)

@@ -6,6 +6,8 @@ Properties (symbolic where exact, else at seeded random states):
   * M positive definite at the true theta over sampled q;
   * Mdot - 2C skew-symmetric, Mdot = sum_i dM/dq_i qd_i (symbolic);
   * regressor identity Y(q, qd, v, a) theta = M a + C(q, qd) v + G (symbolic).
+A failed property names the spec key to blame (`CheckResult.key`, else the model's own key).
+Non-physical link inertias never get here: loading the spec rejects them.
 """
 from __future__ import annotations
 
@@ -15,6 +17,7 @@ import numpy as np
 import sympy as sp
 
 from .derive import Derivation
+from .regular import null_joint
 
 
 @dataclass
@@ -22,6 +25,7 @@ class CheckResult:
     name: str
     ok: bool
     detail: str
+    key: str | None = None   # the spec key to blame if it fails (None: the model as a whole)
 
 
 def _zero_matrix(mat: sp.Matrix) -> bool:
@@ -38,6 +42,7 @@ def _numeric_checks(d, samples, seed) -> list[CheckResult]:
     rng = np.random.default_rng(seed)
     th = model.theta_true
     worst = {"sym": 0.0, "lin": 0.0, "pd": np.inf, "skew": 0.0, "reg": 0.0}
+    worst_M = None
     rows = []
     for _ in range(samples):
         q = rng.uniform(-np.pi, np.pi, n)
@@ -49,7 +54,9 @@ def _numeric_checks(d, samples, seed) -> list[CheckResult]:
         lin = model.mass_matrix(q, t1 + t2) - model.mass_matrix(q, t1) - model.mass_matrix(q, t2)
         worst["lin"] = max(worst["lin"], np.abs(lin).max() / scale,
                            np.abs(model.mass_matrix(q, 0 * th)).max())
-        worst["pd"] = min(worst["pd"], np.linalg.eigvalsh(M).min())
+        lam = np.linalg.eigvalsh(M).min()
+        if lam < worst["pd"]:
+            worst["pd"], worst_M = lam, M
         N = model.mass_matrix_dot(q, qd, th) - 2 * model.coriolis_matrix(q, qd, th)
         worst["skew"] = max(worst["skew"], np.abs(N + N.T).max() / scale)
         Y = model.regressor(q, qd, v, a)
@@ -60,18 +67,24 @@ def _numeric_checks(d, samples, seed) -> list[CheckResult]:
     sv = np.linalg.svd(np.vstack(rows), compute_uv=False)
     rank = int(np.sum(sv > 1e-10 * sv[0]))
     tol = 1e-10
+    pd_key, pd_remark = None, ""
+    if not worst["pd"] > 0:
+        pd_key, joint = null_joint(d.spec, worst_M)
+        pd_remark = f"; its null direction is mostly joint {joint!r}"
     return [
         CheckResult("M symmetric", worst["sym"] == 0.0, f"max |M - M^T| = {worst['sym']:.1e}"),
         CheckResult("M linear in theta", worst["lin"] < tol,
                     f"max relative |M(t1 + t2) - M(t1) - M(t2)|, |M(0)| = {worst['lin']:.1e}"),
         CheckResult("M positive definite at true theta", bool(worst["pd"] > 0),
-                    f"min eigenvalue {worst['pd']:.6g} over {samples} seeded samples"),
+                    f"min eigenvalue {worst['pd']:.6g} over {samples} seeded samples{pd_remark}",
+                    pd_key),
         CheckResult("Mdot - 2C skew-symmetric", worst["skew"] < tol,
                     f"max relative |N + N^T| = {worst['skew']:.1e} (Mdot by AD)"),
         CheckResult("Y theta = M a + C v + G + friction", worst["reg"] < tol,
                     f"max relative residual {worst['reg']:.1e}"),
         CheckResult("theta identifiable (regressor full column rank)", rank == p,
-                    f"rank {rank} of {p}, singular values {sv[-1]:.3g} .. {sv[0]:.3g}"),
+                    f"rank {rank} of {p}, singular values {sv[-1]:.3g} .. {sv[0]:.3g}",
+                    "model.parameters"),
     ]
 
 

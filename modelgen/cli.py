@@ -129,7 +129,9 @@ def cmd_check(args) -> int:
             print(f"  [{'ok' if res.ok else 'FAIL'}] {res.name}: {res.detail}")
             if not res.ok:
                 failed = True
-                print(f"{path}: model.mass_matrix: property failed: {res.name}", file=sys.stderr)
+                key = res.key or _stage_key(spec.kind)
+                print(f"{path}: {key}: property failed: {res.name} ({res.detail})",
+                      file=sys.stderr)
     return 2 if failed else 0
 
 

@@ -16,6 +16,13 @@ SAMPLES = 8
 REL_TOL = 1e-10
 
 
+def null_joint(spec, M):
+    """(key, joint) to blame for an M that is not positive definite: the joint carrying most
+    of the eigenvector of the smallest eigenvalue (serial: its link, urdf: the URDF file)."""
+    j = int(np.argmax(np.abs(np.linalg.eigh(0.5 * (M + M.T))[1][:, 0])))
+    return (f"model.links[{j}]" if spec.kind == "serial" else "model.file"), spec.joints[j]
+
+
 def check_regular(spec, deriv, samples=SAMPLES, seed=0):
     if spec.kind not in ("serial", "urdf"):
         return
@@ -27,12 +34,11 @@ def check_regular(spec, deriv, samples=SAMPLES, seed=0):
     for _ in range(samples):
         q = rng.uniform(-np.pi, np.pi, deriv.n)
         M = np.array(fn(np.concatenate([q, theta]))).reshape(deriv.n, deriv.n)
-        w, V = np.linalg.eigh(0.5 * (M + M.T))
+        w = np.linalg.eigh(0.5 * (M + M.T))[0]
         if not np.all(np.isfinite(w)) or w[0] <= REL_TOL * max(1.0, abs(w[-1])):
-            j = int(np.argmax(np.abs(V[:, 0])))
-            key = f"model.links[{j}]" if spec.kind == "serial" else "model.file"
+            key, joint = null_joint(spec, M)
             raise SpecError(spec.path, key, f"the mass matrix is singular at the true "
                             f"parameters (smallest eigenvalue {w[0]:.3g}): joint "
-                            f"{spec.joints[j]!r} moves no mass or inertia (links without "
+                            f"{joint!r} moves no mass or inertia (links without "
                             "<inertial> count as massless); give its links inertia or lock "
                             "the joint")

@@ -23,6 +23,9 @@ urdf: `file` (relative to the spec), `root`, `tip`, `gravity` (default [0, 0, -9
 that hang off the root..tip path (e.g. a gripper's fingers). Joint names come from the URDF
 unless `joints` is given. Numbers may be expressions over `[constants]`.
 
+True link data must be physical (`chain.inertial_problem`): mass >= 0 and the inertia about the
+COM positive semidefinite with principal moments obeying the triangle inequality.
+
 `[parameters.<name>]` tables are optional here and override `initial` and `bounds` of one
 parameter of the chosen set (true values always come from the link data).
 """
@@ -36,7 +39,7 @@ from pathlib import Path
 
 import sympy as sp
 
-from .chain import EXTRA_NAMES, chain_from_dh, chain_from_urdf
+from .chain import EXTRA_NAMES, chain_from_dh, chain_from_urdf, inertial_problem
 from . import untrusted
 from .errors import SpecError
 from .params import build_parameter_set
@@ -119,6 +122,12 @@ def _load_dh(path, model, joints, constants):
             raise SpecError(path, f"{key}.mass", f"must not be negative, got {entry['mass']}")
         entry["com"] = _vector(path, f"{key}.com", link["com"], 3, constants)
         entry["inertia"] = _vector(path, f"{key}.inertia", link["inertia"], 6, constants)
+        ixx, iyy, izz, ixy, ixz, iyz = entry["inertia"]
+        problem = inertial_problem(entry["mass"], [[ixx, ixy, ixz], [ixy, iyy, iyz],
+                                                   [ixz, iyz, izz]])
+        if problem:
+            raise SpecError(path, f"{key}.inertia", f"link {i} (moved by joint {joints[i]!r}): "
+                            f"inertia {problem}")
         entry["extras"] = {q: _number(path, f"{key}.{e}", link[e], constants)
                            for e, q in EXTRAS.items() if e in link}
         parsed.append(entry)
