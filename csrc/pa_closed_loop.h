@@ -36,19 +36,21 @@ typedef int (*pa_step_fn)(void *c, const pa_real y[], const pa_real q_d[], const
  * pass through), the controller steps and the plant is integrated over Ts. ref holds
  * (steps + 1) rows of [q_d, qd_d, qdd_d]; noise, fault, hold (steps x N) may be null. Logs (each
  * may be null) get the state at t_k, the torque applied over [t_k, t_k+1), the controller state
- * before the step and the step's status. Returns the number of samples completed, negated when
+ * before the step (every z_every-th sample only: the EKF's state holds its covariance) and the
+ * step's status. Returns the number of samples completed, negated when
  * the plant diverged: its state is not finite or |q - q_d| exceeds `divergence` (also after the
  * last sample). A controller error does not stop the run: its status is logged. */
 static long closed_loop(void *c, pa_step_fn step, const pa_real *z, int nz, long steps,
                         int substeps, pa_real Ts, const pa_real theta[], const pa_real ref[],
                         const pa_real noise[], pa_real lsb, const pa_real fault[],
                         const unsigned char hold[], const pa_real q0[], pa_real divergence,
-                        pa_real log_q[], pa_real log_qd[], pa_real log_tau[], pa_real log_z[],
-                        int log_status[])
+                        pa_real log_q[], pa_real log_qd[], pa_real log_tau[], long z_every,
+                        pa_real log_z[], int log_status[])
 {
     pa_real q[PA_N], qd[PA_N], y[PA_N], yprev[PA_N], tau[PA_N];
     long k;
     int i, status;
+    if (z_every < 1) z_every = 1;
     for (i = 0; i < PA_N; ++i) { q[i] = q0[i]; qd[i] = PA_R(0.0); yprev[i] = q0[i]; }
     for (k = 0; k < steps; ++k) {
         const pa_real *r = ref + k * 3 * PA_N, *rn = ref + (k + 1) * 3 * PA_N;
@@ -59,7 +61,8 @@ static long closed_loop(void *c, pa_step_fn step, const pa_real *z, int nz, long
             else if (fault != 0) y[i] += fault[k * PA_N + i];
             yprev[i] = y[i];
         }
-        if (log_z != 0) memcpy(log_z + k * nz, z, (size_t)nz * sizeof(pa_real));
+        if (log_z != 0 && k % z_every == 0)
+            memcpy(log_z + (k / z_every) * nz, z, (size_t)nz * sizeof(pa_real));
         status = step(c, y, r, r + PA_N, r + 2 * PA_N, tau);
         if (log_status != 0) log_status[k] = status;
         for (i = 0; i < PA_N; ++i) {
@@ -88,12 +91,12 @@ static long closed_loop(void *c, pa_step_fn step, const pa_real *z, int nz, long
                                 const pa_real ref[], const pa_real noise[], pa_real lsb,         \
                                 const pa_real fault[], const unsigned char hold[],               \
                                 const pa_real q0[], pa_real divergence, pa_real log_q[],         \
-                                pa_real log_qd[], pa_real log_tau[], pa_real log_z[],            \
-                                int log_status[])                                                \
+                                pa_real log_qd[], pa_real log_tau[], long z_every,               \
+                                pa_real log_z[], int log_status[])                               \
     {                                                                                            \
         return closed_loop(c, ctrl##_step_any, c->z, NZ, steps, substeps, c->cfg.Ts, theta, ref, \
                            noise, lsb, fault, hold, q0, divergence, log_q, log_qd, log_tau,      \
-                           log_z, log_status);                                                   \
+                           z_every, log_z, log_status);                                          \
     }
 
 PA_DEFINE_SIMULATE(lk, PA_LK_NZ)

@@ -64,6 +64,7 @@ def _numeric_checks(d, samples, seed) -> list[CheckResult]:
             + model.friction(qd, th)
         worst["reg"] = max(worst["reg"], np.abs(Y @ th - rhs).max() / max(1.0, np.abs(rhs).max()))
         rows.append(model.regressor(q, qd, qd, a))
+    mode = d.spec.parameter_set.mode if d.spec.parameter_set is not None else None
     sv = np.linalg.svd(np.vstack(rows), compute_uv=False)
     rank = int(np.sum(sv > 1e-10 * sv[0]))
     tol = 1e-10
@@ -82,8 +83,12 @@ def _numeric_checks(d, samples, seed) -> list[CheckResult]:
                     f"max relative |N + N^T| = {worst['skew']:.1e} (Mdot by AD)"),
         CheckResult("Y theta = M a + C v + G + friction", worst["reg"] < tol,
                     f"max relative residual {worst['reg']:.1e}"),
-        CheckResult("theta identifiable (regressor full column rank)", rank == p,
-                    f"rank {rank} of {p}, singular values {sv[-1]:.3g} .. {sv[0]:.3g}",
+        CheckResult("theta identifiable (regressor full column rank)",
+                    rank == p or mode in ("standard", "physical"),
+                    f"rank {rank} of {p}, singular values {sv[-1]:.3g} .. {sv[0]:.3g}"
+                    + (f" (not required of the {mode} set: {p - rank} directions are "
+                       "unidentifiable by construction)" if mode in ("standard", "physical")
+                       and rank < p else ""),
                     "model.parameters"),
     ]
 

@@ -73,7 +73,7 @@ def control_header(spec: Spec) -> str:
     sim_args = (f"long steps, int substeps, const {r} theta[], const {r} ref[], "
                 f"const {r} noise[], {r} lsb, const {r} fault[], const unsigned char hold[], "
                 f"const {r} q0[], {r} divergence, {r} log_q[], {r} log_qd[], {r} log_tau[], "
-                f"{r} log_z[], int log_status[]")
+                f"long z_every, {r} log_z[], int log_status[]")
     N = nm.upper()
     return f"""#ifndef {N}_CONTROL_H
 #define {N}_CONTROL_H

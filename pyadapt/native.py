@@ -233,16 +233,20 @@ def _c_config(ffi, name, controller, Ts, torque_limit):
 def generated_for(model) -> Path:
     """The folder holding `generated/<name>/` for the model's spec: the checkout's when its
     model.json carries the same spec hash, else a build cached under the native cache keyed by
-    the spec hash (so the C backend runs any spec, wherever it lives)."""
+    the spec hash and the generator's sources (so the C backend runs any spec, wherever it
+    lives, and a changed generator never reuses stale code)."""
     import json
+
+    import modelgen
 
     bundled = GENERATED / model.name / "model.json"
     if bundled.is_file() and json.loads(bundled.read_text()).get("spec_sha256") == model.spec.sha256:
         return GENERATED
-    out = cache_dir() / "specs" / model.spec.sha256[:16]
+    digest = hashlib.sha256(model.spec.sha256.encode())
+    for f in sorted(Path(modelgen.__file__).parent.glob("*.py")):
+        digest.update(f.read_bytes())
+    out = cache_dir() / "specs" / digest.hexdigest()[:16]
     if not (out / model.name / "model.json").is_file():
-        import modelgen
-
         out.mkdir(parents=True, exist_ok=True)
         modelgen.build(model.spec, out)
     return out
@@ -308,14 +312,16 @@ class NativeController:
         return tau.astype(float)
 
     def simulate(self, theta_plant, ref, noise, lsb, q0, steps, substeps, divergence,
-                 log_state=True, fault=None, hold=None):
+                 log_state=True, fault=None, hold=None, z_every=1):
         """The whole sampled closed loop in C; returns (completed, q, qd, tau, z, status) logs
-        (z is empty unless log_state) and sets `last_diverged`. fault (added to y) and hold (1:
-        y repeats the previous sample) are steps x n sensor-fault arrays (pyadapt.faults)."""
+        (z: every z_every-th sample, empty unless log_state) and sets `last_diverged`. fault
+        (added to y) and hold (1: y repeats the previous sample) are steps x n sensor-fault
+        arrays (pyadapt.faults)."""
         n = self.n
         nz = len(self.c.z)
+        z_every = max(1, int(z_every))
         logs = [np.zeros((steps, n), self.dtype) for _ in range(3)]
-        log_z = np.zeros((steps if log_state else 0, nz), self.dtype)
+        log_z = np.zeros(((steps + z_every - 1) // z_every if log_state else 0, nz), self.dtype)
         log_status = np.zeros(steps, dtype=np.intc)
         opt = [None if a is None else self._arr(a) for a in (noise, fault)]
         hold_arr = None if hold is None else np.ascontiguousarray(hold, dtype=np.uint8)
@@ -328,12 +334,13 @@ class NativeController:
             null if opt[1] is None else self._ptr(opt[1]),
             null if hold_arr is None else self.ffi.cast("unsigned char *",
                                                         self.ffi.from_buffer(hold_arr)),
-            self._ptr(q0), float(divergence), *(self._ptr(a) for a in logs),
+            self._ptr(q0), float(divergence), *(self._ptr(a) for a in logs), z_every,
             self._ptr(log_z) if log_state else null,
             self.ffi.cast("int *", self.ffi.from_buffer(log_status)))
         done, self.last_diverged = abs(ret), ret < 0 or abs(ret) < steps
-        return (done, *(a[:done].astype(float) for a in logs), log_z[:done].astype(float),
-                log_status[:done].astype(int))
+        zdone = (done + z_every - 1) // z_every
+        return (done, *(a[:done].astype(float) for a in logs),
+                log_z[:zdone].astype(float, copy=False), log_status[:done].astype(int))
 
     def bench(self, y, ref):
         """Time every step over recorded inputs (y: steps x n, ref: steps x 3n); returns ns."""

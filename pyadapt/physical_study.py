@@ -10,7 +10,8 @@ bundled base-parameter robot and once with its physical twin (experiments/robots
 projection of modelgen.physical). Each run reports what metrics.json reports: the smallest
 eigenvalue of M(q_hat, theta_hat), the samples where it is not positive, the samples where a
 body's estimate is not physically consistent (physical set), the status counts, and the peak
-tracking error over the whole run and over its last 10 s.
+tracking error over the whole run and over its last 10 s. The estimates are checked at every
+sample (the EKF's at every 10th: LOG_EVERY).
 """
 from __future__ import annotations
 
@@ -27,6 +28,9 @@ ROBOTS = ("ur5", "panda")
 CONTROLLERS = ("lee-khalil", "craig", "ekf")
 SETS = ("physical", "base")
 BITS = 14
+# logged samples: every one, except the EKF's every 10th (its state carries the covariance:
+# 300 s of the Panda's 84 x 84 P would be 8.6 GB); the C core projects at every step regardless
+LOG_EVERY = {"lee-khalil": 1, "craig": 1, "ekf": 10}
 DRIFT = {"lee-khalil": {"lambda0": 0.5, "epsilon": 0.01, "scale_by_initial": False},
          "craig": {"scale_by_initial": False},
          "ekf": {"scale_by_initial": False}}
@@ -51,7 +55,8 @@ def run_one(item):
     exp = study_experiment(robot, controller, pset, duration)
     model = exp.model()
     result = simulate(model, exp.make_controller(model), make_trajectory(exp.trajectory, model.n),
-                      exp.make_sensor(), exp.sim_config(), backend="c")
+                      exp.make_sensor(), exp.sim_config(log_every=LOG_EVERY[controller]),
+                      backend="c")
     eig = mass_eigs(result, model)
     err = np.abs(result.error).max(axis=1) if result.error.size else np.zeros(0)
     tail = result.t >= result.t[-1] - 10.0 if result.t.size else np.zeros(0, bool)

@@ -254,20 +254,20 @@ def _simulate_c(model, controller, trajectory, sensor, cfg, theta_plant, q0, rea
     elif sensor.kind == "quantize":
         lsb = sensor.lsb
     fault, hold = faults if faults is not None else (None, None)
+    keep = max(1, int(cfg.log_every))
     done, q, qd, tau, Z, status = native.simulate(theta, ref, noise, lsb, q_start, steps,
                                                   cfg.plant_substeps, cfg.divergence_error,
-                                                  fault=fault, hold=hold)
+                                                  fault=fault, hold=hold, z_every=keep)
     counters = native.counters
-    keep = max(1, int(cfg.log_every))
     sl = slice(0, done, keep)
     est = {}
-    for row in Z[sl]:
+    for row in Z:
         for key, val in controller.estimates(row).items():
             if key == "P":
                 key, val = "P_diag", np.diag(val)
             est.setdefault(key, []).append(np.ravel(val))
     est = {k: np.array(v) for k, v in est.items()}
-    est["z"] = Z[sl]
+    est["z"] = Z
     theta_hat = est.get("theta_hat", np.tile(model.theta_true, (len(t[sl]), 1)))
     return SimResult(t=t[:done][::keep], q=q[sl], qd=qd[sl], q_des=rq[:done][::keep],
                      qd_des=rqd[:done][::keep], torque=tau[sl], theta_hat=theta_hat,
