@@ -27,10 +27,12 @@ and moves such a body by a negligible 1e-9 relative amount).
 
 This module holds the layout (used by the C glue and the Python controllers) and the Python
 reference projection; csrc/pa_physical.h is the C one (a cyclic Jacobi eigen-decomposition with a
-fixed sweep count: bounded, no heap).
+fixed sweep count: bounded, no heap), operation for operation the same; the tests check both
+against Pinocchio's pseudo-inertia and numpy's eigh.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -72,6 +74,23 @@ def standard_from_pseudo(J) -> np.ndarray:
     return np.array([J[3, 3], *h, I[0, 0], I[0, 1], I[1, 1], I[0, 2], I[1, 2], I[2, 2]])
 
 
+def _pseudo_c_order(pi):
+    """pseudo_inertia with the C's operations (phys_pseudo)."""
+    m, hx, hy, hz, ixx, ixy, iyy, ixz, iyz, izz = (float(v) for v in pi)
+    half_tr = 0.5 * (ixx + iyy + izz)
+    return [[half_tr - ixx, -ixy, -ixz, hx], [-ixy, half_tr - iyy, -iyz, hy],
+            [-ixz, -iyz, half_tr - izz, hz], [hx, hy, hz, m]]
+
+
+def _standard_c_order(J):
+    """standard_from_pseudo with the C's operations (phys_standard)."""
+    tr = J[0, 0] + J[1, 1] + J[2, 2]
+    return np.array([J[3, 3], 0.5 * (J[0, 3] + J[3, 0]), 0.5 * (J[1, 3] + J[3, 1]),
+                     0.5 * (J[2, 3] + J[3, 2]), tr - J[0, 0], -0.5 * (J[0, 1] + J[1, 0]),
+                     tr - J[1, 1], -0.5 * (J[0, 2] + J[2, 0]), -0.5 * (J[1, 2] + J[2, 1]),
+                     tr - J[2, 2]])
+
+
 def layout(pset) -> PhysicalLayout | None:
     """The projection's layout of a "physical" parameter set (None for the other modes)."""
     if pset is None or pset.mode != "physical":
@@ -101,6 +120,35 @@ def body_ok(pi, eps, mass_min) -> bool:
     return True
 
 
+def jacobi_eigen(A):
+    """(eigenvalues, V) of a symmetric 4x4 matrix by JACOBI_SWEEPS cyclic Jacobi sweeps: the
+    same rotations, in the same order and arithmetic, as phys_eigen in csrc/pa_physical.h (the
+    closed loops are sensitive enough that a different eigen-solver's rounding would show)."""
+    A = [[float(A[i][j]) for j in range(4)] for i in range(4)]
+    V = [[1.0 if i == j else 0.0 for j in range(4)] for i in range(4)]
+    for _ in range(JACOBI_SWEEPS):
+        for p in range(3):
+            for q in range(p + 1, 4):
+                apq = A[p][q]
+                if apq == 0.0:
+                    continue
+                tau = (A[q][q] - A[p][p]) / (2 * apq)
+                t = (1.0 if tau >= 0 else -1.0) / (abs(tau) + math.sqrt(1 + tau * tau))
+                c = 1 / math.sqrt(1 + t * t)
+                sn = t * c
+                for k in range(4):
+                    akp, akq = A[k][p], A[k][q]
+                    A[k][p], A[k][q] = c * akp - sn * akq, sn * akp + c * akq
+                for k in range(4):
+                    apk, aqk = A[p][k], A[q][k]
+                    A[p][k], A[q][k] = c * apk - sn * aqk, sn * apk + c * aqk
+                A[p][q] = A[q][p] = 0.0
+                for k in range(4):
+                    vkp, vkq = V[k][p], V[k][q]
+                    V[k][p], V[k][q] = c * vkp - sn * vkq, sn * vkp + c * vkq
+    return [A[k][k] for k in range(4)], V
+
+
 def project(theta, lay: PhysicalLayout) -> np.ndarray:
     """theta with every body projected onto its consistent set (module docstring)."""
     theta = np.array(theta, float)
@@ -108,10 +156,17 @@ def project(theta, lay: PhysicalLayout) -> np.ndarray:
         pi = theta[at:at + 10]
         if not np.all(np.isfinite(pi)) or body_ok(pi, eps, mmin):
             continue
-        lam, V = np.linalg.eigh(pseudo_inertia(pi))
-        J = (V * np.maximum(lam, eps)) @ V.T
+        lam, V = jacobi_eigen(_pseudo_c_order(pi))
+        lam = [x if x >= eps else eps for x in lam]
+        J = np.zeros((4, 4))
+        for a in range(4):
+            for c in range(4):
+                s = 0.0
+                for k in range(4):
+                    s += V[a][k] * lam[k] * V[c][k]
+                J[a, c] = s
         J[3, 3] = max(J[3, 3], mmin)
-        theta[at:at + 10] = standard_from_pseudo(J)
+        theta[at:at + 10] = _standard_c_order(J)
     for k in lay.nonneg:
         theta[k] = max(theta[k], 0.0)
     return theta
