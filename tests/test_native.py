@@ -110,7 +110,8 @@ def test_non_finite_inputs_give_their_status_finite_torque_and_recover():
         assert native.last_status == st.PA_WARN_OUTLIER and np.all(np.isfinite(tau))
         assert native.counters["outliers"] == 1 and np.all(np.isfinite(native.z))
         # a non-finite state: finite torque, PA_ERR_STATE, re-initialised from the measurement
-        native.c.z[0] = float("nan")
+        # (joint 1's estimate: joint 0's would be repaired by the re-sync after its rejection)
+        native.c.z[1] = float("nan")
         tau = native.step(Measurement(np.zeros(2)), good, Ts)
         assert native.last_status == st.PA_ERR_STATE and np.all(np.isfinite(tau))
         assert np.all(np.isfinite(native.z)) and native.counters["recoveries"] == 1
