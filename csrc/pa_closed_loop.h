@@ -39,9 +39,12 @@ typedef int (*pa_step_fn)(void *c, const pa_real y[], const pa_real q_d[], const
  * before the step (every z_every-th sample only: the EKF's state holds its covariance) and the
  * step's status. Returns the number of samples completed, negated when
  * the plant diverged: its state is not finite or |q - q_d| exceeds `divergence` (also after the
- * last sample). A controller error does not stop the run: its status is logged. */
+ * last sample). A controller error does not stop the run: its status is logged. The plant runs
+ * at theta before sample switch_step and at theta_after from it on (a payload picked up; the
+ * controller is not told); theta_after null: theta throughout. */
 static long closed_loop(void *c, pa_step_fn step, const pa_real *z, int nz, long steps,
-                        int substeps, pa_real Ts, const pa_real theta[], const pa_real ref[],
+                        int substeps, pa_real Ts, const pa_real theta[],
+                        const pa_real theta_after[], long switch_step, const pa_real ref[],
                         const pa_real noise[], pa_real lsb, const pa_real fault[],
                         const unsigned char hold[], const pa_real q0[], pa_real divergence,
                         pa_real log_q[], pa_real log_qd[], pa_real log_tau[], long z_every,
@@ -70,7 +73,8 @@ static long closed_loop(void *c, pa_step_fn step, const pa_real *z, int nz, long
             if (log_qd != 0) log_qd[k * PA_N + i] = qd[i];
             if (log_tau != 0) log_tau[k * PA_N + i] = tau[i];
         }
-        PA_FN(plant_step)(q, qd, tau, theta, Ts / (pa_real)substeps, substeps);
+        PA_FN(plant_step)(q, qd, tau, theta_after != 0 && k >= switch_step ? theta_after : theta,
+                          Ts / (pa_real)substeps, substeps);
         if (!all_finite(q, PA_N) || !all_finite(qd, PA_N)) return -(k + 1);
         for (i = 0; i < PA_N; ++i) {
             pa_real e = q[i] - rn[i];
@@ -88,15 +92,16 @@ static long closed_loop(void *c, pa_step_fn step, const pa_real *z, int nz, long
         return PA_FN(ctrl##_step)((PA_FN(ctrl) *)c, y, q_d, qd_d, qdd_d, tau);                   \
     }                                                                                            \
     long PA_FN(ctrl##_simulate)(PA_FN(ctrl) *c, long steps, int substeps, const pa_real theta[], \
+                                const pa_real theta_after[], long switch_step,                   \
                                 const pa_real ref[], const pa_real noise[], pa_real lsb,         \
                                 const pa_real fault[], const unsigned char hold[],               \
                                 const pa_real q0[], pa_real divergence, pa_real log_q[],         \
                                 pa_real log_qd[], pa_real log_tau[], long z_every,               \
                                 pa_real log_z[], int log_status[])                               \
     {                                                                                            \
-        return closed_loop(c, ctrl##_step_any, c->z, NZ, steps, substeps, c->cfg.Ts, theta, ref, \
-                           noise, lsb, fault, hold, q0, divergence, log_q, log_qd, log_tau,      \
-                           z_every, log_z, log_status);                                          \
+        return closed_loop(c, ctrl##_step_any, c->z, NZ, steps, substeps, c->cfg.Ts, theta,      \
+                           theta_after, switch_step, ref, noise, lsb, fault, hold, q0,           \
+                           divergence, log_q, log_qd, log_tau, z_every, log_z, log_status);      \
     }
 
 PA_DEFINE_SIMULATE(lk, PA_LK_NZ)

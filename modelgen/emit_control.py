@@ -70,7 +70,8 @@ def control_header(spec: Spec) -> str:
     ])
     step_args = (f"const {r} y[], const {r} q_d[], const {r} qd_d[], const {r} qdd_d[], "
                  f"{r} tau[]")
-    sim_args = (f"long steps, int substeps, const {r} theta[], const {r} ref[], "
+    sim_args = (f"long steps, int substeps, const {r} theta[], const {r} theta_after[], "
+                f"long switch_step, const {r} ref[], "
                 f"const {r} noise[], {r} lsb, const {r} fault[], const unsigned char hold[], "
                 f"const {r} q0[], {r} divergence, {r} log_q[], {r} log_qd[], {r} log_tau[], "
                 f"long z_every, {r} log_z[], int log_status[]")
@@ -161,7 +162,8 @@ int {nm}_ekf_step({nm}_ekf *c, {step_args});
 
 /* Plant of Eq. (1) at theta: `substeps` RK4 steps of length h with the torque held. */
 void {nm}_plant_step({r} q[], {r} qd[], const {r} tau[], const {r} theta[], {r} h, int substeps);
-/* Closed loop in sampled mode with sensor faults (see closed_loop in csrc/pa_closed_loop.h). */
+/* Closed loop in sampled mode with sensor faults and a plant change at switch_step (see
+ * closed_loop in csrc/pa_closed_loop.h). */
 long {nm}_lk_simulate({nm}_lk *c, {sim_args});
 long {nm}_craig_simulate({nm}_craig *c, {sim_args});
 long {nm}_ekf_simulate({nm}_ekf *c, {sim_args});

@@ -312,11 +312,12 @@ class NativeController:
         return tau.astype(float)
 
     def simulate(self, theta_plant, ref, noise, lsb, q0, steps, substeps, divergence,
-                 log_state=True, fault=None, hold=None, z_every=1):
+                 log_state=True, fault=None, hold=None, z_every=1, theta_switch=None):
         """The whole sampled closed loop in C; returns (completed, q, qd, tau, z, status) logs
         (z: every z_every-th sample, empty unless log_state) and sets `last_diverged`. fault
         (added to y) and hold (1: y repeats the previous sample) are steps x n sensor-fault
-        arrays (pyadapt.faults)."""
+        arrays (pyadapt.faults). theta_switch: None or (k, theta_after), the plant's parameters
+        from sample k on (a payload, pyadapt.payload)."""
         n = self.n
         nz = len(self.c.z)
         z_every = max(1, int(z_every))
@@ -328,8 +329,11 @@ class NativeController:
         args = [self._arr(theta_plant), self._arr(ref)]
         q0 = self._arr(q0)
         null = self.ffi.NULL
+        switch, after = (steps, None) if theta_switch is None else \
+            (int(theta_switch[0]), self._arr(theta_switch[1]))
         ret = self._fn("simulate")(
-            self.c, steps, substeps, self._ptr(args[0]), self._ptr(args[1]),
+            self.c, steps, substeps, self._ptr(args[0]),
+            null if after is None else self._ptr(after), switch, self._ptr(args[1]),
             null if opt[0] is None else self._ptr(opt[0]), float(lsb),
             null if opt[1] is None else self._ptr(opt[1]),
             null if hold_arr is None else self.ffi.cast("unsigned char *",

@@ -20,6 +20,10 @@ stop it: the step's status is logged, see pyadapt.controller for the fault rules
 Sensor faults (`pyadapt.faults`) are two steps x n arrays applied to the measurement after the
 noise, identically in both backends: where ``hold`` is set the previous sample's y_i repeats,
 elsewhere ``fault`` is added (NaN, +-Inf and huge values pass through).
+
+A plant change (``theta_switch = (k, theta_after)``, e.g. a payload, `pyadapt.payload`) makes the
+plant run at theta_after from sample k on (the step from t_k to t_k+1 included), identically in
+both backends; the controller is not told.
 """
 from __future__ import annotations
 
@@ -149,18 +153,19 @@ def apply_fault(k, y, yprev, faults):
 
 def simulate(model, controller, trajectory, sensor, cfg: SimConfig, theta_plant=None,
              q0=None, progress=False, backend="python", real="double",
-             faults=None) -> SimResult:
+             faults=None, theta_switch=None) -> SimResult:
     """Run one closed loop; returns the logged time series (logged at the sample instants:
     the state at t_k and the torque applied over [t_k, t_k+1)).
 
     backend="c" runs the whole loop (controller step and plant RK4) in the generated C core
     (sampled mode only; `real` selects its double or float build); "python" is the reference.
-    faults: None or (fault, hold) arrays of shape (steps, n) (module docstring)."""
+    faults: None or (fault, hold) arrays of shape (steps, n); theta_switch: None or
+    (k, theta_after), the plant's parameters from sample k on (module docstring)."""
     if cfg.mode not in ("sampled", "continuous"):
         raise ValueError(f"mode must be 'sampled' or 'continuous', got {cfg.mode!r}")
     if backend == "c":
         return _simulate_c(model, controller, trajectory, sensor, cfg, theta_plant, q0, real,
-                           faults)
+                           faults, theta_switch)
     if backend != "python":
         raise ValueError(f"backend must be 'python' or 'c', got {backend!r}")
     n = model.n
@@ -192,7 +197,11 @@ def simulate(model, controller, trajectory, sensor, cfg: SimConfig, theta_plant=
     statuses = np.zeros(steps, dtype=int)
     ndone = 0
     yprev = q.copy()
+    switch, theta_after = (steps, theta) if theta_switch is None else \
+        (int(theta_switch[0]), np.asarray(theta_switch[1], float))
     for k in iterator:
+        if k == switch:   # the plant picks up the payload
+            loop.theta = theta_after
         z_before = controller.z
         y = sensor.measure(q)
         if faults is not None:
@@ -233,7 +242,8 @@ def simulate(model, controller, trajectory, sensor, cfg: SimConfig, theta_plant=
                      recoveries=controller.recoveries, diverged_reason=reason)
 
 
-def _simulate_c(model, controller, trajectory, sensor, cfg, theta_plant, q0, real, faults=None):
+def _simulate_c(model, controller, trajectory, sensor, cfg, theta_plant, q0, real, faults=None,
+                theta_switch=None):
     """simulate() on the C core: same reference, same noise sequence, same logs."""
     from .native import NativeController
 
@@ -257,7 +267,8 @@ def _simulate_c(model, controller, trajectory, sensor, cfg, theta_plant, q0, rea
     keep = max(1, int(cfg.log_every))
     done, q, qd, tau, Z, status = native.simulate(theta, ref, noise, lsb, q_start, steps,
                                                   cfg.plant_substeps, cfg.divergence_error,
-                                                  fault=fault, hold=hold, z_every=keep)
+                                                  fault=fault, hold=hold, z_every=keep,
+                                                  theta_switch=theta_switch)
     counters = native.counters
     sl = slice(0, done, keep)
     est = {}

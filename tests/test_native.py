@@ -182,8 +182,10 @@ int main(int argc, char **argv)
         || fread(hold, NJ, (size_t)steps, in) != (size_t)steps) return 7;
     if (FN(CAT(KIND, init))(&c, &cfg) != 0) return 6;
     RESET;
-    done = FN(CAT(KIND, simulate))(&c, steps, 1, theta, ref, has_noise ? noise : NULL, lsb, fault,
-                                   hold, q0, 10.0, lq, lqd, lt, lz, ls);
+    /* the plant "switches" to the same theta half-way: the switch path under the sanitizers */
+    done = FN(CAT(KIND, simulate))(&c, steps, 1, theta, theta, steps / 2, ref,
+                                   has_noise ? noise : NULL, lsb, fault, hold, q0, 10.0, lq, lqd,
+                                   lt, 1, lz, ls);
     fwrite(&done, sizeof done, 1, out);
     fwrite(lq, sizeof(REAL) * NJ, (size_t)done, out);
     fwrite(lt, sizeof(REAL) * NJ, (size_t)done, out);

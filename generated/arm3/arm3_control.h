@@ -136,10 +136,11 @@ int arm3_ekf_step(arm3_ekf *c, const arm3_real y[], const arm3_real q_d[], const
 
 /* Plant of Eq. (1) at theta: `substeps` RK4 steps of length h with the torque held. */
 void arm3_plant_step(arm3_real q[], arm3_real qd[], const arm3_real tau[], const arm3_real theta[], arm3_real h, int substeps);
-/* Closed loop in sampled mode with sensor faults (see closed_loop in csrc/pa_closed_loop.h). */
-long arm3_lk_simulate(arm3_lk *c, long steps, int substeps, const arm3_real theta[], const arm3_real ref[], const arm3_real noise[], arm3_real lsb, const arm3_real fault[], const unsigned char hold[], const arm3_real q0[], arm3_real divergence, arm3_real log_q[], arm3_real log_qd[], arm3_real log_tau[], long z_every, arm3_real log_z[], int log_status[]);
-long arm3_craig_simulate(arm3_craig *c, long steps, int substeps, const arm3_real theta[], const arm3_real ref[], const arm3_real noise[], arm3_real lsb, const arm3_real fault[], const unsigned char hold[], const arm3_real q0[], arm3_real divergence, arm3_real log_q[], arm3_real log_qd[], arm3_real log_tau[], long z_every, arm3_real log_z[], int log_status[]);
-long arm3_ekf_simulate(arm3_ekf *c, long steps, int substeps, const arm3_real theta[], const arm3_real ref[], const arm3_real noise[], arm3_real lsb, const arm3_real fault[], const unsigned char hold[], const arm3_real q0[], arm3_real divergence, arm3_real log_q[], arm3_real log_qd[], arm3_real log_tau[], long z_every, arm3_real log_z[], int log_status[]);
+/* Closed loop in sampled mode with sensor faults and a plant change at switch_step (see
+ * closed_loop in csrc/pa_closed_loop.h). */
+long arm3_lk_simulate(arm3_lk *c, long steps, int substeps, const arm3_real theta[], const arm3_real theta_after[], long switch_step, const arm3_real ref[], const arm3_real noise[], arm3_real lsb, const arm3_real fault[], const unsigned char hold[], const arm3_real q0[], arm3_real divergence, arm3_real log_q[], arm3_real log_qd[], arm3_real log_tau[], long z_every, arm3_real log_z[], int log_status[]);
+long arm3_craig_simulate(arm3_craig *c, long steps, int substeps, const arm3_real theta[], const arm3_real theta_after[], long switch_step, const arm3_real ref[], const arm3_real noise[], arm3_real lsb, const arm3_real fault[], const unsigned char hold[], const arm3_real q0[], arm3_real divergence, arm3_real log_q[], arm3_real log_qd[], arm3_real log_tau[], long z_every, arm3_real log_z[], int log_status[]);
+long arm3_ekf_simulate(arm3_ekf *c, long steps, int substeps, const arm3_real theta[], const arm3_real theta_after[], long switch_step, const arm3_real ref[], const arm3_real noise[], arm3_real lsb, const arm3_real fault[], const unsigned char hold[], const arm3_real q0[], arm3_real divergence, arm3_real log_q[], arm3_real log_qd[], arm3_real log_tau[], long z_every, arm3_real log_z[], int log_status[]);
 /* cffi:end */
 
 #endif /* ARM3_CONTROL_H */

@@ -136,10 +136,11 @@ int panda_ekf_step(panda_ekf *c, const panda_real y[], const panda_real q_d[], c
 
 /* Plant of Eq. (1) at theta: `substeps` RK4 steps of length h with the torque held. */
 void panda_plant_step(panda_real q[], panda_real qd[], const panda_real tau[], const panda_real theta[], panda_real h, int substeps);
-/* Closed loop in sampled mode with sensor faults (see closed_loop in csrc/pa_closed_loop.h). */
-long panda_lk_simulate(panda_lk *c, long steps, int substeps, const panda_real theta[], const panda_real ref[], const panda_real noise[], panda_real lsb, const panda_real fault[], const unsigned char hold[], const panda_real q0[], panda_real divergence, panda_real log_q[], panda_real log_qd[], panda_real log_tau[], long z_every, panda_real log_z[], int log_status[]);
-long panda_craig_simulate(panda_craig *c, long steps, int substeps, const panda_real theta[], const panda_real ref[], const panda_real noise[], panda_real lsb, const panda_real fault[], const unsigned char hold[], const panda_real q0[], panda_real divergence, panda_real log_q[], panda_real log_qd[], panda_real log_tau[], long z_every, panda_real log_z[], int log_status[]);
-long panda_ekf_simulate(panda_ekf *c, long steps, int substeps, const panda_real theta[], const panda_real ref[], const panda_real noise[], panda_real lsb, const panda_real fault[], const unsigned char hold[], const panda_real q0[], panda_real divergence, panda_real log_q[], panda_real log_qd[], panda_real log_tau[], long z_every, panda_real log_z[], int log_status[]);
+/* Closed loop in sampled mode with sensor faults and a plant change at switch_step (see
+ * closed_loop in csrc/pa_closed_loop.h). */
+long panda_lk_simulate(panda_lk *c, long steps, int substeps, const panda_real theta[], const panda_real theta_after[], long switch_step, const panda_real ref[], const panda_real noise[], panda_real lsb, const panda_real fault[], const unsigned char hold[], const panda_real q0[], panda_real divergence, panda_real log_q[], panda_real log_qd[], panda_real log_tau[], long z_every, panda_real log_z[], int log_status[]);
+long panda_craig_simulate(panda_craig *c, long steps, int substeps, const panda_real theta[], const panda_real theta_after[], long switch_step, const panda_real ref[], const panda_real noise[], panda_real lsb, const panda_real fault[], const unsigned char hold[], const panda_real q0[], panda_real divergence, panda_real log_q[], panda_real log_qd[], panda_real log_tau[], long z_every, panda_real log_z[], int log_status[]);
+long panda_ekf_simulate(panda_ekf *c, long steps, int substeps, const panda_real theta[], const panda_real theta_after[], long switch_step, const panda_real ref[], const panda_real noise[], panda_real lsb, const panda_real fault[], const unsigned char hold[], const panda_real q0[], panda_real divergence, panda_real log_q[], panda_real log_qd[], panda_real log_tau[], long z_every, panda_real log_z[], int log_status[]);
 /* cffi:end */
 
 #endif /* PANDA_CONTROL_H */

@@ -136,10 +136,11 @@ int planar2_ekf_step(planar2_ekf *c, const planar2_real y[], const planar2_real 
 
 /* Plant of Eq. (1) at theta: `substeps` RK4 steps of length h with the torque held. */
 void planar2_plant_step(planar2_real q[], planar2_real qd[], const planar2_real tau[], const planar2_real theta[], planar2_real h, int substeps);
-/* Closed loop in sampled mode with sensor faults (see closed_loop in csrc/pa_closed_loop.h). */
-long planar2_lk_simulate(planar2_lk *c, long steps, int substeps, const planar2_real theta[], const planar2_real ref[], const planar2_real noise[], planar2_real lsb, const planar2_real fault[], const unsigned char hold[], const planar2_real q0[], planar2_real divergence, planar2_real log_q[], planar2_real log_qd[], planar2_real log_tau[], long z_every, planar2_real log_z[], int log_status[]);
-long planar2_craig_simulate(planar2_craig *c, long steps, int substeps, const planar2_real theta[], const planar2_real ref[], const planar2_real noise[], planar2_real lsb, const planar2_real fault[], const unsigned char hold[], const planar2_real q0[], planar2_real divergence, planar2_real log_q[], planar2_real log_qd[], planar2_real log_tau[], long z_every, planar2_real log_z[], int log_status[]);
-long planar2_ekf_simulate(planar2_ekf *c, long steps, int substeps, const planar2_real theta[], const planar2_real ref[], const planar2_real noise[], planar2_real lsb, const planar2_real fault[], const unsigned char hold[], const planar2_real q0[], planar2_real divergence, planar2_real log_q[], planar2_real log_qd[], planar2_real log_tau[], long z_every, planar2_real log_z[], int log_status[]);
+/* Closed loop in sampled mode with sensor faults and a plant change at switch_step (see
+ * closed_loop in csrc/pa_closed_loop.h). */
+long planar2_lk_simulate(planar2_lk *c, long steps, int substeps, const planar2_real theta[], const planar2_real theta_after[], long switch_step, const planar2_real ref[], const planar2_real noise[], planar2_real lsb, const planar2_real fault[], const unsigned char hold[], const planar2_real q0[], planar2_real divergence, planar2_real log_q[], planar2_real log_qd[], planar2_real log_tau[], long z_every, planar2_real log_z[], int log_status[]);
+long planar2_craig_simulate(planar2_craig *c, long steps, int substeps, const planar2_real theta[], const planar2_real theta_after[], long switch_step, const planar2_real ref[], const planar2_real noise[], planar2_real lsb, const planar2_real fault[], const unsigned char hold[], const planar2_real q0[], planar2_real divergence, planar2_real log_q[], planar2_real log_qd[], planar2_real log_tau[], long z_every, planar2_real log_z[], int log_status[]);
+long planar2_ekf_simulate(planar2_ekf *c, long steps, int substeps, const planar2_real theta[], const planar2_real theta_after[], long switch_step, const planar2_real ref[], const planar2_real noise[], planar2_real lsb, const planar2_real fault[], const unsigned char hold[], const planar2_real q0[], planar2_real divergence, planar2_real log_q[], planar2_real log_qd[], planar2_real log_tau[], long z_every, planar2_real log_z[], int log_status[]);
 /* cffi:end */
 
 #endif /* PLANAR2_CONTROL_H */

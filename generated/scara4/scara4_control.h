@@ -136,10 +136,11 @@ int scara4_ekf_step(scara4_ekf *c, const scara4_real y[], const scara4_real q_d[
 
 /* Plant of Eq. (1) at theta: `substeps` RK4 steps of length h with the torque held. */
 void scara4_plant_step(scara4_real q[], scara4_real qd[], const scara4_real tau[], const scara4_real theta[], scara4_real h, int substeps);
-/* Closed loop in sampled mode with sensor faults (see closed_loop in csrc/pa_closed_loop.h). */
-long scara4_lk_simulate(scara4_lk *c, long steps, int substeps, const scara4_real theta[], const scara4_real ref[], const scara4_real noise[], scara4_real lsb, const scara4_real fault[], const unsigned char hold[], const scara4_real q0[], scara4_real divergence, scara4_real log_q[], scara4_real log_qd[], scara4_real log_tau[], long z_every, scara4_real log_z[], int log_status[]);
-long scara4_craig_simulate(scara4_craig *c, long steps, int substeps, const scara4_real theta[], const scara4_real ref[], const scara4_real noise[], scara4_real lsb, const scara4_real fault[], const unsigned char hold[], const scara4_real q0[], scara4_real divergence, scara4_real log_q[], scara4_real log_qd[], scara4_real log_tau[], long z_every, scara4_real log_z[], int log_status[]);
-long scara4_ekf_simulate(scara4_ekf *c, long steps, int substeps, const scara4_real theta[], const scara4_real ref[], const scara4_real noise[], scara4_real lsb, const scara4_real fault[], const unsigned char hold[], const scara4_real q0[], scara4_real divergence, scara4_real log_q[], scara4_real log_qd[], scara4_real log_tau[], long z_every, scara4_real log_z[], int log_status[]);
+/* Closed loop in sampled mode with sensor faults and a plant change at switch_step (see
+ * closed_loop in csrc/pa_closed_loop.h). */
+long scara4_lk_simulate(scara4_lk *c, long steps, int substeps, const scara4_real theta[], const scara4_real theta_after[], long switch_step, const scara4_real ref[], const scara4_real noise[], scara4_real lsb, const scara4_real fault[], const unsigned char hold[], const scara4_real q0[], scara4_real divergence, scara4_real log_q[], scara4_real log_qd[], scara4_real log_tau[], long z_every, scara4_real log_z[], int log_status[]);
+long scara4_craig_simulate(scara4_craig *c, long steps, int substeps, const scara4_real theta[], const scara4_real theta_after[], long switch_step, const scara4_real ref[], const scara4_real noise[], scara4_real lsb, const scara4_real fault[], const unsigned char hold[], const scara4_real q0[], scara4_real divergence, scara4_real log_q[], scara4_real log_qd[], scara4_real log_tau[], long z_every, scara4_real log_z[], int log_status[]);
+long scara4_ekf_simulate(scara4_ekf *c, long steps, int substeps, const scara4_real theta[], const scara4_real theta_after[], long switch_step, const scara4_real ref[], const scara4_real noise[], scara4_real lsb, const scara4_real fault[], const unsigned char hold[], const scara4_real q0[], scara4_real divergence, scara4_real log_q[], scara4_real log_qd[], scara4_real log_tau[], long z_every, scara4_real log_z[], int log_status[]);
 /* cffi:end */
 
 #endif /* SCARA4_CONTROL_H */

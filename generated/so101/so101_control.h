@@ -136,10 +136,11 @@ int so101_ekf_step(so101_ekf *c, const so101_real y[], const so101_real q_d[], c
 
 /* Plant of Eq. (1) at theta: `substeps` RK4 steps of length h with the torque held. */
 void so101_plant_step(so101_real q[], so101_real qd[], const so101_real tau[], const so101_real theta[], so101_real h, int substeps);
-/* Closed loop in sampled mode with sensor faults (see closed_loop in csrc/pa_closed_loop.h). */
-long so101_lk_simulate(so101_lk *c, long steps, int substeps, const so101_real theta[], const so101_real ref[], const so101_real noise[], so101_real lsb, const so101_real fault[], const unsigned char hold[], const so101_real q0[], so101_real divergence, so101_real log_q[], so101_real log_qd[], so101_real log_tau[], long z_every, so101_real log_z[], int log_status[]);
-long so101_craig_simulate(so101_craig *c, long steps, int substeps, const so101_real theta[], const so101_real ref[], const so101_real noise[], so101_real lsb, const so101_real fault[], const unsigned char hold[], const so101_real q0[], so101_real divergence, so101_real log_q[], so101_real log_qd[], so101_real log_tau[], long z_every, so101_real log_z[], int log_status[]);
-long so101_ekf_simulate(so101_ekf *c, long steps, int substeps, const so101_real theta[], const so101_real ref[], const so101_real noise[], so101_real lsb, const so101_real fault[], const unsigned char hold[], const so101_real q0[], so101_real divergence, so101_real log_q[], so101_real log_qd[], so101_real log_tau[], long z_every, so101_real log_z[], int log_status[]);
+/* Closed loop in sampled mode with sensor faults and a plant change at switch_step (see
+ * closed_loop in csrc/pa_closed_loop.h). */
+long so101_lk_simulate(so101_lk *c, long steps, int substeps, const so101_real theta[], const so101_real theta_after[], long switch_step, const so101_real ref[], const so101_real noise[], so101_real lsb, const so101_real fault[], const unsigned char hold[], const so101_real q0[], so101_real divergence, so101_real log_q[], so101_real log_qd[], so101_real log_tau[], long z_every, so101_real log_z[], int log_status[]);
+long so101_craig_simulate(so101_craig *c, long steps, int substeps, const so101_real theta[], const so101_real theta_after[], long switch_step, const so101_real ref[], const so101_real noise[], so101_real lsb, const so101_real fault[], const unsigned char hold[], const so101_real q0[], so101_real divergence, so101_real log_q[], so101_real log_qd[], so101_real log_tau[], long z_every, so101_real log_z[], int log_status[]);
+long so101_ekf_simulate(so101_ekf *c, long steps, int substeps, const so101_real theta[], const so101_real theta_after[], long switch_step, const so101_real ref[], const so101_real noise[], so101_real lsb, const so101_real fault[], const unsigned char hold[], const so101_real q0[], so101_real divergence, so101_real log_q[], so101_real log_qd[], so101_real log_tau[], long z_every, so101_real log_z[], int log_status[]);
 /* cffi:end */
 
 #endif /* SO101_CONTROL_H */

@@ -136,10 +136,11 @@ int ur5_ekf_step(ur5_ekf *c, const ur5_real y[], const ur5_real q_d[], const ur5
 
 /* Plant of Eq. (1) at theta: `substeps` RK4 steps of length h with the torque held. */
 void ur5_plant_step(ur5_real q[], ur5_real qd[], const ur5_real tau[], const ur5_real theta[], ur5_real h, int substeps);
-/* Closed loop in sampled mode with sensor faults (see closed_loop in csrc/pa_closed_loop.h). */
-long ur5_lk_simulate(ur5_lk *c, long steps, int substeps, const ur5_real theta[], const ur5_real ref[], const ur5_real noise[], ur5_real lsb, const ur5_real fault[], const unsigned char hold[], const ur5_real q0[], ur5_real divergence, ur5_real log_q[], ur5_real log_qd[], ur5_real log_tau[], long z_every, ur5_real log_z[], int log_status[]);
-long ur5_craig_simulate(ur5_craig *c, long steps, int substeps, const ur5_real theta[], const ur5_real ref[], const ur5_real noise[], ur5_real lsb, const ur5_real fault[], const unsigned char hold[], const ur5_real q0[], ur5_real divergence, ur5_real log_q[], ur5_real log_qd[], ur5_real log_tau[], long z_every, ur5_real log_z[], int log_status[]);
-long ur5_ekf_simulate(ur5_ekf *c, long steps, int substeps, const ur5_real theta[], const ur5_real ref[], const ur5_real noise[], ur5_real lsb, const ur5_real fault[], const unsigned char hold[], const ur5_real q0[], ur5_real divergence, ur5_real log_q[], ur5_real log_qd[], ur5_real log_tau[], long z_every, ur5_real log_z[], int log_status[]);
+/* Closed loop in sampled mode with sensor faults and a plant change at switch_step (see
+ * closed_loop in csrc/pa_closed_loop.h). */
+long ur5_lk_simulate(ur5_lk *c, long steps, int substeps, const ur5_real theta[], const ur5_real theta_after[], long switch_step, const ur5_real ref[], const ur5_real noise[], ur5_real lsb, const ur5_real fault[], const unsigned char hold[], const ur5_real q0[], ur5_real divergence, ur5_real log_q[], ur5_real log_qd[], ur5_real log_tau[], long z_every, ur5_real log_z[], int log_status[]);
+long ur5_craig_simulate(ur5_craig *c, long steps, int substeps, const ur5_real theta[], const ur5_real theta_after[], long switch_step, const ur5_real ref[], const ur5_real noise[], ur5_real lsb, const ur5_real fault[], const unsigned char hold[], const ur5_real q0[], ur5_real divergence, ur5_real log_q[], ur5_real log_qd[], ur5_real log_tau[], long z_every, ur5_real log_z[], int log_status[]);
+long ur5_ekf_simulate(ur5_ekf *c, long steps, int substeps, const ur5_real theta[], const ur5_real theta_after[], long switch_step, const ur5_real ref[], const ur5_real noise[], ur5_real lsb, const ur5_real fault[], const unsigned char hold[], const ur5_real q0[], ur5_real divergence, ur5_real log_q[], ur5_real log_qd[], ur5_real log_tau[], long z_every, ur5_real log_z[], int log_status[]);
 /* cffi:end */
 
 #endif /* UR5_CONTROL_H */
