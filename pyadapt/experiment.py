@@ -15,6 +15,11 @@ kind = "uniform"              # none | uniform | quantize
 bits = 12
 [params]                      # fields of the controller's config dataclass
 gamma = 1.0
+[payload]                     # optional, pyadapt.payload: the plant (only) picks up a point mass
+link = "q3"                   # joint name: the body that joint moves carries it
+mass = 2.0                    # kg
+offset = [0.0, 0.0, 0.05]     # m, in that body's frame (default: its origin)
+time = 10.0                   # s, from the first sample at or after this
 ```
 Bad input raises ExperimentError naming the file and key (the CLI exits 2).
 """
@@ -45,8 +50,9 @@ CONTROLLERS = {
     "computed-torque": (ComputedTorque, ComputedTorqueConfig),
 }
 TOP_KEYS = {"robot", "controller", "mode", "duration", "Ts", "plant_substeps", "seed",
-            "trajectory", "noise", "params", "description", "divergence_error",
+            "trajectory", "noise", "params", "payload", "description", "divergence_error",
             "tune", "sweep"}   # [tune] / [sweep]: read by pyadapt tune / sweep, ignored here
+PAYLOAD_KEYS = ("link", "mass", "offset", "time")
 STUDY_TABLES = ("tune", "sweep")
 
 
@@ -70,6 +76,7 @@ class Experiment:
     params: dict = field(default_factory=dict)
     description: str = ""
     divergence_error: float = 10.0
+    payload: dict | None = None      # [payload] table (validate() normalises it)
     source: str = "<dict>"
 
     def model(self):
@@ -92,6 +99,25 @@ class Experiment:
         return SimConfig(Ts=self.Ts, duration=self.duration, mode=self.mode,
                          plant_substeps=self.plant_substeps,
                          divergence_error=self.divergence_error, log_every=log_every)
+
+    def payload_spec(self):
+        """The validated [payload] as a pyadapt.payload.Payload, or None."""
+        from .payload import Payload
+
+        if self.payload is None:
+            return None
+        p = self.payload
+        return Payload(p["link"], p["mass"], tuple(p["offset"]), p["time"])
+
+    def plant_switch(self, model):
+        """(k, theta_after) of the payload for simulate(theta_switch=...), or None."""
+        from .payload import payload_delta, switch_step
+
+        spec = self.payload_spec()
+        if spec is None:
+            return None
+        delta = payload_delta(model, spec.link, spec.mass, spec.offset)
+        return switch_step(spec.time, self.Ts), model.theta_true + delta
 
     def label(self):
         return f"{self.robot} {self.controller} {self.mode} noise={self.noise.get('kind')}"
@@ -204,7 +230,47 @@ def validate(exp: Experiment) -> Experiment:
         make_trajectory(exp.trajectory, model.n)
     except (ValueError, TypeError) as exc:
         raise ExperimentError(path, "trajectory", str(exc)) from None
+    if exp.payload is not None:
+        exp.payload = _check_payload(exp, model)
     return exp
+
+
+def _check_payload(exp: Experiment, model) -> dict:
+    """The [payload] table, checked against the robot (names the key at fault)."""
+    from .payload import PayloadError, payload_delta
+
+    path, table = exp.source, exp.payload
+    if not isinstance(table, dict):
+        raise ExperimentError(path, "payload", "expected a table")
+    extra = sorted(set(table) - set(PAYLOAD_KEYS))
+    if extra:
+        raise ExperimentError(path, f"payload.{extra[0]}",
+                              f"unknown key (allowed: {', '.join(PAYLOAD_KEYS)})")
+    for key in ("link", "mass", "time"):
+        if key not in table:
+            raise ExperimentError(path, f"payload.{key}", "missing required key")
+    link = table["link"]
+    if not isinstance(link, str):
+        raise ExperimentError(path, "payload.link", f"expected a joint name, got {link!r}")
+    mass = _number(path, "payload.mass", table["mass"], positive=False)
+    if mass < 0:
+        raise ExperimentError(path, "payload.mass", f"must not be negative, got {mass!r}")
+    offset = table.get("offset", [0.0, 0.0, 0.0])
+    if not isinstance(offset, list) or len(offset) != 3:
+        raise ExperimentError(path, "payload.offset", f"expected three numbers (m), got {offset!r}")
+    for v in offset:
+        _number(path, "payload.offset", v, positive=False)
+    time = _number(path, "payload.time", table["time"], positive=False)
+    if not 0 <= time <= exp.duration:
+        raise ExperimentError(path, "payload.time", f"must lie in [0, duration = "
+                              f"{exp.duration}] s, got {time!r}")
+    try:
+        payload_delta(model, link, mass, offset)
+    except PayloadError as exc:
+        raise ExperimentError(path, f"payload.{exc.key}" if exc.key else "payload",
+                              str(exc)) from None
+    return {"link": link, "mass": float(mass), "offset": [float(v) for v in offset],
+            "time": float(time)}
 
 
 def load_experiment(path) -> Experiment:
@@ -224,7 +290,7 @@ def load_experiment(path) -> Experiment:
         robot = os.path.abspath(path.parent / robot)   # not resolve(): symlink loops
     elif not (ROBOTS_DIR / f"{robot}.toml").exists():
         raise ExperimentError(path, "robot", f"no bundled robot {robot!r} in {ROBOTS_DIR}")
-    for table in ("trajectory", "noise", "params"):
+    for table in ("trajectory", "noise", "params", "payload"):
         if table in data and not isinstance(data[table], dict):
             raise ExperimentError(path, table, "expected a table")
     fields = {k: v for k, v in data.items() if k != "robot" and k not in STUDY_TABLES}
@@ -254,8 +320,12 @@ def run_experiment(exp: Experiment, backend: str = "python", progress: bool = Fa
     controller = exp.make_controller(model)
     trajectory = make_trajectory(exp.trajectory, model.n)
     result = simulate(model, controller, trajectory, exp.make_sensor(), exp.sim_config(log_every),
-                      progress=progress, backend=backend)
-    return result, run_metrics(result, model)
+                      progress=progress, backend=backend, theta_switch=exp.plant_switch(model))
+    metrics = run_metrics(result, model)
+    if exp.payload is not None:
+        from .payload import payload_metrics
+        metrics["payload"] = payload_metrics(result, exp.payload_spec(), model)
+    return result, metrics
 
 
 def write_outputs(outdir, exp: Experiment, result, metrics, figures=True):

@@ -25,11 +25,13 @@ from .metrics import highpass_rms
 
 WAIT_FOR_WORKERS = 60   # s: an existing scheduler must have a worker by then
 EXPERIMENT_KEYS = ("robot", "controller", "mode", "duration", "Ts", "plant_substeps", "seed",
-                   "trajectory", "noise", "params", "description", "divergence_error")
+                   "trajectory", "noise", "params", "description", "divergence_error", "payload")
 
 
 def experiment_to_dict(exp: Experiment) -> dict:
-    return {k: getattr(exp, k) for k in EXPERIMENT_KEYS}
+    # no payload: no key (the dict is also written back as an experiment file; TOML has no null)
+    return {k: getattr(exp, k) for k in EXPERIMENT_KEYS
+            if not (k == "payload" and exp.payload is None)}
 
 
 def experiment_from_dict(data: dict, source="<run>") -> Experiment:
@@ -71,9 +73,12 @@ def run_closed_loop(run: dict) -> dict:
         lsb = sensor.lsb
     theta_plant = model.theta_true if run.get("theta_plant") is None else \
         np.asarray(run["theta_plant"], float)
+    switch = exp.plant_switch(model)   # a [payload]: the plant changes at its sample
+    if switch is not None:
+        switch = (switch[0], switch[1] - model.theta_true + theta_plant)
     done, q, _qd, tau, _, status = native.simulate(theta_plant, ref, noise, lsb, rq[0].copy(), steps,
                                            exp.plant_substeps, exp.divergence_error,
-                                           log_state=False)
+                                           log_state=False, theta_switch=switch)
     diverged = bool(native.last_diverged)
     half = done // 2
     err = q[half:done] - rq[half:done]
