@@ -30,7 +30,7 @@ MASS, OFFSET = 1.7, np.array([0.03, -0.02, 0.05])
 # a spatial 3R arm from a standard DH table (links off the joint axes, so every standard
 # quantity of the last body moves the dynamics); inertia about the COM: ixx iyy izz ixy ixz iyz
 LINKS = [dict(a=0.3, d=0.2, alpha=1.5707963267948966, mass=2.0, com=[-0.15, 0.01, 0.02],
-              inertia=[0.01, 0.02, 0.03, 0.001, 0.0, 0.002]),
+              inertia=[0.01, 0.02, 0.025, 0.001, 0.0, 0.002]),
          dict(a=0.25, alpha=0.4, mass=1.5, com=[-0.12, 0.0, 0.01],
               inertia=[0.004, 0.012, 0.014, 0.0, 0.001, 0.0]),
          dict(a=0.1, d=0.05, mass=0.8, com=[-0.04, 0.01, 0.02],
@@ -99,6 +99,19 @@ def test_standard_delta_is_the_sum_of_inertias(models):
     body = pin.Inertia.FromDynamicParameters(np.array(pset.chain.bodies[2].pi))
     total = body + pin.Inertia(MASS, OFFSET, np.zeros((3, 3)))
     _close(std.theta_true[20:] + delta[20:], total.toDynamicParameters(), 1e-12)
+
+
+def test_physical_is_the_standard_layout(models, tmp_path):
+    phys = _spec(tmp_path, "pl_phys", '"physical"')
+    assert phys.spec.parameter_set.mode == "physical"
+    _close(payload_delta(phys, "q3", MASS, OFFSET),
+           payload_delta(models["standard"], "q3", MASS, OFFSET), 0.0)
+    k = phys.parameter_names.index("q3_m")
+    th = np.tile(phys.theta_true, (2, 1))
+    th[-1, k] += 0.5
+    out = payload_metrics(_result([0.0, 0.01], [0.0, 0.0], th),
+                          Payload("q3", 1.7, (0.0, 0.0, 0.0), 0.01), phys)
+    assert out["estimated_payload_mass"] == pytest.approx(0.5)
 
 
 def test_base_delta_gives_the_inverse_dynamics_of_the_loaded_robot(models):
