@@ -127,7 +127,8 @@ def cmd_faults(args) -> int:
 def cmd_physical(args) -> int:
     import json
 
-    from .physical_study import CONTROLLERS, ROBOTS, SETS, format_table, run_study
+    from .physical_study import CONTROLLERS, ROBOTS, SETS, format_payload_table, format_table, \
+        run_study
 
     choices = {"--robot": (args.robot, ROBOTS), "--controller": (args.controller, CONTROLLERS),
                "--parameters": (args.parameters, SETS)}
@@ -135,12 +136,15 @@ def cmd_physical(args) -> int:
         bad = [g for g in given or () if g not in allowed]
         if bad:
             raise ExperimentError(flag, None, f"unknown {bad[0]!r} (allowed: {', '.join(allowed)})")
-    if not args.duration > 0:
-        raise ExperimentError("--duration", None, f"must be positive, got {args.duration}")
+    duration = args.duration if args.duration is not None else (60.0 if args.payload else 300.0)
+    if not duration > 10.0 + 2.0 * bool(args.payload) or not duration < 1e6:
+        raise ExperimentError("--duration", None, f"must be above {10 + 2 * bool(args.payload)} s "
+                              f"(the payload comes at 10 s), got {duration}")
     rows = run_study(tuple(args.robot or ROBOTS), tuple(args.controller or CONTROLLERS),
-                     tuple(args.parameters or SETS), args.duration, args.workers,
-                     progress=not (args.no_progress or args.json))
-    print(json.dumps(rows, indent=1) if args.json else format_table(rows))
+                     tuple(args.parameters or SETS), duration, args.workers,
+                     progress=not (args.no_progress or args.json), payload=args.payload)
+    table = format_payload_table if args.payload else format_table
+    print(json.dumps(rows, indent=1) if args.json else table(rows))
     return 0
 
 
@@ -202,7 +206,10 @@ def main(argv=None) -> int:
     ph.add_argument("--robot", action="append", help="ur5 and/or panda (default: both)")
     ph.add_argument("--controller", action="append", help="controller(s) (default: all three)")
     ph.add_argument("--parameters", action="append", help="physical and/or base (default: both)")
-    ph.add_argument("--duration", type=float, default=300.0, help="seconds per run (default 300)")
+    ph.add_argument("--duration", type=float, default=None,
+                    help="seconds per run (default 300; 60 with --payload)")
+    ph.add_argument("--payload", action="store_true", help="the experiment files' gains with a "
+                    "2 kg payload on the last link at t = 10 s (plant only)")
     ph.add_argument("--workers", type=int, default=2, help="parallel processes (default: 2)")
     ph.add_argument("--json", action="store_true", help="one JSON row per run")
     ph.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -11,7 +11,8 @@ initial_error = [0.0, 0.3, 0.6]  # theta0_i = theta_i (1 + e s_i), s_i = +-1 see
 encoder_bits = [12, 16, 18]      # quantised positions at that resolution
 amplitude = [0.5, 1.0, 1.5]      # trajectory amplitude scale
 seeds = [1, 2, 3]                # noise seed (uniform noise) and frequencies (sines, +-20 %)
-payload = [0.0, 0.5]             # kg: not available in this plant -> reported, skipped
+payload = [0.0, 0.5]             # kg on the last body, in the plant only, from t = 0
+                                 # (serial and URDF robots; others: reported, skipped)
 duration = 10.0                  # s per run (default: the experiment's)
 success_error = 0.05             # a run succeeds: no divergence, no error status, rms below
 ```
@@ -39,7 +40,11 @@ FACTORS = ("initial_error", "encoder_bits", "amplitude", "seeds", "payload")
 DEFAULTS = {"design": "grid", "samples": 40, "seed": 0, "initial_error": [0.0, 0.3],
             "encoder_bits": None, "amplitude": [1.0], "seeds": [1], "payload": None,
             "duration": None, "success_error": 0.05}
-PAYLOAD_AVAILABLE = False   # the plant has no payload model yet (the spec's true parameters)
+
+
+def payload_available(model) -> bool:
+    """A payload needs link inertias: serial and URDF robots (pyadapt.payload)."""
+    return model.spec.parameter_set is not None
 
 
 def load_settings(path) -> dict:
@@ -73,12 +78,14 @@ def load_settings(path) -> dict:
     return s
 
 
-def design(s: dict, exp) -> tuple[list, list]:
+def design(s: dict, exp, model) -> tuple[list, list]:
     """(factor names, list of level tuples) of the grid or random design; payload is left
-    out (and reported) while the plant has no payload model."""
+    out (and reported) for robots without link inertias."""
     levels = {"initial_error": s["initial_error"],
               "encoder_bits": s["encoder_bits"] or [exp.noise.get("bits", 12)],
               "amplitude": s["amplitude"], "seeds": s["seeds"]}
+    if s["payload"] is not None and payload_available(model):
+        levels["payload"] = s["payload"]
     names = list(levels)
     if s["design"] == "grid":
         return names, list(itertools.product(*(levels[k] for k in names)))
@@ -97,6 +104,9 @@ def make_run(base: dict, model, point: dict, s: dict, index: int) -> dict:
         e["noise"] = {**e["noise"], "bits": int(point["encoder_bits"])}
     one = {"amplitudes": [point["amplitude"]], "seeds": [int(point["seeds"])],
            "duration": s["duration"]}
+    if point.get("payload"):   # kg on the last body, the plant only, from the start
+        e["payload"] = {"link": model.joints[-1], "mass": float(point["payload"]),
+                        "offset": [0.0, 0.0, 0.0], "time": 0.0}
     run = trial_runs(e, one)[0]
     signs = np.random.default_rng([s["seed"], index]).choice([-1.0, 1.0], model.p)
     theta0 = model.theta_true * (1.0 + point["initial_error"] * signs)
@@ -110,7 +120,7 @@ def sweep(path, out, scheduler=None, workers=2, progress=True) -> dict:
     s = load_settings(path)
     model = exp.model()
     base = experiment_to_dict(exp)
-    names, points = design(s, exp)
+    names, points = design(s, exp, model)
     runs = [make_run(base, model, dict(zip(names, pt)), s, i) for i, pt in enumerate(points)]
     bar = None
     if progress:
@@ -148,10 +158,10 @@ def sweep(path, out, scheduler=None, workers=2, progress=True) -> dict:
                                  "success_rate": sum(r["success"] for r in sel) / len(sel),
                                  "median_rms_error": float(np.median(errs)) if errs else None})
     skipped = []
-    if s["payload"] is not None and not PAYLOAD_AVAILABLE:
+    if s["payload"] is not None and not payload_available(model):
         skipped.append({"factor": "payload", "levels": s["payload"],
-                        "reason": "the plant has no payload model (it runs at the spec's true "
-                                  "parameters): not swept"})
+                        "reason": f"robot {model.name!r} has no link inertias to carry a "
+                                  "payload (only serial and URDF robots do): not swept"})
     summary = {"experiment": str(path), "robot": model.name, "controller": exp.controller,
                "design": s["design"], "runs": len(rows),
                "success_rate": sum(r["success"] for r in rows) / len(rows),

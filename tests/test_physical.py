@@ -125,3 +125,17 @@ def test_python_equals_c_and_estimates_stay_physical(robot, controller, monkeypa
             assert _pin_min_eig(th[at:at + 10]) > 0
     assert inconsistent_samples(c.theta_hat, lay) == 0
     assert mass_eigs(c, model).min() > 0
+
+
+def test_payload_run_reports_recovery_and_estimated_mass():
+    """`pyadapt physical --payload`'s run: the plant picks up 2 kg at 10 s, the physical set
+    reports an estimated added mass, M(theta_hat) stays positive definite, no step fails."""
+    from pyadapt.physical_study import run_one
+
+    row = run_one(("ur5", "craig", "physical", 12.0, True))
+    p = row["payload"]
+    assert p["mass"] == 2.0 and p["time"] == 10.0 and p["link"] == "wrist_3_joint"
+    assert p["estimated_payload_mass"] is not None and np.isfinite(p["estimated_payload_mass"])
+    assert p["peak_error_after_payload"] > p["pre_payload_error"]     # the plant did change
+    assert row["mass_not_pd_samples"] == 0 and row["physically_inconsistent_samples"] == 0
+    assert row["status_counts"].get("PA_ERR_STATE", 0) == 0

@@ -145,18 +145,22 @@ def test_tune_through_a_scheduler_address_gives_the_local_numbers(experiment, tm
     assert json.loads((remote / "summary.json").read_text())["workers"] >= 1
 
 
-def test_sweep_grid_outputs_and_payload_is_reported(experiment, tmp_path, capsys):
+def test_sweep_grid_outputs_with_a_payload_factor(experiment, tmp_path, capsys):
     out = tmp_path / "sweep"
     assert main(["sweep", str(experiment), "--out", str(out), "--no-progress"]) == 0
-    assert "skipped payload" in capsys.readouterr().out
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["runs"] == 4 and summary["skipped"][0]["factor"] == "payload"
+    assert summary["runs"] == 8 and summary["skipped"] == []
     levels = {r["level"]: r for r in summary["by_factor"]["initial_error"]}
-    assert set(levels) == {0.0, 0.3} and all(r["runs"] == 2 for r in levels.values())
+    assert set(levels) == {0.0, 0.3} and all(r["runs"] == 4 for r in levels.values())
+    assert {r["level"] for r in summary["by_factor"]["payload"]} == {0.0, 1.0}
     with open(out / "runs.csv") as fh:
         rows = list(csv.DictReader(fh))
-    assert len(rows) == 4 and {r["seeds"] for r in rows} == {"1", "2"}
-    assert summary["success_rate"] == sum(r["success"] == "True" for r in rows) / 4
+    assert len(rows) == 8 and {r["seeds"] for r in rows} == {"1", "2"}
+    assert summary["success_rate"] == sum(r["success"] == "True" for r in rows) / 8
+    # the 1 kg runs' plant differs from their payload-free twins' (same other levels)
+    key = lambda r: (r["initial_error"], r["seeds"], r["encoder_bits"], r["amplitude"])  # noqa
+    free = {key(r): float(r["rms_error"]) for r in rows if float(r["payload"]) == 0.0}
+    assert all(float(r["rms_error"]) != free[key(r)] for r in rows if float(r["payload"]) > 0)
     for f in ("success_by_factor.png", "error_by_factor.png"):
         assert (out / f).is_file()
 
