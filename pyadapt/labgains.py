@@ -11,12 +11,14 @@ saturation (the largest link's fraction of samples at the actuator limit).
 """
 from __future__ import annotations
 
+import math
 import tomllib
 from pathlib import Path
 
 from .experiment import ExperimentError
 from .lab import LabRun, lab_metrics, run_lab
 
+TORQUE_LIMIT = 8.5   # Nm, the twin's DAC/amplifier limit (Sec. 2.2)
 PAPER_IDS = {"lee-khalil": ("lk-g0.3", 0.3), "craig": ("craig-g0.1", 0.1), "ekf": ("ekf", None)}
 
 
@@ -46,6 +48,33 @@ def compare(model_gains: dict, tuned: dict, duration=150.0, backend="c") -> list
             res = run_lab(run, backend=backend)
             rows.append({"controller": controller, "set": label, **columns(lab_metrics(run, res))})
     return rows
+
+
+def run_twin(run: dict) -> dict:
+    """One `pyadapt tune` run on the lab twin (`[tune] plant = "lab-twin"`): the experiment's
+    controller and params on the twin's protocol for its duration, in C. Returns the runner's
+    metric keys: rms_error := the error band (rad), hf_rel := torque HF RMS / 8.5 Nm (largest
+    link, above 5 Hz), saturation (largest link's fraction), no status events."""
+    import time
+
+    from .runner import experiment_from_dict
+
+    t0 = time.perf_counter()
+    exp = experiment_from_dict(run["experiment"])
+    params = dict(exp.params)
+    lab = LabRun(f"{exp.controller}-trial", exp.controller, params.pop("gamma", None), params,
+                 exp.duration)
+    res = run_lab(lab, backend="c")
+    c = columns(lab_metrics(lab, res))
+    if c["diverged"]:
+        return {"rms_error": math.inf, "peak_error": math.inf, "hf_rel": math.inf,
+                "saturation": 1.0, "status_events": 0, "status_rate": 0.0, "diverged": True,
+                "diverged_at": float(res["t"][-1]) if len(res["t"]) else 0.0,
+                "duration": exp.duration, "seconds": time.perf_counter() - t0}
+    return {"rms_error": c["error_band"], "peak_error": c["error_band"],
+            "hf_rel": c["torque_hf_rms"] / TORQUE_LIMIT, "saturation": c["saturation"],
+            "status_events": 0, "status_rate": 0.0, "diverged": False, "diverged_at": None,
+            "duration": exp.duration, "seconds": time.perf_counter() - t0}
 
 
 def load_tuned(folders) -> dict:

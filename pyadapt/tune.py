@@ -33,6 +33,11 @@ hf_weight = 10.0
 saturation_weight = 10.0
 status_weight = 100.0
 divergence_penalty = 1000.0
+plant = "model"        # or "lab-twin": each trial is one run of the Carleton lab twin's
+                       # protocol (pyadapt.lab) for `duration`; its error band takes the place
+                       # of rms_error (amplitudes and seeds do not apply)
+no_worse_than_start = ["hf_rel", "saturation"]   # optional: a trial worse than the start on
+constraint_penalty = 1000.0      # these pays constraint_penalty x its relative excess
 ```
 
 Knobs (multipliers): bandwidth (kp x^2, kd x; Craig's psi x), damping (kd), Lee-Khalil epsilon
@@ -65,7 +70,10 @@ KNOBS = {
 DEFAULTS = {"trials": 40, "batch": 4, "seed": 0, "range": 8.0, "knobs": None,
             "amplitudes": [1.0, 0.6], "seeds": [1, 2], "duration": None,
             "error_scale": 1e-3, "hf_weight": 10.0, "saturation_weight": 10.0,
-            "status_weight": 100.0, "divergence_penalty": 1000.0}
+            "status_weight": 100.0, "divergence_penalty": 1000.0, "plant": "model",
+            "no_worse_than_start": [], "constraint_penalty": 1000.0}
+PLANTS = ("model", "lab-twin")
+CONSTRAINABLE = {"hf_rel": 1e-6, "saturation": 1e-3}   # metric: floor of its relative excess
 
 
 def _arr(v):
@@ -157,6 +165,18 @@ def summarize(results: list, s: dict) -> dict:
             "diverged": int(sum(r["diverged"] for r in results))}
 
 
+def constrained(summ: dict, start: dict | None, s: dict) -> float:
+    """The trial's objective plus constraint_penalty x its relative excess over the start
+    trial in each `no_worse_than_start` metric (diverged trials are penalised already)."""
+    obj = summ["objective"]
+    if start is None or summ["diverged"]:
+        return obj
+    for key in s["no_worse_than_start"]:
+        excess = (summ[key] - start[key]) / max(start[key], CONSTRAINABLE[key])
+        obj += s["constraint_penalty"] * max(0.0, excess)
+    return obj
+
+
 def load_settings(path) -> dict:
     s = study_settings(path, "tune", DEFAULTS)
     for key in ("trials", "batch"):
@@ -179,6 +199,16 @@ def load_settings(path) -> dict:
             raise ExperimentError(path, f"tune.{key}", "expected a non-empty list of positive numbers")
     if not all(isinstance(a, int) for a in s["seeds"]):
         raise ExperimentError(path, "tune.seeds", "expected integers")
+    if s["plant"] not in PLANTS:
+        raise ExperimentError(path, "tune.plant", f"expected one of {', '.join(PLANTS)}, got "
+                              f"{s['plant']!r}")
+    v = s["no_worse_than_start"]
+    if not isinstance(v, list) or not all(isinstance(k, str) and k in CONSTRAINABLE for k in v):
+        raise ExperimentError(path, "tune.no_worse_than_start", f"expected a list of "
+                              f"{', '.join(CONSTRAINABLE)}, got {v!r}")
+    c = s["constraint_penalty"]
+    if isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c) or c < 0:
+        raise ExperimentError(path, "tune.constraint_penalty", "expected a non-negative number")
     if s["duration"] is not None:
         v = s["duration"]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
@@ -213,6 +243,14 @@ def tune(path, out, scheduler=None, workers=2, trials=None, progress=True) -> di
     knobs = _knobs(path, exp, s)
     model = exp.model()
     base = experiment_to_dict(exp)
+    run_fn = run_closed_loop
+    if s["plant"] == "lab-twin":
+        if model.name != "carleton":
+            raise ExperimentError(path, "tune.plant", f"the lab twin is the Carleton robot's; "
+                                  f"this experiment's robot is {model.name!r}")
+        from .labgains import run_twin
+        run_fn = run_twin
+        s = {**s, "amplitudes": [1.0], "seeds": [int(exp.seed)]}   # one fixed protocol run
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -241,19 +279,29 @@ def tune(path, out, scheduler=None, workers=2, trials=None, progress=True) -> di
                 for r in trial_runs(e, s):
                     runs.append(r)
                     owners.append(tr.number)
-            results = runner.map(run_closed_loop, runs, bar)
+            results = runner.map(run_fn, runs, bar)
+            summaries = {tr.number: summarize([r for r, o in zip(results, owners)
+                                               if o == tr.number], s) for tr in batch}
+            start = summaries.get(0, start_metrics(study))
             for tr in batch:
-                mine = [r for r, o in zip(results, owners) if o == tr.number]
-                summ = summarize(mine, s)
+                summ = summaries[tr.number]
                 for k, v in summ.items():
                     tr.set_user_attr(k, v)
-                study.tell(tr, summ["objective"])
+                study.tell(tr, constrained(summ, start, s))
             done += len(batch)
         n_workers = runner.n_workers
     wall = time.perf_counter() - t0
     if bar is not None:
         bar.close()
     return write_outputs(out, path, exp, base, model, study, knobs, s, wall, n_workers)
+
+
+def start_metrics(study) -> dict | None:
+    """The start trial's (number 0) metrics, once it is complete (resumed studies)."""
+    from optuna.trial import TrialState
+
+    done = [t for t in study.trials if t.number == 0 and t.state == TrialState.COMPLETE]
+    return dict(done[0].user_attrs) if done else None
 
 
 def write_outputs(out, path, exp, base, model, study, knobs, s, wall, n_workers):

@@ -199,3 +199,54 @@ def test_uniform_noise_seeds_change_the_runs(experiment):
     b = run_closed_loop({"experiment": {**exp, "seed": 2}})
     c = run_closed_loop({"experiment": {**exp, "seed": 1}})
     assert a["rms_error"] != b["rms_error"] and a["rms_error"] == c["rms_error"]
+
+
+def test_no_worse_than_start_penalises_only_the_excess():
+    from pyadapt.tune import constrained
+
+    s = {"no_worse_than_start": ["hf_rel", "saturation"], "constraint_penalty": 1000.0}
+    start = {"objective": 10.0, "hf_rel": 0.002, "saturation": 0.0, "diverged": 0}
+    better = {"objective": 5.0, "hf_rel": 0.0019, "saturation": 0.0, "diverged": 0}
+    noisier = {"objective": 5.0, "hf_rel": 0.0022, "saturation": 0.0, "diverged": 0}
+    saturating = {"objective": 5.0, "hf_rel": 0.001, "saturation": 0.01, "diverged": 0}
+    assert constrained(better, start, s) == 5.0
+    assert constrained(noisier, start, s) == pytest.approx(5.0 + 1000.0 * 0.1)
+    assert constrained(saturating, start, s) == pytest.approx(5.0 + 1000.0 * 0.01 / 1e-3)
+    assert constrained(noisier, None, s) == 5.0 == constrained(noisier, start, {
+        **s, "no_worse_than_start": []})
+
+
+@pytest.mark.parametrize("table,message", [
+    ('plant = "moon"\n', "tune.plant"),
+    ('no_worse_than_start = ["speed"]\n', "tune.no_worse_than_start"),
+    ('plant = "lab-twin"\n', "tune.plant"),          # scara4 has no lab twin
+])
+def test_tune_plant_settings_exit_2(tmp_path, capsys, table, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(EXPERIMENT.split("[sweep]")[0] + table)
+    out = tmp_path / "out"
+    assert main(["tune", str(path), "--out", str(out), "--no-progress"]) == 2
+    assert message in capsys.readouterr().err and not out.exists()
+
+
+def test_tune_on_the_lab_twin(tmp_path):
+    """`plant = "lab-twin"`: trials run the twin's protocol (pyadapt.lab); the start trial is
+    the file's gains and the best one is no noisier and saturates no more than it."""
+    text = (Path(__file__).resolve().parents[1] / "experiments"
+            / "carleton_craig_twin_tune.toml").read_text()
+    text = text.replace("duration = 100.0", "duration = 6.0").replace("trials = 32", "trials = 4")
+    path = tmp_path / "twin.toml"
+    path.write_text(text)
+    out = tmp_path / "out"
+    assert main(["tune", str(path), "--out", str(out), "--no-progress"]) == 0
+    rows = read_trials(out)
+    assert len(rows) == 4 and all(float(rows[0][k]) == 1.0 for k in ("bandwidth", "gamma"))
+    start = rows[0]
+    for r in rows[1:]:     # each objective = band / 1 mrad + 10 hf_rel + 10 sat + the excess
+        if r["diverged"] != "0":
+            continue
+        base = float(r["rms_error"]) / 1e-3 + 10 * float(r["hf_rel"]) + 10 * float(r["saturation"])
+        excess = max(0.0, (float(r["hf_rel"]) - float(start["hf_rel"])) / float(start["hf_rel"]))
+        excess += max(0.0, (float(r["saturation"]) - float(start["saturation"])) / 1e-3)
+        assert float(r["objective"]) == pytest.approx(base + 1000.0 * excess, rel=1e-9)
+    assert load_experiment(out / "best.toml").controller == "craig"
