@@ -45,7 +45,7 @@ from .chain import EXTRA_NAMES, chain_from_dh, chain_from_urdf, inertial_problem
 from . import untrusted
 from .errors import SpecError
 from .params import build_parameter_set
-from .spec import Parameter, _finite_number, _identifier, _unknown_keys, parse_expression
+from .spec_common import Parameter, _finite_number, _identifier, _unknown_keys, parse_expression
 
 EXTRAS = {"rotor_inertia": "ia", "viscous": "fv", "coulomb": "fc"}
 COMMON_KEYS = {"kind", "gravity", "parameters", "extras", "initial", "bounds",

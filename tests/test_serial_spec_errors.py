@@ -247,7 +247,7 @@ URDF_CASES = {
                               GOOD_URDF, "toy.urdf", "model.parameters", ["is empty"]),
     "parameters_unknown_mode": (urdf_spec(('parameters = "standard"', 'parameters = "all"')),
                                 GOOD_URDF, "toy.urdf", "model.parameters",
-                                ['"standard", "base" or a list', "'all'"]),
+                                ['"standard", "physical", "base" or a list', "'all'"]),
     "override_unknown_parameter": (URDF_SPEC + "\n[parameters.j9_m]\ninitial = 1.0\n", GOOD_URDF,
                                    "toy.urdf", "parameters.j9_m",
                                    ["not a parameter of this model", "j2_m"]),
