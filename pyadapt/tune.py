@@ -417,9 +417,10 @@ def figures(out, trials):
     plt.close(fig)
 
 
-def throughput(path, runs_per_worker=4, workers_list=(1, 2)) -> list:
+def throughput(path, runs_per_worker=16, workers_list=(1, 2)) -> list:
     """Trials per second with each worker count in one process (the same trials each time:
-    the experiment's start gains, `runs_per_worker * max(workers_list)` runs)."""
+    the experiment's start gains, `runs_per_worker * max(workers_list)` runs: 32 by default,
+    long enough that the batch's last straggler and the task start-up do not dominate)."""
     exp = load_experiment(path)
     check_c_experiment(exp)
     s = load_settings(path)
