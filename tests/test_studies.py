@@ -2,6 +2,7 @@
 and separately `dask scheduler` + `dask worker` subprocesses reached by address."""
 import csv
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -234,13 +235,14 @@ def test_tune_on_the_lab_twin(tmp_path):
     the file's gains and the best one is no noisier and saturates no more than it."""
     text = (Path(__file__).resolve().parents[1] / "experiments"
             / "carleton_craig_twin_tune.toml").read_text()
-    text = text.replace("duration = 100.0", "duration = 6.0").replace("trials = 32", "trials = 4")
+    text = re.sub(r"(?m)^duration = .*$", "duration = 6.0", text)
+    text = re.sub(r"(?m)^trials = .*$", "trials = 4", text)
     path = tmp_path / "twin.toml"
     path.write_text(text)
     out = tmp_path / "out"
     assert main(["tune", str(path), "--out", str(out), "--no-progress"]) == 0
     rows = read_trials(out)
-    assert len(rows) == 4 and all(float(rows[0][k]) == 1.0 for k in ("bandwidth", "gamma"))
+    assert len(rows) == 4 and all(float(rows[0][k]) == 1.0 for k in ("psi", "gamma"))
     start = rows[0]
     for r in rows[1:]:     # each objective = band / 1 mrad + 10 hf_rel + 10 sat + the excess
         if r["diverged"] != "0":
