@@ -56,34 +56,22 @@ class PhysicalLayout:
 
 
 def pseudo_inertia(pi) -> np.ndarray:
-    """The 4x4 pseudo-inertia J of one body's standard parameters."""
-    m, hx, hy, hz, ixx, ixy, iyy, ixz, iyz, izz = (float(v) for v in pi)
-    I = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
-    J = np.zeros((4, 4))
-    J[:3, :3] = 0.5 * np.trace(I) * np.eye(3) - I
-    J[:3, 3] = J[3, :3] = (hx, hy, hz)
-    J[3, 3] = m
+    """The 4x4 pseudo-inertia J of one body's standard parameters, or of a stack of them
+    (shape (..., 10) -> (..., 4, 4)); the same operations as phys_pseudo in csrc/pa_physical.h."""
+    pi = np.asarray(pi, float)
+    m, hx, hy, hz, ixx, ixy, iyy, ixz, iyz, izz = np.moveaxis(pi, -1, 0)
+    half_tr = 0.5 * (ixx + iyy + izz)
+    J = np.empty(pi.shape[:-1] + (4, 4))
+    J[..., 0, :] = np.stack([half_tr - ixx, -ixy, -ixz, hx], -1)
+    J[..., 1, :] = np.stack([-ixy, half_tr - iyy, -iyz, hy], -1)
+    J[..., 2, :] = np.stack([-ixz, -iyz, half_tr - izz, hz], -1)
+    J[..., 3, :] = np.stack([hx, hy, hz, m], -1)
     return J
 
 
 def standard_from_pseudo(J) -> np.ndarray:
-    """The standard parameters of a pseudo-inertia (I = tr(Sigma) 1 - Sigma)."""
-    S = 0.5 * (J[:3, :3] + J[:3, :3].T)
-    I = np.trace(S) * np.eye(3) - S
-    h = 0.5 * (J[:3, 3] + J[3, :3])
-    return np.array([J[3, 3], *h, I[0, 0], I[0, 1], I[1, 1], I[0, 2], I[1, 2], I[2, 2]])
-
-
-def _pseudo_c_order(pi):
-    """pseudo_inertia with the C's operations (phys_pseudo)."""
-    m, hx, hy, hz, ixx, ixy, iyy, ixz, iyz, izz = (float(v) for v in pi)
-    half_tr = 0.5 * (ixx + iyy + izz)
-    return [[half_tr - ixx, -ixy, -ixz, hx], [-ixy, half_tr - iyy, -iyz, hy],
-            [-ixz, -iyz, half_tr - izz, hz], [hx, hy, hz, m]]
-
-
-def _standard_c_order(J):
-    """standard_from_pseudo with the C's operations (phys_standard)."""
+    """The standard parameters of a pseudo-inertia, I = tr(Sigma) 1 - Sigma, symmetrised (the
+    same operations as phys_standard in csrc/pa_physical.h)."""
     tr = J[0, 0] + J[1, 1] + J[2, 2]
     return np.array([J[3, 3], 0.5 * (J[0, 3] + J[3, 0]), 0.5 * (J[1, 3] + J[3, 1]),
                      0.5 * (J[2, 3] + J[3, 2]), tr - J[0, 0], -0.5 * (J[0, 1] + J[1, 0]),
@@ -156,7 +144,7 @@ def project(theta, lay: PhysicalLayout) -> np.ndarray:
         pi = theta[at:at + 10]
         if not np.all(np.isfinite(pi)) or body_ok(pi, eps, mmin):
             continue
-        lam, V = jacobi_eigen(_pseudo_c_order(pi))
+        lam, V = jacobi_eigen(pseudo_inertia(pi))
         lam = [x if x >= eps else eps for x in lam]
         J = np.zeros((4, 4))
         for a in range(4):
@@ -166,7 +154,7 @@ def project(theta, lay: PhysicalLayout) -> np.ndarray:
                     s += V[a][k] * lam[k] * V[c][k]
                 J[a, c] = s
         J[3, 3] = max(J[3, 3], mmin)
-        theta[at:at + 10] = _standard_c_order(J)
+        theta[at:at + 10] = standard_from_pseudo(J)
     for k in lay.nonneg:
         theta[k] = max(theta[k], 0.0)
     return theta

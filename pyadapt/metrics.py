@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from modelgen.physical import pseudo_inertia
+
 from .status import status_counts
 
 TORQUE_HF_CUTOFF_HZ = 10.0   # torque content above this counts as noise (closed loop ~0.3 Hz)
@@ -84,23 +86,25 @@ def mass_eigs(result, model) -> np.ndarray:
 
 def inconsistent_samples(theta_hat, lay) -> int:
     """parameters = "physical": logged samples at which some body's pseudo-inertia is not
-    positive definite or an extra is negative (modelgen.physical, evaluated for all samples at
-    once)."""
+    positive definite or an extra is negative (modelgen.physical, all samples at once)."""
     th = np.asarray(theta_hat, float)
     bad = np.zeros(len(th), dtype=bool)
     for at in lay.at:
-        m, h = th[:, at], th[:, at + 1:at + 4]
-        ixx, ixy, iyy, ixz, iyz, izz = (th[:, at + k] for k in range(4, 10))
-        I = np.stack([np.stack([ixx, ixy, ixz], -1), np.stack([ixy, iyy, iyz], -1),
-                      np.stack([ixz, iyz, izz], -1)], -2)
-        J = np.zeros((len(th), 4, 4))
-        J[:, :3, :3] = 0.5 * np.trace(I, axis1=1, axis2=2)[:, None, None] * np.eye(3) - I
-        J[:, :3, 3] = J[:, 3, :3] = h
-        J[:, 3, 3] = m
-        bad |= ~(np.linalg.eigvalsh(J)[:, 0] > 0)
+        bad |= ~(np.linalg.eigvalsh(pseudo_inertia(th[:, at:at + 10]))[:, 0] > 0)
     for k in lay.nonneg:
         bad |= ~(th[:, k] >= 0)
     return int(bad.sum())
+
+
+def mass_and_consistency(result, model) -> dict:
+    """The estimate-validity fields of metrics.json: min_mass_eig, mass_not_pd_samples and
+    physically_inconsistent_samples (None unless the parameter set is physical)."""
+    eig = mass_eigs(result, model)
+    return {"min_mass_eig": float(eig.min()) if eig.size else None,
+            "mass_not_pd_samples": int(np.sum(~(eig > 0))),
+            "physically_inconsistent_samples": (None if model.physical is None else
+                                                inconsistent_samples(result.theta_hat,
+                                                                     model.physical))}
 
 
 def run_metrics(result, model, cutoff_hz=TORQUE_HF_CUTOFF_HZ) -> dict:
@@ -108,7 +112,6 @@ def run_metrics(result, model, cutoff_hz=TORQUE_HF_CUTOFF_HZ) -> dict:
     n = model.n
     theta_true = model.theta_true
     th = result.theta_hat
-    eig = mass_eigs(result, model)
     return {
         "peak_error": e.max(axis=0).tolist() if e.size else [None] * n,
         "peak_error_time": result.t[e.argmax(axis=0)].tolist() if e.size else [None] * n,
@@ -126,10 +129,7 @@ def run_metrics(result, model, cutoff_hz=TORQUE_HF_CUTOFF_HZ) -> dict:
         "torque_hf_cutoff_hz": cutoff_hz,
         "observer_peak_error": {k: (None if v is None else v.tolist())
                                 for k, v in observer_error(result).items()},
-        "min_mass_eig": float(eig.min()) if eig.size else None,
-        "mass_not_pd_samples": int(np.sum(~(eig > 0))),
-        "physically_inconsistent_samples": (None if model.physical is None else
-                                            inconsistent_samples(th, model.physical)),
+        **mass_and_consistency(result, model),
         "status_counts": status_counts(result.status),
         "outliers": int(result.outliers),
         "recoveries": int(result.recoveries),

@@ -22,6 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from modelgen.chain import pi_from_inertial
+
 RECOVERY_FACTOR = 2.0     # recovered: the error is back within this multiple of the pre-payload error
 RECOVERY_WINDOW = 0.5     # s, running max that smooths the error's zero crossings
 PRE_WINDOW = 2.0          # s before the payload over which the reference error is taken
@@ -46,15 +48,17 @@ class Payload:
 def point_mass_parameters(mass, offset) -> np.ndarray:
     """The 10 standard parameters [m, mx, my, mz, ixx, ixy, iyy, ixz, iyz, izz] of a point mass
     at `offset`, inertia about the frame origin."""
-    r = np.asarray(offset, float)
-    inertia = mass * (float(r @ r) * np.eye(3) - np.outer(r, r))
-    return np.array([mass, *(mass * r), inertia[0, 0], inertia[0, 1], inertia[1, 1],
-                     inertia[0, 2], inertia[1, 2], inertia[2, 2]])
+    return pi_from_inertial(mass, offset, np.zeros((3, 3)))     # no inertia about its centre
+
+
+def supported(model) -> bool:
+    """A payload needs link inertias: serial and URDF robots (symbolic kinds have none)."""
+    return getattr(model.spec, "parameter_set", None) is not None
 
 
 def _pset(model):
     pset = getattr(model.spec, "parameter_set", None)
-    if pset is None:
+    if not supported(model):
         raise PayloadError(None, f"robot {model.name!r} is of kind {model.spec.kind!r}: its "
                            f"parameters are symbolic, with no link inertias to add a payload to "
                            f"(payloads need kind 'serial' or 'urdf')")

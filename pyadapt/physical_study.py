@@ -60,7 +60,7 @@ def study_experiment(robot, controller, pset, duration, payload=False):
 
 def run_one(item):
     """One run on the C core; returns its row."""
-    from .metrics import inconsistent_samples, mass_eigs
+    from .metrics import mass_and_consistency
     from .payload import payload_metrics
     from .simulate import simulate
     from .trajectories import make_trajectory
@@ -71,16 +71,11 @@ def run_one(item):
     result = simulate(model, exp.make_controller(model), make_trajectory(exp.trajectory, model.n),
                       exp.make_sensor(), exp.sim_config(log_every=LOG_EVERY[controller]),
                       backend="c", theta_switch=exp.plant_switch(model))
-    eig = mass_eigs(result, model)
     err = np.abs(result.error).max(axis=1) if result.error.size else np.zeros(0)
     tail = result.t >= result.t[-1] - 10.0 if result.t.size else np.zeros(0, bool)
     return {"robot": robot, "controller": controller, "parameters": pset, "p": model.p,
             "duration": float(len(result.status) * exp.Ts),
-            "min_mass_eig": float(eig.min()) if eig.size else None,
-            "mass_not_pd_samples": int(np.sum(~(eig > 0))),
-            "physically_inconsistent_samples": (None if model.physical is None else
-                                                inconsistent_samples(result.theta_hat,
-                                                                     model.physical)),
+            **mass_and_consistency(result, model),
             "status_counts": status_counts(result.status),
             "peak_error": float(err.max()) if err.size else None,
             "final_peak_error": float(err[tail].max()) if err.size else None,

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from .experiment import ExperimentError, load_experiment
+from .payload import supported as payload_supported
 from .runner import (Runner, check_c_experiment, experiment_to_dict, run_closed_loop,
                      study_settings)
 
@@ -41,10 +42,6 @@ DEFAULTS = {"design": "grid", "samples": 40, "seed": 0, "initial_error": [0.0, 0
             "encoder_bits": None, "amplitude": [1.0], "seeds": [1], "payload": None,
             "duration": None, "success_error": 0.05}
 
-
-def payload_available(model) -> bool:
-    """A payload needs link inertias: serial and URDF robots (pyadapt.payload)."""
-    return model.spec.parameter_set is not None
 
 
 def load_settings(path) -> dict:
@@ -84,7 +81,7 @@ def design(s: dict, exp, model) -> tuple[list, list]:
     levels = {"initial_error": s["initial_error"],
               "encoder_bits": s["encoder_bits"] or [exp.noise.get("bits", 12)],
               "amplitude": s["amplitude"], "seeds": s["seeds"]}
-    if s["payload"] is not None and payload_available(model):
+    if s["payload"] is not None and payload_supported(model):
         levels["payload"] = s["payload"]
     names = list(levels)
     if s["design"] == "grid":
@@ -158,7 +155,7 @@ def sweep(path, out, scheduler=None, workers=2, progress=True) -> dict:
                                  "success_rate": sum(r["success"] for r in sel) / len(sel),
                                  "median_rms_error": float(np.median(errs)) if errs else None})
     skipped = []
-    if s["payload"] is not None and not payload_available(model):
+    if s["payload"] is not None and not payload_supported(model):
         skipped.append({"factor": "payload", "levels": s["payload"],
                         "reason": f"robot {model.name!r} has no link inertias to carry a "
                                   "payload (only serial and URDF robots do): not swept"})
