@@ -65,17 +65,20 @@ def run_kills(tmp_path, two_specs, kills):
     out = tmp_path / "out"
     assert modelgen_main(["build", "--out", str(out), str(a)]) == 0
     target = out / "planar2"
-    t0 = time.perf_counter()
-    pid = fork_build(out, b)
-    assert os.waitpid(pid, 0)[1] == 0
-    duration = time.perf_counter() - t0
+    durations = []   # the fastest of three warm builds: later builds are no slower, so kills
+    for spec in (b, a, b):   # timed against it land inside a running build
+        t0 = time.perf_counter()
+        pid = fork_build(out, spec)
+        assert os.waitpid(pid, 0)[1] == 0
+        durations.append(time.perf_counter() - t0)
+    duration = min(durations)
     rng = random.Random(12)
     interrupted = 0   # kills that left a temporary behind: they hit the writing phase
     alive = 0         # kills that found the build still running
     for k in range(kills):
         pid = fork_build(out, (a, b)[k % 2])
-        # half anywhere in the build, half around its end, where the files are written
-        span = (0.0, 1.2) if k % 4 < 2 else (0.85, 1.1)
+        # half anywhere in the build, half near its end, where the files are written
+        span = (0.0, 1.0) if k % 4 < 2 else (0.75, 1.0)
         time.sleep(rng.uniform(*span) * duration)
         if os.waitpid(pid, os.WNOHANG) == (0, 0):   # still running: kill it mid-build
             alive += 1
