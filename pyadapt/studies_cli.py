@@ -3,6 +3,7 @@ pyadapt.cli; exit codes as there: 0 success, 2 bad input, 1 internal failure).""
 from __future__ import annotations
 
 import json
+import statistics
 from pathlib import Path
 
 from .experiment import ExperimentError
@@ -53,7 +54,7 @@ def cmd_gains(args) -> int:
 
 
 def cmd_tune(args) -> int:
-    from .tune import throughput, tune
+    from .tune import speedups, throughput, tune
 
     out = Path(args.out or Path("out") / "tune" / Path(args.experiment).stem)
     if args.trials is not None and args.trials < 1:
@@ -63,11 +64,16 @@ def cmd_tune(args) -> int:
         out.mkdir(parents=True, exist_ok=True)
         (out / "throughput.json").write_text(json.dumps(rows, indent=2) + "\n")
         for r in rows:
-            print(f"{r['workers']} worker(s): {r['trials']} trials ({r['runs']} runs) in "
-                  f"{r['seconds']:.2f} s = {r['trials_per_second']:.3f} trials/s")
-        if len(rows) > 1:
-            print(f"speed-up {rows[-1]['trials_per_second'] / rows[0]['trials_per_second']:.2f}x"
-                  f" with {rows[-1]['workers']} workers")
+            print(f"repeat {r['repeat']}, {r['runner']}: {r['workers']} worker(s): {r['trials']} "
+                  f"trials ({r['runs']} runs) in {r['seconds']:.2f} s = "
+                  f"{r['trials_per_second']:.3f} trials/s")
+        workers = max(r["workers"] for r in rows)
+        for runner, label in (("dask", "Dask runner"), ("processes", "plain processes (ceiling)")):
+            ups = speedups(rows, runner)
+            if ups:
+                print(f"speed-up with {workers} workers, {label}: median "
+                      f"{statistics.median(ups):.2f}x (range {min(ups):.2f}-{max(ups):.2f}x, "
+                      f"{len(ups)} repetitions)")
         return 0
     summary = tune(args.experiment, out, scheduler=args.scheduler, workers=args.workers,
                    trials=args.trials, progress=not args.no_progress)

@@ -417,10 +417,34 @@ def figures(out, trials):
     plt.close(fig)
 
 
-def throughput(path, runs_per_worker=16, workers_list=(1, 2)) -> list:
+class _Processes:
+    """The same runs on a plain pool of worker processes, no Dask: the machine's own scaling
+    for this workload, the ceiling the Dask runner is compared with."""
+
+    def __init__(self, workers: int):
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+        self.n_workers = workers
+        self.pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+
+    def map(self, fn, items):
+        return list(self.pool.map(fn, items))
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.pool.shutdown()
+
+
+def throughput(path, runs_per_worker=16, workers_list=(1, 2), repeats=3) -> list:
     """Trials per second with each worker count in one process (the same trials each time:
     the experiment's start gains, `runs_per_worker * max(workers_list)` runs: 32 by default,
-    long enough that the batch's last straggler and the task start-up do not dominate)."""
+    long enough that the batch's last straggler and the task start-up do not dominate), on the
+    Dask runner and, as the machine's ceiling for this workload, on a plain process pool.
+    Runners and worker counts alternate `repeats` times, so a burst of load elsewhere on the
+    machine hits one repetition, not one configuration; one row per (repetition, runner,
+    worker count)."""
     exp = load_experiment(path)
     check_c_experiment(exp)
     s = load_settings(path)
@@ -429,13 +453,27 @@ def throughput(path, runs_per_worker=16, workers_list=(1, 2)) -> list:
     n_trials = max(1, runs_per_worker * max(workers_list) // len(per_trial))
     runs = per_trial * n_trials
     rows = []
-    for w in workers_list:
-        with Runner(None, w) as runner:
-            runner.map(run_closed_loop, per_trial[:1] * runner.n_workers)   # build, warm up
-            t0 = time.perf_counter()
-            results = runner.map(run_closed_loop, runs)
-            wall = time.perf_counter() - t0
-        rows.append({"workers": w, "trials": n_trials, "runs": len(runs), "seconds": wall,
-                     "trials_per_second": n_trials / wall,
-                     "objective": summarize(results[:len(per_trial)], s)["objective"]})
+    for rep in range(repeats):
+        for name, make in (("dask", lambda w: Runner(None, w)), ("processes", _Processes)):
+            for w in workers_list:
+                with make(w) as runner:
+                    runner.map(run_closed_loop, per_trial[:1] * runner.n_workers)   # build, warm up
+                    t0 = time.perf_counter()
+                    results = runner.map(run_closed_loop, runs)
+                    wall = time.perf_counter() - t0
+                rows.append({"repeat": rep, "runner": name, "workers": w, "trials": n_trials,
+                             "runs": len(runs), "seconds": wall,
+                             "trials_per_second": n_trials / wall,
+                             "objective": summarize(results[:len(per_trial)], s)["objective"]})
     return rows
+
+
+def speedups(rows, runner="dask") -> list:
+    """Per repetition of `throughput`: trials/s with the most workers over trials/s with one."""
+    out = []
+    for rep in sorted({r["repeat"] for r in rows}):
+        rs = sorted((r for r in rows if r["repeat"] == rep and r["runner"] == runner),
+                    key=lambda r: r["workers"])
+        if len(rs) > 1:
+            out.append(rs[-1]["trials_per_second"] / rs[0]["trials_per_second"])
+    return out

@@ -252,3 +252,19 @@ def test_tune_on_the_lab_twin(tmp_path):
         excess += max(0.0, (float(r["saturation"]) - float(start["saturation"])) / 1e-3)
         assert float(r["objective"]) == pytest.approx(base + 1000.0 * excess, rel=1e-9)
     assert load_experiment(out / "best.toml").controller == "craig"
+
+
+def test_throughput_rows_and_identical_results_on_both_runners(experiment):
+    """`tune --throughput`: one row per (repetition, runner, worker count), and the same runs
+    give the same objective on Dask and on the plain process pool, with 1 or 2 workers."""
+    from pyadapt.tune import speedups, throughput
+
+    rows = throughput(experiment, runs_per_worker=2, repeats=1)
+    assert [(r["runner"], r["workers"]) for r in rows] == \
+        [("dask", 1), ("dask", 2), ("processes", 1), ("processes", 2)]
+    assert len({r["objective"] for r in rows}) == 1
+    assert all(r["runs"] == 4 and r["trials"] == 2 and r["seconds"] > 0 for r in rows)
+    for runner in ("dask", "processes"):
+        (up,) = speedups(rows, runner)
+        two, one = [r for r in rows if r["runner"] == runner][::-1]
+        assert up == pytest.approx(two["trials_per_second"] / one["trials_per_second"])
