@@ -122,11 +122,9 @@ def load_position_limit(path, value, joints, chain):
 
 def joint_ranges(spec) -> np.ndarray:
     """(n, 2) position ranges the rules sample M over."""
-    types = [b.type for b in spec.chain.bodies] if spec.chain is not None else \
-        ["revolute"] * spec.n
     given = spec.position_limit or (None,) * spec.n
     rows = []
-    for t, r in zip(types, given):
+    for t, r in zip(spec.joint_types, given):
         rows.append(r if r is not None else (PRISMATIC_RANGE if t == "prismatic"
                                              else (-math.pi, math.pi)))
     return np.array(rows, float)

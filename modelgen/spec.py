@@ -57,6 +57,13 @@ class Spec:
     def p(self) -> int:
         return len(self.parameters)
 
+    @property
+    def joint_types(self) -> tuple[str, ...]:
+        """"revolute" or "prismatic" per joint (mass-matrix specs: all revolute)."""
+        if self.chain is None:
+            return ("revolute",) * self.n
+        return tuple(b.type for b in self.chain.bodies)
+
 
 def _load_mass_matrix_model(path, model: dict, joints, symbols) -> dict:
     _unknown_keys(path, "model", model, {"kind", "mass_matrix", "potential"})

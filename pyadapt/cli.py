@@ -39,8 +39,10 @@ def cmd_simulate(args) -> int:
 
     metrics = atomic_dir(out, fill, owned=_holds("metrics.json"), force=args.force,
                          what="not a pyadapt simulate output")
-    peak = ", ".join("—" if v is None else f"{v:.4f}" for v in metrics["peak_error"])
-    print(f"{exp.label()}: peak error [{peak}] rad, diverged={metrics['diverged']} -> {out}")
+    model = exp.model()
+    peak = ", ".join("—" if v is None else f"{v:.4f} {model.units(i)[0]}"
+                     for i, v in enumerate(metrics["peak_error"]))
+    print(f"{exp.label()}: peak error [{peak}], diverged={metrics['diverged']} -> {out}")
     if metrics["diverged"]:   # documented: exit 2, the outputs are kept for the diagnosis
         print(f"error: {args.experiment}: diverged at t = {metrics['diverged_at']:.4g} s: "
               f"{metrics['diverged_reason']}", file=sys.stderr)

@@ -26,8 +26,9 @@ def stop_reason(model, z, q, qd, q_ref, threshold) -> str | None:
     err = np.abs(np.asarray(q) - np.asarray(q_ref))
     j = int(np.argmax(err))
     if err[j] > threshold:
-        return (f"joint {model.joints[j]!r}: tracking error {err[j]:.4g} rad exceeded "
-                f"divergence_error = {threshold:g} rad")
+        unit = model.units(j)[0]
+        return (f"joint {model.joints[j]!r}: tracking error {err[j]:.4g} {unit} exceeded "
+                f"divergence_error = {threshold:g} {unit}")
     return None
 
 
@@ -37,14 +38,19 @@ def failed_step_reason(exc) -> str:
     return f"the step failed: {exc}"
 
 
+def _position_units(model) -> str:
+    units = sorted({model.units(j)[0] for j in range(model.n)}, reverse=True)
+    return " or ".join(units)   # "rad", "m" or "rad or m"
+
+
 def c_stop_reason(model, q, qd, rq, tau, Z, done, steps, threshold) -> str:
     last = ""
     if done > 0:
         err = np.abs(q[done - 1] - rq[done - 1])
         j = int(np.argmax(err))
         last = (f"; at the last completed sample joint {model.joints[j]!r} had the largest "
-                f"error, {err[j]:.4g} rad")
+                f"error, {err[j]:.4g} {model.units(j)[0]}")
     return (f"the C loop stopped after {done} of {steps} samples: the plant state became "
-            f"non-finite or |q - q_d| exceeded divergence_error = {threshold:g} rad{last} "
+            f"non-finite or |q - q_d| exceeded divergence_error = {threshold:g} {_position_units(model)}{last} "
             "(--backend python names the cause; controller faults do not stop a run, their "
             "statuses are in metrics.json)")

@@ -63,6 +63,7 @@ class RobotModel:
         self.name = spec.name
         self.n, self.p = deriv.n, deriv.p
         self.joints = list(spec.joints)
+        self.joint_types = list(spec.joint_types)
         self.parameter_names = [p.name for p in spec.parameters]
         self.theta_true = np.array([p.true for p in spec.parameters])
         self.theta_initial = np.array([p.initial for p in spec.parameters])
@@ -82,6 +83,10 @@ class RobotModel:
         self._bias = _lambdify(q + qd + th, deriv.bias)
         self._friction = _lambdify(qd + th, deriv.friction)
         self._J = _lambdify(q + qd + th + a, deriv.ekf_J)
+
+    def units(self, joint: int) -> tuple[str, str]:
+        """(position unit, force unit) of one joint: ("rad", "Nm") or ("m", "N")."""
+        return ("m", "N") if self.joint_types[joint] == "prismatic" else ("rad", "Nm")
 
     @classmethod
     def from_spec(cls, path) -> "RobotModel":

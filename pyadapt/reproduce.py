@@ -280,7 +280,7 @@ def write_report(out: Path, records: list, defaults_text: str, quick: bool, tota
                      f"| {'yes' if r['diverged'] else 'no'} | {_fmt(r['torque_noise_rms'], 3)} |")
         L.append("")
     L += bracket_section(records)
-    L += ["## Figures", "", "Per case: `figures/<case>/{tracking_error,parameters,torque,"
+    L += ["## Figures", "", "Per case: `figures/<case>/{tracking,tracking_error,parameters,torque,"
           "observer_error}.png`; overlays: `figures/overlay_link1.png`, `figures/overlay_link2.png`,"
           " `figures/torque_noise.png`.", ""]
     (out / "report.md").write_text("\n".join(L) + "\n")

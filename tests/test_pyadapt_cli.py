@@ -44,7 +44,7 @@ def test_simulate_writes_metrics_series_and_figures(tmp_path):
     series = np.load(out / "timeseries.npz")
     assert series["t"].shape == (2000,) and series["torque"].shape == (2000, 2)
     np.testing.assert_allclose(series["error"], series["q"] - series["q_des"])
-    for fig in ("tracking_error", "parameters", "torque", "observer_error"):
+    for fig in ("tracking", "tracking_error", "parameters", "torque", "observer_error"):
         assert (out / f"{fig}.png").stat().st_size > 5000
 
 

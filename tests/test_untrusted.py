@@ -612,6 +612,12 @@ def test_divergence_reasons():
 
     class M:
         joints = ["a", "b"]
+        n = 2
+        joint_types = ["revolute", "revolute"]
+
+        @classmethod
+        def units(cls, j):
+            return ("m", "N") if cls.joint_types[j] == "prismatic" else ("rad", "Nm")
 
     assert stop_reason(M, np.zeros(3), np.zeros(2), np.zeros(2), np.zeros(2), 1.0) is None
     assert "joint 'b'" in stop_reason(M, np.zeros(3), np.array([0, np.nan]), np.zeros(2),
@@ -621,6 +627,9 @@ def test_divergence_reasons():
     assert "element 1 of 3" in stop_reason(M, np.array([0, np.nan, 0]), np.zeros(2),
                                            np.zeros(2), np.zeros(2), 1.0)
     assert "joint 'b': tracking error 2 rad exceeded divergence_error = 1 rad" == stop_reason(
+        M, np.zeros(3), np.array([0.0, 2.0]), np.zeros(2), np.zeros(2), 1.0)
+    M.joint_types = ["revolute", "prismatic"]   # a prismatic joint's error is in m
+    assert "joint 'b': tracking error 2 m exceeded divergence_error = 1 m" == stop_reason(
         M, np.zeros(3), np.array([0.0, 2.0]), np.zeros(2), np.zeros(2), 1.0)
     assert "factorisation failed" in failed_step_reason(np.linalg.LinAlgError("not PD"))
 
