@@ -83,6 +83,20 @@ def cmd_bench(args) -> int:
         raise ExperimentError("--steps", None, f"at most {MAX_BENCH_STEPS} steps, got {args.steps}")
     if not args.python_seconds <= 1e5:
         raise ExperimentError("--python-seconds", None, f"at most 1e5 s, got {args.python_seconds}")
+    if args.against:
+        from .pinbench import BenchUnavailable, against_pinocchio, format_against
+        from .pinbench import dumps as dumps_against
+        try:
+            result = against_pinocchio(robots=tuple(args.robot or ("ur5", "panda")),
+                                       progress=not (args.no_progress or args.json))
+        except BenchUnavailable as exc:
+            raise ExperimentError("--against", None, str(exc)) from None
+        print(dumps_against(result) if args.json else format_against(result))
+        return 0
+    if args.robot and not set(args.robot) <= {"planar2", "carleton"}:
+        raise ExperimentError("--robot", None, "step times: planar2 or carleton (the paper's "
+                              "gains); --serial for ur5 and panda, --against pinocchio for any "
+                              "bundled URDF robot")
     if args.serial:
         if args.steps < 1000:
             raise ExperimentError("--steps", None, "need at least 1000 steps")
@@ -181,8 +195,12 @@ def main(argv=None) -> int:
     b.add_argument("--steps", type=int, default=1_000_000, help="timed steps per controller")
     b.add_argument("--python-seconds", type=float, default=100.0,
                    help="simulated seconds of the Python run (its time is scaled to 100 s)")
-    b.add_argument("--robot", action="append", choices=["planar2", "carleton"],
-                   help="robot(s) to benchmark (default: both)")
+    b.add_argument("--robot", action="append",
+                   help="robot(s) to benchmark (default: planar2 and carleton; with --against "
+                        "pinocchio: ur5 and panda, or any bundled URDF robot)")
+    b.add_argument("--against", choices=["pinocchio"],
+                   help="each generated model kernel against its Pinocchio counterpart: "
+                        "instructions per call (callgrind) and time per call")
     b.add_argument("--serial", action="store_true",
                    help="the serial robots instead: Panda build time, UR5/Panda step times "
                         "(experiment files), UR5 inverse dynamics vs Pinocchio rnea")

@@ -1,0 +1,39 @@
+"""`pyadapt bench --against pinocchio`: the two native programs compute the same robot (equal
+checksums over the same states), and callgrind counts per call are positive and stable."""
+import shutil
+
+import pytest
+
+pytest.importorskip("pinocchio")
+from pyadapt import pinbench  # noqa: E402
+
+
+@pytest.mark.slow
+def test_generated_kernels_and_pinocchio_agree_on_the_exported_model():
+    kernels = ("inverse_dynamics", "mass_matrix")
+    result = pinbench.against_pinocchio(robots=("ur5",), kernels=kernels, repeats=1,
+                                        calls=640, count_calls=64, progress=False)
+    rows = {r["kernel"]: r for r in result["rows"]}
+    assert set(rows) == set(kernels)
+    for r in rows.values():   # tau[0] (rnea) and M[0][0] (crba) summed over the same 640 states
+        ours, theirs = r["generated"]["checksum"], r["counterpart"]["checksum"]
+        assert ours == pytest.approx(theirs, rel=1e-9), r["kernel"]
+        assert r["generated"]["ns_median"] > 0 and r["counterpart"]["ns_median"] > 0
+    if shutil.which("valgrind"):
+        for r in rows.values():
+            assert r["generated"]["instructions"] > 100 and r["counterpart"]["instructions"] > 100
+            assert r["instruction_ratio"] == pytest.approx(
+                r["counterpart"]["instructions"] / r["generated"]["instructions"])
+    assert "| ur5 | inverse_dynamics | rnea |" in pinbench.format_against(result)
+
+
+def test_kernel_signatures_come_from_the_generated_header():
+    assert pinbench.kernel_signature("ur5", "inverse_dynamics") == [
+        (True, "q"), (True, "qd"), (True, "qdd"), (False, "tau")]
+    with pytest.raises(RuntimeError, match="declares no"):
+        pinbench.kernel_signature("ur5", "no_such_kernel")
+
+
+def test_a_spec_that_is_not_urdf_is_refused():
+    with pytest.raises(pinbench.BenchUnavailable, match="urdf"):
+        pinbench.pinocchio_model("arm3")
