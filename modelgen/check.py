@@ -17,6 +17,7 @@ import numpy as np
 import sympy as sp
 
 from .derive import Derivation
+from .numeric import NumericModel
 from .regular import null_joint
 
 
@@ -35,9 +36,7 @@ def _zero_matrix(mat: sp.Matrix) -> bool:
 def _numeric_checks(d, samples, seed) -> list[CheckResult]:
     """Serial robots (CasADi graphs): the same properties at seeded random states, plus the
     full column rank of the stacked regressor (theta identifiable)."""
-    from pyadapt.model import RobotModel
-
-    model = RobotModel(d)
+    model = NumericModel(d)
     n, p = model.n, model.p
     rng = np.random.default_rng(seed)
     th = model.theta_true
@@ -94,8 +93,6 @@ def _numeric_checks(d, samples, seed) -> list[CheckResult]:
 
 
 def run_checks(deriv: Derivation, samples: int = 200, seed: int = 0) -> list[CheckResult]:
-    from pyadapt.model import RobotModel
-
     d = deriv
     if d.backend == "casadi":
         return _numeric_checks(d, samples, seed)
@@ -107,7 +104,7 @@ def run_checks(deriv: Derivation, samples: int = 200, seed: int = 0) -> list[Che
     results.append(CheckResult("M linear in theta", hessian_zero and free_zero,
                                "symbolic: d2M/dtheta2 = 0 and M(theta=0) = 0"))
 
-    model = RobotModel(d)
+    model = NumericModel(d)
     rng = np.random.default_rng(seed)
     worst = np.inf
     worst_q = None

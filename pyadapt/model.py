@@ -1,8 +1,8 @@
 """Numeric robot model evaluated from the symbolic derivation (the Python reference's model).
 
-`RobotModel` lambdifies the expressions of `modelgen.derive` (M, C, G, Y and the EKF residual
-derivatives) into scalar `math` code. Everything that needs M^-1 uses a numeric solve, exactly
-as the generated C does:
+`RobotModel` evaluates the expressions of `modelgen.derive` (M, C, G, Y and the EKF residual
+derivatives) through their numeric form, `modelgen.numeric.NumericModel`. Everything that needs
+M^-1 uses a numeric solve, exactly as the generated C does:
 
 * forward dynamics, Eq. (19): qdd = M^-1 (tau - C(q, qd) qd - G(q));
 * EKF model on x = [q, qd, theta], Eq. (18): f = [qd, qdd, 0];
@@ -16,112 +16,40 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
-import sympy as sp
 
 import modelgen
+from modelgen.numeric import NumericModel
 from modelgen.physical import layout as physical_layout
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 ROBOTS_DIR = REPO_ROOT / "robots"
 
 
-def _lambdify(args, matrix):
-    """A numeric function of the scalar arguments: SymPy expressions are lambdified into
-    `math` code; CasADi SX graphs (serial robots) become a CasADi Function."""
-    rows, cols = matrix.shape
-    if isinstance(matrix, sp.MatrixBase):
-        fn = sp.lambdify(args, list(matrix), modules="math", cse=True)
-
-        def evaluate(*values):
-            return np.array(fn(*values), dtype=float).reshape(rows, cols)
-        return evaluate
-    import casadi as cs
-
-    cfn = cs.Function("f", [cs.vertcat(*args)], [cs.densify(matrix)])
-
-    def evaluate(*values):
-        return np.array(cfn(np.array(values, dtype=float))).reshape(rows, cols)
-    return evaluate
-
-
-def _is_zero(matrix) -> bool:
-    """Structurally zero (SymPy matrix or CasADi SX)."""
-    if isinstance(matrix, sp.MatrixBase):
-        return matrix.is_zero_matrix is True
-    import casadi as cs
-
-    return bool(cs.densify(cs.cse(matrix)).is_zero())
-
-
-class RobotModel:
-    """Numeric M, C, G, Y and EKF pieces of one robot. Arrays in, numpy arrays out."""
+class RobotModel(NumericModel):
+    """Numeric M, C, G, Y and EKF pieces of one robot. Arrays in, numpy arrays out.
+    The derivation's numeric form (M, C, G, Y, Mdot, bias, friction) is
+    `modelgen.numeric.NumericModel`; this class adds the spec's data, the solves by M and the
+    EKF model."""
 
     def __init__(self, deriv):
-        self.deriv = deriv
+        super().__init__(deriv)
         spec = deriv.spec
         self.spec = spec
         self.name = spec.name
-        self.n, self.p = deriv.n, deriv.p
         self.joints = list(spec.joints)
         self.parameter_names = [p.name for p in spec.parameters]
-        self.theta_true = np.array([p.true for p in spec.parameters])
         self.theta_initial = np.array([p.initial for p in spec.parameters])
         self.bounds = np.array([p.bounds for p in spec.parameters])
         # parameters = "physical": the projection's layout (modelgen.physical), else None
         self.physical = physical_layout(spec.parameter_set)
         self.torque_limit = None if spec.torque_limit is None else np.array(spec.torque_limit)
-        q, qd, v, a, th = deriv.q, deriv.qd, deriv.v, deriv.a, deriv.theta
-        self._M = _lambdify(q + th, deriv.M)
-        self._C = _lambdify(q + qd + th, deriv.C)
-        self._G = _lambdify(q + th, deriv.G)
-        self._Y = _lambdify(q + qd + v + a, deriv.Y)
-        # list-mode serial specs only; otherwise identically zero and skipped (Lee-Khalil's
-        # control law asks for it at every evaluation)
-        self._Y0 = None if _is_zero(deriv.Y0) else _lambdify(q + qd + v + a, deriv.Y0)
-        self._Mdot = _lambdify(q + qd + th, deriv.Mdot)
-        self._bias = _lambdify(q + qd + th, deriv.bias)
-        self._friction = _lambdify(qd + th, deriv.friction)
-        self._J = _lambdify(q + qd + th + a, deriv.ekf_J)
 
     @classmethod
     def from_spec(cls, path) -> "RobotModel":
         spec = modelgen.load_spec(path)
         return cls(modelgen.derive(spec))
 
-    # --- dynamics terms (Eq. 1) ---------------------------------------------------------
-    def mass_matrix(self, q, theta):
-        return self._M(*q, *theta)
-
-    def coriolis_matrix(self, q, qd, theta):
-        """Christoffel-form C(q, qd): Mdot - 2C is skew-symmetric."""
-        return self._C(*q, *qd, *theta)
-
-    def gravity(self, q, theta):
-        return self._G(*q, *theta)[:, 0]
-
-    def regressor(self, q, qd, v, a):
-        """Slotine-Li regressor: Y theta = M(q) a + C(q, qd) v + G(q)."""
-        return self._Y(*q, *qd, *v, *a)
-
-    def regressor_offset(self, q, qd, v, a):
-        """tau0 = M a + C v + G - Y theta: the torque of link quantities that are numbers
-        (serial robots with `parameters = [list]`); zero for every other spec."""
-        if self._Y0 is None:
-            return np.zeros(self.n)
-        return self._Y0(*q, *qd, *v, *a)[:, 0]
-
-    def mass_matrix_dot(self, q, qd, theta):
-        """dM/dt along qd."""
-        return self._Mdot(*q, *qd, *theta)
-
-    def bias(self, q, qd, theta):
-        """h = C(q, qd) qd + G(q) (+ friction)."""
-        return self._bias(*q, *qd, *theta)[:, 0]
-
-    def friction(self, qd, theta):
-        """Joint friction torques fv qd + fc sign(qd) (serial robots with friction columns)."""
-        return self._friction(*qd, *theta)[:, 0]
-
+    # --- dynamics terms (Eq. 1); M, C, G, Y, Mdot, bias, friction: NumericModel -------
     def computed_torque(self, q, qd, theta, v):
         """Eq. (13): T = M(q) v + C(q, qd) qd + G(q) (+ friction) at theta, as the C core's
         computed_torque (M and the bias kernel)."""
@@ -156,7 +84,7 @@ class RobotModel:
         f = np.concatenate([qd, qdd, np.zeros(p)])                       # Eq. (18)
         F = np.zeros((2 * n + p, 2 * n + p))                             # [[0, I, 0],
         F[:n, n:2 * n] = np.eye(n)                                       #  [dqdd/dx],
-        F[n:2 * n, :] = -chol_solve(L, self._J(*q, *qd, *th, *qdd))      #  [0, 0, 0]]
+        F[n:2 * n, :] = -chol_solve(L, self.residual_jacobian(q, qd, th, qdd))  # [0, 0, 0]]
         Gw = np.zeros((2 * n + p, n + p))                                # Eq. (21)
         Gw[n:2 * n, :n] = chol_solve(L, np.eye(n))
         Gw[2 * n:, n:] = np.eye(p)
