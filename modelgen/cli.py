@@ -11,7 +11,8 @@ import sys
 import time
 from pathlib import Path
 
-from . import __version__, untrusted
+from . import untrusted
+from .version import __version__
 from .atomic import OutputError
 from .errors import SpecError
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import sympy as sp
 
-from . import __version__
+from .version import __version__
 from .atomic import atomic_dir
 from .casadi_c import CasadiBlock, sx_key
 from .cprint import CPrinter, LiteralRangeError

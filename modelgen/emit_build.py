@@ -8,7 +8,7 @@ starts with its own `#` comment header.
 """
 from __future__ import annotations
 
-from . import __version__
+from .version import __version__
 from .spec import Spec
 from .untrusted import file_label
 
