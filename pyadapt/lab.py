@@ -25,7 +25,7 @@ from .labtwin import LabTwin, TwinConfig
 from .lee_khalil import LeeKhalil, LeeKhalilConfig
 from .metrics import highpass_rms
 from .model import load_robot
-from .reproduce import run_parallel
+from .runner import run_parallel
 from .trajectories import Warshaw
 
 TS = 2e-3

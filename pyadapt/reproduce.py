@@ -11,15 +11,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import time
 from dataclasses import dataclass, field
-from multiprocessing import Pool
 from pathlib import Path
 
 import numpy as np
 
 from .experiment import Experiment, c_supported, run_experiment
+from .runner import run_parallel
 
 # Paper numbers: peak tracking error per link (rad); None where the simulation diverged.
 PAPER = {
@@ -178,28 +177,6 @@ def _run_case(args):
     use = backend if case.mode == "sampled" and c_supported(exp) else "python"
     result, metrics = run_experiment(exp, backend=use)
     return case, result, metrics, time.perf_counter() - t0
-
-
-def run_parallel(job, items, workers=None, progress=True, desc="runs"):
-    """job((case, backend)) for every (case, backend) item on a process pool (2 workers by
-    default) with a progress bar. Each job returns a tuple whose first element is its case;
-    the results come back in the items' order."""
-    workers = workers or min(2, os.cpu_count() or 1)
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=len(items), desc=desc, unit="run")
-    out = []
-    with Pool(workers) as pool:
-        for result in pool.imap_unordered(job, items):
-            out.append(result)
-            if bar:
-                bar.update(1)
-                bar.set_postfix_str(result[0].id)
-    if bar:
-        bar.close()
-    order = {case.id: i for i, (case, _) in enumerate(items)}
-    return sorted(out, key=lambda result: order[result[0].id])
 
 
 def case_record(case: Case, metrics: dict, seconds: float, noise_rms) -> dict:

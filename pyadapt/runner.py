@@ -12,11 +12,16 @@ need this package installed). Each worker builds the robot's cffi extension on f
 build cache (`build/native/`, or `$PYADAPT_CACHE`) is keyed by the sources and race-free, so
 workers on one machine share it. Results come back in submission order, so the same runs give
 the same numbers whatever the cluster (each run is deterministic: seeded noise, fixed steps).
+
+`run_parallel` is the local counterpart for the case lists of `pyadapt reproduce` and
+`pyadapt lab`: a job per (case, backend) on a process pool, with a progress bar.
 """
 from __future__ import annotations
 
 import math
+import os
 import time
+from multiprocessing import Pool
 
 import numpy as np
 
@@ -192,6 +197,28 @@ class Runner:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def run_parallel(job, items, workers=None, progress=True, desc="runs"):
+    """job((case, backend)) for every (case, backend) item on a process pool (2 workers by
+    default) with a progress bar. Each job returns a tuple whose first element is its case;
+    the results come back in the items' order."""
+    workers = workers or min(2, os.cpu_count() or 1)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(items), desc=desc, unit="run")
+    out = []
+    with Pool(workers) as pool:
+        for result in pool.imap_unordered(job, items):
+            out.append(result)
+            if bar:
+                bar.update(1)
+                bar.set_postfix_str(result[0].id)
+    if bar:
+        bar.close()
+    order = {case.id: i for i, (case, _) in enumerate(items)}
+    return sorted(out, key=lambda result: order[result[0].id])
 
 
 def replace_params(exp_dict: dict, **params) -> dict:
