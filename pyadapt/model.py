@@ -12,38 +12,74 @@ M^-1 uses a numeric solve, exactly as the generated C does:
 """
 from __future__ import annotations
 
+import hashlib
+import json
+import os
+import tempfile
+import tomllib
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
 import modelgen
-from modelgen.numeric import NumericModel
-from modelgen.physical import layout as physical_layout
+from modelgen.numeric import FUNCTIONS, NumericModel
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 ROBOTS_DIR = REPO_ROOT / "robots"
+CACHE_FORMAT = 1   # bump when the stored form changes
 
 
 class RobotModel(NumericModel):
     """Numeric M, C, G, Y and EKF pieces of one robot. Arrays in, numpy arrays out.
     The derivation's numeric form (M, C, G, Y, Mdot, bias, friction) is
     `modelgen.numeric.NumericModel`; this class adds the spec's data, the solves by M and the
-    EKF model."""
+    EKF model. A model read from the cache (`load_robot`) loads its `spec` and `deriv`
+    (SymPy, the URDF parser) only when they are asked for."""
 
     def __init__(self, deriv):
         super().__init__(deriv)
-        spec = deriv.spec
-        self.spec = spec
-        self.name = spec.name
-        self.joints = list(spec.joints)
-        self.joint_types = list(spec.joint_types)
-        self.parameter_names = [p.name for p in spec.parameters]
-        self.theta_initial = np.array([p.initial for p in spec.parameters])
-        self.bounds = np.array([p.bounds for p in spec.parameters])
+        self._spec = deriv.spec
+        self._set_meta(spec_meta(deriv.spec))
+
+    def _set_meta(self, meta: dict):
+        self.name = meta["name"]
+        self.spec_path = Path(meta["path"])
+        self.spec_sha256 = meta["sha256"]
+        self.n, self.p = meta["n"], meta["p"]
+        self.joints = list(meta["joints"])
+        self.joint_types = list(meta["joint_types"])
+        self.parameter_names = list(meta["parameter_names"])
+        self.theta_true = np.array(meta["theta_true"], float)
+        self.theta_initial = np.array(meta["theta_initial"], float)
+        self.bounds = np.array(meta["bounds"], float).reshape(self.p, 2)
         # parameters = "physical": the projection's layout (modelgen.physical), else None
-        self.physical = physical_layout(spec.parameter_set)
-        self.torque_limit = None if spec.torque_limit is None else np.array(spec.torque_limit)
+        self.physical = None if meta["physical"] is None else \
+            _physical_layout(**{k: tuple(v) for k, v in meta["physical"].items()})
+        self.torque_limit = None if meta["torque_limit"] is None else \
+            np.array(meta["torque_limit"], float)
+
+    @classmethod
+    def from_stored(cls, meta: dict, forms: dict) -> "RobotModel":
+        """A model from `spec_meta` and `portable_functions` (the cache), without SymPy."""
+        model = cls.__new__(cls)
+        model._spec = model._deriv = None
+        model.forms = forms
+        model._install(forms)
+        model._set_meta(meta)
+        return model
+
+    @property
+    def spec(self):
+        if self._spec is None:
+            self._spec = modelgen.load_spec(self.spec_path)
+        return self._spec
+
+    @property
+    def deriv(self):
+        if self._deriv is None:
+            self._deriv = modelgen.derive(self.spec)
+        return self._deriv
 
     def units(self, joint: int) -> tuple[str, str]:
         """(position unit, force unit) of one joint: ("rad", "Nm") or ("m", "N")."""
@@ -51,8 +87,16 @@ class RobotModel(NumericModel):
 
     @classmethod
     def from_spec(cls, path) -> "RobotModel":
-        spec = modelgen.load_spec(path)
-        return cls(modelgen.derive(spec))
+        """The model of a spec file: from the cache when this content (spec, URDF, generator)
+        was loaded before, else derived and stored."""
+        key = cache_key(path)
+        stored = read_cached(key, path) if key else None
+        if stored is not None:
+            return stored
+        model = cls(modelgen.derive(modelgen.load_spec(path)))
+        if key:
+            write_cached(key, model)
+        return model
 
     # --- dynamics terms (Eq. 1); M, C, G, Y, Mdot, bias, friction: NumericModel -------
     def computed_torque(self, q, qd, theta, v):
@@ -134,6 +178,79 @@ def chol_solve(L, b):
     for i in range(n - 1, -1, -1):
         y[i] = (y[i] - L[i + 1:, i] @ y[i + 1:]) / L[i, i]
     return y
+
+
+def _physical_layout(**fields):
+    from modelgen.physical import PhysicalLayout
+    return PhysicalLayout(**fields)
+
+
+def spec_meta(spec) -> dict:
+    """What RobotModel keeps of a spec, as JSON values."""
+    from dataclasses import asdict
+
+    from modelgen.physical import layout
+    physical = layout(spec.parameter_set)
+    return {"name": spec.name, "path": str(spec.path), "sha256": spec.sha256, "n": spec.n,
+            "p": spec.p, "joints": list(spec.joints), "joint_types": list(spec.joint_types),
+            "parameter_names": [p.name for p in spec.parameters],
+            "theta_true": [float(p.true) for p in spec.parameters],
+            "theta_initial": [float(p.initial) for p in spec.parameters],
+            "bounds": [[float(b) for b in p.bounds] for p in spec.parameters],
+            "physical": None if physical is None else
+            {k: list(v) for k, v in asdict(physical).items()},
+            "torque_limit": None if spec.torque_limit is None else list(spec.torque_limit)}
+
+
+# --- the numeric-model cache: <cache>/models/<key>.json -------------------------------------
+def cache_key(path) -> str | None:
+    """Key of a spec's numeric model: its bytes, those of the URDF it names, modelgen's
+    sources and CACHE_FORMAT; None when the spec cannot be read cheaply (load_spec then gives
+    the error)."""
+    from modelgen.version import source_digest
+    try:
+        raw = Path(path).read_bytes()
+        model = tomllib.loads(raw.decode("utf-8")).get("model", {})
+        digest = hashlib.sha256(raw)
+        if isinstance(model, dict) and model.get("kind") == "urdf":
+            urdf = model.get("file")
+            if not isinstance(urdf, str):
+                return None
+            digest.update(Path(os.path.abspath(Path(path).parent / urdf)).read_bytes())
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, ValueError):
+        return None
+    return hashlib.sha256(f"{CACHE_FORMAT} {digest.hexdigest()} {source_digest()}".encode()
+                          ).hexdigest()
+
+
+def _cache_file(key: str) -> Path:
+    from .native import cache_dir
+    return cache_dir() / "models" / f"{key[:32]}.json"
+
+
+def read_cached(key: str, path) -> RobotModel | None:
+    try:
+        data = json.loads(_cache_file(key).read_text())
+    except (OSError, ValueError):
+        return None
+    if data.get("key") != key or set(data.get("forms", {})) != {f[0] for f in FUNCTIONS}:
+        return None
+    meta = {**data["meta"], "path": str(path)}   # the same content may live elsewhere
+    return RobotModel.from_stored(meta, data["forms"])
+
+
+def write_cached(key: str, model: RobotModel):
+    """Store atomically (a private file and a rename: several processes may write at once);
+    a cache that cannot be written is skipped."""
+    target = _cache_file(key)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".tmp_", dir=target.parent)
+        with os.fdopen(fd, "w") as fh:
+            json.dump({"key": key, "meta": spec_meta(model.spec), "forms": model.forms}, fh)
+        os.replace(tmp, target)
+    except OSError:
+        pass
 
 
 @lru_cache(maxsize=None)

@@ -7,7 +7,6 @@ the model kernels (README, "modelgen"); `ModelKernels` wraps them with numpy arr
 """
 from __future__ import annotations
 
-import functools
 import hashlib
 import importlib.util
 import os
@@ -231,17 +230,6 @@ def _c_config(ffi, name, controller, Ts, torque_limit):
     return kind, cfg
 
 
-@functools.lru_cache(maxsize=1)
-def _generator_digest() -> str:
-    """Hash of modelgen's sources (read once per process): part of a spec build's cache key."""
-    import modelgen
-
-    digest = hashlib.sha256()
-    for f in sorted(Path(modelgen.__file__).parent.glob("*.py")):
-        digest.update(f.read_bytes())
-    return digest.hexdigest()
-
-
 def generated_for(model) -> Path:
     """The folder holding `generated/<name>/` for the model's spec: the checkout's when its
     model.json carries the same spec hash, else a build cached under the native cache keyed by
@@ -251,10 +239,12 @@ def generated_for(model) -> Path:
 
     import modelgen
 
+    from modelgen.version import source_digest
+
     bundled = GENERATED / model.name / "model.json"
-    if bundled.is_file() and json.loads(bundled.read_text()).get("spec_sha256") == model.spec.sha256:
+    if bundled.is_file() and json.loads(bundled.read_text()).get("spec_sha256") == model.spec_sha256:
         return GENERATED
-    digest = hashlib.sha256((model.spec.sha256 + _generator_digest()).encode())
+    digest = hashlib.sha256((model.spec_sha256 + source_digest()).encode())
     out = cache_dir() / "specs" / digest.hexdigest()[:16]
     if not (out / model.name / "model.json").is_file():
         out.mkdir(parents=True, exist_ok=True)
