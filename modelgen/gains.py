@@ -13,9 +13,9 @@ sigma = lsb / sqrt(12) (lsb = 2 pi / 2^bits), tau_i the torque limit (noise boun
 for a joint without one):
 
 * bandwidth w_i = min(1 / (SAMPLES_PER_TAU Ts), sqrt(RHO tau_i / (10 m_i sigma)));
-* Lee-Khalil: kp_i = me_i w_i^2, kd_i = 2 me_i w_i; eps = max(Ts, max_i 2 me_i w_i sigma /
+* Lee-Khalil: kp_i = me_i w_i^2, kv_i = 2 me_i w_i; eps = max(Ts, max_i 2 me_i w_i sigma /
   (RHO tau_i)) and w_i <= 1 / (5 eps); me_i = (1 / max_q (M^-1)_ii)^(1 - a) m_i^a with the
-  largest a in [0, 1] for which max_q eig(M^-1 Kd) Ts <= LK_RATE_TS (bisection; all w_i
+  largest a in [0, 1] for which max_q eig(M^-1 Kv) Ts <= LK_RATE_TS (bisection; all w_i
   scaled down if a = 0 breaks it); L1 = L2 = 1; lambda0 = min_i w_i / 4; T^s = tau_i;
 * Craig: observer w_o,i = min(10 w_i, 1 / Ts, RHO tau_i / (2 m_i w_i sigma)), K1 = w_o,
   K2 = w_o^2 (damping 0.5); loop w_c,i = min(w_i, w_o,i / 5), kp = w_c^2, kv = 2 w_c,
@@ -29,7 +29,7 @@ for a joint without one):
   (theta parts times the parameter scale s_i);
 * adaptation: Gamma_i = gamma s_i, s_i = max(|theta0_i|, 1e-2 max|theta0|)^2 (as
   pyadapt.controller.parameter_scale), gamma such that the fastest quasi-static relative
-  adaptation mode runs at min_i w_i / ADAPT_RATIO: Lee-Khalil u' = -gamma (Y D)^T Kd^-1 (Y D) u,
+  adaptation mode runs at min_i w_i / ADAPT_RATIO: Lee-Khalil u' = -gamma (Y D)^T Kv^-1 (Y D) u,
   Craig u' = -gamma (Y D)^T M^-1 Psi Kp^-1 M^-1 (Y D) u (D = diag(sqrt(s)), averaged over the
   sampled states: q in the ranges, |qdot| <= V_REF, |qdd| <= A_REF, for Craig plus the noise
   w_o^2 sigma of its observer's acceleration estimate).
@@ -56,7 +56,7 @@ V_REF, A_REF = 0.5, 2.0     # rad/s, rad/s^2: the motions the adaptation rate is
 P0_REL = 0.01               # relative parameter-error variance the EKF's R allows for (10 %)
 P0_THETA = 0.001            # the EKF's initial relative parameter variance (P0 of theta)
 DRIFT_TIME = 1000.0         # s: the EKF's parameter random walk doubles P0_REL over this time
-LK_RATE_TS = 1.0            # max_q eig(M^-1 Kd) * Ts (RK4's real-axis limit is 2.79)
+LK_RATE_TS = 1.0            # max_q eig(M^-1 Kv) * Ts (RK4's real-axis limit is 2.79)
 ADAPT_RATIO = 100.0         # fastest relative adaptation mode = min_i w_i / ADAPT_RATIO
 EKF_WO_TS = 0.125           # EKF observer bandwidth <= EKF_WO_TS / Ts
 SAMPLES = 200               # sampled joint states
@@ -205,20 +205,20 @@ class GainSet:
                                            "reinit_after"))]
         if kind == "lk":
             g = self.lk
-            return [("gamma", g["gamma_per_parameter"]), ("kp", g["kp"]), ("kv", g["kd"]),
+            return [("gamma", g["gamma_per_parameter"]), ("kp", g["kp"]), ("kv", g["kv"]),
                     ("L1", g["L1"]), ("L2", g["L2"]), ("saturation", g["saturation"]),
                     *common, ("lower", self.lower), ("upper", self.upper),
                     ("lambda0", g["lambda0"]), ("epsilon", g["epsilon"]),
                     ("delta", g["delta"]), ("Ts", self.Ts)]
         if kind == "craig":
             g = self.craig
-            return [("gamma", g["gamma_per_parameter"]), ("kp", g["kp"]), ("kv", g["kd"]),
+            return [("gamma", g["gamma_per_parameter"]), ("kp", g["kp"]), ("kv", g["kv"]),
                     ("psi", g["psi"]), ("K1", g["K1"]), ("K2", g["K2"]), *common,
                     ("lower", self.lower), ("upper", self.upper), ("delta", g["delta"]),
                     ("Ts", self.Ts), ("position_measured", 0)]
         if kind == "ekf":
             g = self.ekf
-            return [("kp", g["kp"]), ("kv", g["kd"]), ("R", g["R"]), ("Q1", g["Q1"]),
+            return [("kp", g["kp"]), ("kv", g["kv"]), ("R", g["R"]), ("Q1", g["Q1"]),
                     ("Q2", g["Q2_per_parameter"]), ("P0", g["P0_per_state"]), *common,
                     ("lower", self.lower), ("upper", self.upper),
                     ("gate_chi2", gate["gate_chi2"]), ("Ts", self.Ts)]
@@ -296,7 +296,7 @@ def model_based_gains(spec, deriv, samples: int = SAMPLES, seed: int = SEED) -> 
                          0.0)
     eps = _round(max(Ts, float(eps_noise.max())))
     w_lk = np.minimum(w_lk, 1.0 / (5.0 * eps))
-    # the observer's fastest torque-feedback mode, max_q eig(M^-1 Kd), inside RK4's region
+    # the observer's fastest torque-feedback mode, max_q eig(M^-1 Kv), inside RK4's region
     # with margin (rate * Ts <= LK_RATE_TS): the inertias are raised from m_eff towards the
     # diagonal's maximum, m = m_eff^(1 - a) m_max^a, with the largest a that keeps the bound
     # (bisection), and if even m_eff breaks it all bandwidths are scaled down together
@@ -316,12 +316,12 @@ def model_based_gains(spec, deriv, samples: int = SAMPLES, seed: int = SEED) -> 
                 hi = mid
     m_eff = m_eff ** (1 - lo) * m ** lo
     w_lk = w_lk * min(1.0, LK_RATE_TS / (rate(m_eff, w_lk) * Ts))
-    # the noise bound on eps with the final inertias (raising them raises kd)
+    # the noise bound on eps with the final inertias (raising them raises kv)
     eps_noise = np.where(limited, 2.0 * m_eff * w_lk * sigma / (RHO * np.where(limited, tau, 1.0)),
                          0.0)
     eps = _round(max(eps, float(eps_noise.max())))
     w_lk = _round(np.minimum(w_lk, 1.0 / (5.0 * eps)))
-    kp_lk, kd_lk = _round(m_eff * w_lk ** 2), _round(2.0 * m_eff * w_lk)
+    kp_lk, kv_lk = _round(m_eff * w_lk ** 2), _round(2.0 * m_eff * w_lk)
     lambda0 = _round(w_lk.min() / 4.0)
     sat = np.where(limited, tau, NO_LIMIT_SATURATION)
     # Craig / EKF: observer 10x faster than the loop, inside RK4's region, noise-bounded
@@ -344,7 +344,7 @@ def model_based_gains(spec, deriv, samples: int = SAMPLES, seed: int = SEED) -> 
     acc_noise = rng.normal(0.0, 1.0, (samples, n)) * (w_o ** 2 * sigma)
     for q, qd, qdd, M, a_n in zip(qs, qds, qdds, Ms, acc_noise):
         YD = Yfun(q, qd, qd, qdd) * D
-        A_lk += YD.T @ (YD / kd_lk[:, None])
+        A_lk += YD.T @ (YD / kv_lk[:, None])
         MinvYD = np.linalg.solve(M, YD)
         acc_var += P0_REL * np.sum(MinvYD ** 2, axis=1)
         MinvYD = np.linalg.solve(M, Yfun(q, qd, qd, qdd + a_n) * D)
@@ -377,11 +377,11 @@ def model_based_gains(spec, deriv, samples: int = SAMPLES, seed: int = SEED) -> 
     gs = GainSet(name=spec.name, n=n, p=p, Ts=Ts, encoder_bits=sensors.encoder_bits,
                  theta0=theta0, lower=lower, upper=upper, torque_limit=tau, inertia=inertia,
                  gate=gate_rules(spec, Ts))
-    gs.lk = {"gamma": gamma_lk, "kp": kp_lk, "kd": kd_lk, "lambda0": lambda0, "epsilon": eps,
+    gs.lk = {"gamma": gamma_lk, "kp": kp_lk, "kv": kv_lk, "lambda0": lambda0, "epsilon": eps,
              "L1": np.ones(n), "L2": np.ones(n), "saturation": sat, "delta": 0.05,
              "gamma_per_parameter": gamma_lk * s}
-    gs.craig = {"gamma": gamma_c, "kp": kp_c, "kd": kv_c, "psi": psi, "K1": w_o,
+    gs.craig = {"gamma": gamma_c, "kp": kp_c, "kv": kv_c, "psi": psi, "K1": w_o,
                 "K2": _round(w_o ** 2), "delta": 0.1, "gamma_per_parameter": gamma_c * s}
-    gs.ekf = {"kp": kp_c, "kd": kv_c, "R": R, "Q1": Q1, "Q2": Q2, "P0": P0,
+    gs.ekf = {"kp": kp_c, "kv": kv_c, "R": R, "Q1": Q1, "Q2": Q2, "P0": P0,
               "R_kind": "intensity", "Q2_per_parameter": Q2 * s, "P0_per_state": P0_state}
     return gs

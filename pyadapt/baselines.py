@@ -10,13 +10,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controller import Controller, per_item, servo_acceleration
+from .controller import Controller, per_item, renamed_keys, servo_acceleration
 
 
+@renamed_keys
 @dataclass
 class ComputedTorqueConfig:
     kp: float | list = 4.0
-    kd: float | list = 4.0
+    kv: float | list = 4.0
 
 
 class ComputedTorque(Controller):
@@ -25,7 +26,7 @@ class ComputedTorque(Controller):
 
     def __init__(self, model, config: ComputedTorqueConfig = ComputedTorqueConfig()):
         self.cfg = config
-        self.kp, self.kv = per_item(config.kp, model.n), per_item(config.kd, model.n)
+        self.kp, self.kv = per_item(config.kp, model.n), per_item(config.kv, model.n)
         super().__init__(model)
 
     def initial_state(self, y0=None, ref0=None):

@@ -31,7 +31,7 @@ def paper_setup(robot: str, controller: str):
     planar2 = the simulation study (Sec. 3.1, 4.1, 5.1), carleton = the experiments (3.2-5.2)."""
     model = load_robot(robot)
     if robot == "carleton":
-        Ts, traj, g = 2e-3, Warshaw(), dict(kp=36.0, kd=12.0)
+        Ts, traj, g = 2e-3, Warshaw(), dict(kp=36.0, kv=12.0)
         make = {"lee-khalil": lambda: LeeKhalil(model, LeeKhalilConfig(
                     gamma=0.3, epsilon=0.01, saturation=8.5, **g)),
                 "craig": lambda: Craig(model, CraigConfig(gamma=0.1, K2=500.0, **g)),

@@ -43,6 +43,7 @@ same RK4, with the torque recomputed at every stage (no gate: the paper's ideali
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -72,6 +73,27 @@ class Measurement:
     qdd: np.ndarray | None = None
     accept: np.ndarray | None = None   # per joint: the sample passed the gate (None: all)
     frozen: bool = False               # adaptation frozen for this sample (theta' = 0)
+
+
+# config keys that were renamed: old name -> new name (issue 14: the velocity gain is kv in C,
+# so it is kv in the Python configs and experiment files too)
+RENAMED = {"kd": "kv"}
+
+
+def renamed_keys(cls):
+    """Class decorator of a config dataclass: a renamed keyword (RENAMED) raises a TypeError
+    naming the new key instead of the generic 'unexpected keyword argument'."""
+    init = cls.__init__
+
+    @functools.wraps(init)
+    def __init__(self, *args, **kwargs):
+        for old, new in RENAMED.items():
+            if old in kwargs:
+                raise TypeError(f"{cls.__name__}.{old}: renamed to {new}")
+        init(self, *args, **kwargs)
+
+    cls.__init__ = __init__
+    return cls
 
 
 def per_item(value, k):

@@ -29,14 +29,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controller import Controller, check_theta0, parameter_scale, per_item, servo_acceleration
+from .controller import (Controller, check_theta0, parameter_scale, per_item, renamed_keys,
+                         servo_acceleration)
 
 
+@renamed_keys
 @dataclass
 class CraigConfig:
     gamma: float | list = 1.0
     kp: float | list = 4.0
-    kd: float | list = 4.0          # Kv of Eq. (14)
+    kv: float | list = 4.0          # Kv of Eq. (14)
     psi: float | list = 1.0         # Psi: (s + psi)/(s^2 + kv s + kp) SPR
     K1: float | list = 20.0         # observer gains (Sec. 4.1: poles -10 +- 10 sqrt(2) j)
     K2: float | list = 300.0
@@ -66,7 +68,7 @@ class Craig(Controller):
         self.theta0 = model.theta_initial if theta0 is None else np.asarray(theta0, float)
         self.gamma = per_item(config.gamma, p) * parameter_scale(self.theta0,
                                                                  config.scale_by_initial)
-        self.kp, self.kv = per_item(config.kp, n), per_item(config.kd, n)
+        self.kp, self.kv = per_item(config.kp, n), per_item(config.kv, n)
         self.psi = per_item(config.psi, n)
         self.K1, self.K2 = per_item(config.K1, n), per_item(config.K2, n)
         self.lower, self.upper = model.bounds[:, 0], model.bounds[:, 1]

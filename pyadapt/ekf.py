@@ -26,15 +26,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controller import Controller, check_theta0, parameter_scale, per_item, servo_acceleration
+from .controller import (Controller, check_theta0, parameter_scale, per_item, renamed_keys,
+                         servo_acceleration)
 from .model import chol_solve, cholesky
 from .status import PA_OK, PA_WARN_COVARIANCE
 
 
+@renamed_keys
 @dataclass
 class EKFConfig:
     kp: float | list = 4.0
-    kd: float | list = 4.0
+    kv: float | list = 4.0          # Kv of Eq. (14)
     R: float | list = 1e-4          # measurement-noise intensity, per joint (Sec. 5.1)
     Q1: float | list = 1e-2         # input-disturbance intensity, per joint
     Q2: float | list = 2.5e-3       # parameter-variation intensity, per parameter
@@ -56,7 +58,7 @@ class EKF(Controller):
     def __init__(self, model, config: EKFConfig = EKFConfig(), theta0=None):
         self.cfg = config
         n, p = model.n, model.p
-        self.kp, self.kv = per_item(config.kp, n), per_item(config.kd, n)
+        self.kp, self.kv = per_item(config.kp, n), per_item(config.kv, n)
         if config.R_kind not in ("intensity", "variance"):
             raise ValueError(f"ekf.R_kind must be 'intensity' or 'variance', got {config.R_kind!r}")
         self.R = per_item(config.R, n) * (config.Ts if config.R_kind == "variance" else 1.0)

@@ -35,6 +35,7 @@ from modelgen import untrusted
 
 from .baselines import ComputedTorque, ComputedTorqueConfig
 from .budget import check_run
+from .controller import RENAMED
 from .craig import Craig, CraigConfig
 from .ekf import EKF, EKFConfig
 from .lee_khalil import LeeKhalil, LeeKhalilConfig
@@ -159,6 +160,14 @@ def _check_param(path, key, value, fld):
             raise ExperimentError(path, where, f"must not be negative, got {v!r}")
 
 
+def check_renamed(path, params: dict):
+    """A [params] key that was renamed (controller.RENAMED, e.g. kd -> kv) is bad input naming
+    the file, the key and its new name."""
+    for key in params:
+        if key in RENAMED:
+            raise ExperimentError(path, f"params.{key}", f"renamed to {RENAMED[key]}")
+
+
 def _culprit(exp: Experiment, model) -> str:
     """The [params] key whose list makes the controller fail (a gain list of the wrong length
     otherwise surfaces as numpy's broadcast message), with the lengths it accepts."""
@@ -211,6 +220,7 @@ def validate(exp: Experiment) -> Experiment:
         raise ExperimentError(path, "robot", str(exc)) from None
     cfg_cls = CONTROLLERS[exp.controller][1]
     fields = {f.name: f for f in dataclasses.fields(cfg_cls)}
+    check_renamed(path, exp.params)
     for key, value in exp.params.items():
         if key not in fields:
             raise ExperimentError(path, f"params.{key}", f"unknown parameter for {exp.controller} "

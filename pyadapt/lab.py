@@ -3,7 +3,7 @@
 Protocol (Sec. 2.2): a PD phase (tachometer velocity) brings the links from their start
 position near 0 rad; then the adaptive controller, reset with the current measurement, tracks
 the Warshaw trajectory (Eqs. 7-8 through Eq. 4, starting at rest at 0) with Kp = 36 I,
-Kd = 12 I at Ts = 2 ms for `duration` seconds. Runs as in the paper: Lee-Khalil Gamma = 0.3, 0.05,
+Kv = 12 I at Ts = 2 ms for `duration` seconds. Runs as in the paper: Lee-Khalil Gamma = 0.3, 0.05,
 2 (eps = 0.01, L1 = L2 = I); Craig Gamma = 0.1, 0.05 (K1 = 20, K2 = 500, Psi = I) and a larger
 Gamma; the EKF with R = 2e-4 I, Q1 = 0.8 I, Q2 = 0.001 I, P0 = 0.1 I and the tuning sweep
 (smaller Q1, R towards its lower limit).
@@ -29,7 +29,7 @@ from .reproduce import run_parallel
 from .trajectories import Warshaw
 
 TS = 2e-3
-GAINS = dict(kp=36.0, kd=12.0)
+GAINS = dict(kp=36.0, kv=12.0)
 HF_CUTOFF_HZ = 5.0        # Warshaw content ends at 4 omega = 0.8 Hz; closed loop ~1 Hz
 SETTLED_FRACTION = 0.4    # steady-state bounds over the last 40 % of the run
 

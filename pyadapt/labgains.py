@@ -15,7 +15,7 @@ import math
 import tomllib
 from pathlib import Path
 
-from .experiment import ExperimentError
+from .experiment import ExperimentError, check_renamed
 from .lab import LabRun, lab_metrics, run_lab
 
 TORQUE_LIMIT = 8.5   # Nm, the twin's DAC/amplifier limit (Sec. 2.2)
@@ -86,6 +86,7 @@ def load_tuned(folders) -> dict:
             data = tomllib.loads(path.read_text())
         except FileNotFoundError:
             raise ExperimentError(path, None, "no best.toml: not a `pyadapt tune` folder") from None
+        check_renamed(path, data["params"])
         out[data["controller"]] = data["params"]
     return out
 

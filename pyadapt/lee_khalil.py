@@ -6,9 +6,10 @@ From the observer, q_hat = q_d + x1_hat and qdot_hat = qdot_d + x2_hat.
 Control, Eq. (9) with the observer's estimates replacing e, de/dt (Sec. 3):
     lambda   = lambda0 / (1 + ||x1_hat||)
     qdot_r   = qdot_hat - lambda x1_hat
-    T        = M^(q_hat) qdd_d + C^(q_hat, qdot_r) qdot_d + G^(q_hat) - Kd x2_hat - Kp x1_hat
-             = Y(q_hat, qdot_r, qdot_d, qdd_d) theta_hat - Kd x2_hat - Kp x1_hat
+    T        = M^(q_hat) qdd_d + C^(q_hat, qdot_r) qdot_d + G^(q_hat) - Kv x2_hat - Kp x1_hat
+             = Y(q_hat, qdot_r, qdot_d, qdd_d) theta_hat - Kv x2_hat - Kp x1_hat
     T^s      = sat(T) at the controller's saturation level (prevents observer peaking)
+(Kv is the paper's Kd: the config field is `kv`, as in the C core and Craig's Eq. (14).)
 The C^(q, qdot_r) qdot_d term needs the Christoffel form of C (the paper's Eq. (3) is not it).
 
 Adaptation with projection, Eq. (10): phi = -Y_r^T(q_hat, qdot_r, qdot_d, qdd_d) s,
@@ -37,14 +38,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from .controller import (Controller, Measurement, Reference, check_theta0, parameter_scale,
-                         per_item, saturate)
+                         per_item, renamed_keys, saturate)
 
 
+@renamed_keys
 @dataclass
 class LeeKhalilConfig:
     gamma: float | list = 1.0        # Gamma = diag(gamma) adaptation gain
     kp: float | list = 4.0
-    kd: float | list = 4.0
+    kv: float | list = 4.0           # Kv (the paper's Kd) of Eq. (9)
     lambda0: float = 0.5             # unstated in the paper (see the reproduce sensitivity)
     epsilon: float = 1e-3            # observer gain parameter (Sec. 3.1)
     L1: float | list = 1.0           # L1 = diag, L2 = diag: A_bar Hurwitz
@@ -79,7 +81,7 @@ class LeeKhalil(Controller):
         self.theta0 = model.theta_initial if theta0 is None else np.asarray(theta0, float)
         self.gamma = per_item(config.gamma, p) * parameter_scale(self.theta0,
                                                                  config.scale_by_initial)
-        self.kp, self.kd = per_item(config.kp, n), per_item(config.kd, n)
+        self.kp, self.kv = per_item(config.kp, n), per_item(config.kv, n)
         self.L1, self.L2 = per_item(config.L1, n), per_item(config.L2, n)
         self.sat = per_item(config.saturation, n)
         self.lower, self.upper = model.bounds[:, 0], model.bounds[:, 1]
@@ -109,7 +111,7 @@ class LeeKhalil(Controller):
         qdot_r = ref.qd + edot - lam * e
         Yr = self.model.regressor(q_hat, qdot_r, ref.qd, ref.qdd)
         known = self.model.regressor_offset(q_hat, qdot_r, ref.qd, ref.qdd)  # 0 unless listed
-        T = Yr @ theta + known - self.kd * edot - self.kp * e
+        T = Yr @ theta + known - self.kv * edot - self.kp * e
         return saturate(T, self.sat), Yr, e, edot, lam, q_hat
 
     def torque(self, z, meas, ref):

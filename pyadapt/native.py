@@ -208,7 +208,7 @@ def _c_config(ffi, name, controller, Ts, torque_limit):
               "reinit_after": controller.reinit_after,
               "lower": controller.lower, "upper": controller.upper}
     if kind == "lk":
-        fields.update(gamma=controller.gamma, kp=controller.kp, kv=controller.kd,
+        fields.update(gamma=controller.gamma, kp=controller.kp, kv=controller.kv,
                       L1=controller.L1, L2=controller.L2, saturation=controller.sat,
                       lambda0=controller.cfg.lambda0, epsilon=controller.cfg.epsilon,
                       delta=controller.cfg.delta)

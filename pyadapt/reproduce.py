@@ -1,6 +1,6 @@
 """`pyadapt reproduce`: the paper's simulation study (Secs. 3.1, 4.1, 5.1) from one command.
 
-Every simulation case of the paper on `planar2` (square wave through Eq. (4), Kp = Kd = 4I,
+Every simulation case of the paper on `planar2` (square wave through Eq. (4), Kp = Kv = 4I,
 Ts = 1 ms, theta_hat(0) = [1.5, 3]): Lee-Khalil Gamma = I and 50I, Craig Gamma = I, the EKF; each
 without noise and with 12-bit resolver noise; each in continuous and sampled mode. Context runs
 (computed torque with the true model, the adaptive laws with the true velocity, Craig with a
@@ -397,7 +397,7 @@ def defaults_text():
         "on both joints, through G(s) = 4/(s²+4s+4) (exact closed form).",
         "- Noise: uniform in ±½ LSB of a 12-bit resolver (LSB = 2π/4096 rad), independent per "
         "joint and sample, seed 1; continuous mode holds each sample's noise over the step.",
-        f"- Lee–Khalil: Kp = Kd = 4I, ε = {lk.epsilon:g}, L1 = L2 = I, **λ0 = {lk.lambda0:g}** "
+        f"- Lee–Khalil: Kp = Kv = 4I, ε = {lk.epsilon:g}, L1 = L2 = I, **λ0 = {lk.lambda0:g}** "
         f"(unstated), **T^s saturation ±{lk.saturation:g} Nm** (unstated), **projection δ = "
         f"{lk.delta:g}** (unstated), bounds from the spec.",
         f"- Craig: Kp = Kv = 4I, Ψ = I, K1 = {cr.K1:g}, K2 = {cr.K2:g}; **Ĉ(q̂, q̂̇) q̂̇ with the "

@@ -40,7 +40,7 @@ no_worse_than_start = ["hf_rel", "saturation"]   # optional: a trial worse than 
 constraint_penalty = 1000.0      # these pays constraint_penalty x its relative excess
 ```
 
-Knobs (multipliers): bandwidth (kp x^2, kd x; Craig's psi x), damping (kd), Lee-Khalil epsilon
+Knobs (multipliers): bandwidth (kp x^2, kv x; Craig's psi x), damping (kv), Lee-Khalil epsilon
 (kept >= Ts), lambda0, gamma; Craig observer (K1 x, K2 x^2), psi (kept < kv: SPR); EKF Q1, R,
 Q2, P0_theta (the parameter part of P0).
 
@@ -90,19 +90,19 @@ def apply_knobs(exp_dict: dict, model, x: dict) -> dict:
 
     def get(key):   # the file's value or the config default; per-joint gains as arrays
         value = _arr(p.get(key, getattr(cfg_default, key)))
-        return value * np.ones(n) if key in ("kp", "kd", "psi", "K1", "K2", "R", "Q1") else value
+        return value * np.ones(n) if key in ("kp", "kv", "psi", "K1", "K2", "R", "Q1") else value
 
     out = {}
     f = x.get("bandwidth", 1.0)
-    kp, kd = get("kp") * f ** 2, get("kd") * f * x.get("damping", 1.0)
-    out.update(kp=kp, kd=kd)
+    kp, kv = get("kp") * f ** 2, get("kv") * f * x.get("damping", 1.0)
+    out.update(kp=kp, kv=kv)
     if ctrl == "lee-khalil":
         out["epsilon"] = max(float(get("epsilon")) * x.get("epsilon", 1.0), Ts)
         out["lambda0"] = float(get("lambda0")) * x.get("lambda0", 1.0)
         out["gamma"] = get("gamma") * x.get("gamma", 1.0)
     elif ctrl == "craig":
         psi = get("psi") * f * x.get("psi", 1.0)
-        out["psi"] = np.minimum(psi, 0.9 * kd)          # SPR: 0 < psi < kv
+        out["psi"] = np.minimum(psi, 0.9 * kv)          # SPR: 0 < psi < kv
         o = x.get("observer", 1.0)
         out["K1"], out["K2"] = get("K1") * o, get("K2") * o ** 2
         out["gamma"] = get("gamma") * x.get("gamma", 1.0)

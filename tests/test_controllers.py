@@ -132,7 +132,7 @@ def test_lee_khalil_saturates_torque(planar2):
 
 def test_plant_saturation_from_spec():
     carleton = load_robot("carleton")
-    c = Craig(carleton, CraigConfig(kp=36.0, kd=12.0))
+    c = Craig(carleton, CraigConfig(kp=36.0, kv=12.0))
     res = simulate(carleton, c, SquareWave(2, amplitude=10.0), PositionSensor("none"),
                    SimConfig(duration=0.5, Ts=2e-3))
     assert np.abs(res.torque).max() == pytest.approx(8.5)

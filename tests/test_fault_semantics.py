@@ -40,13 +40,13 @@ def _controller(model, kind, **extra):
     n = model.n
     M = np.diag(model.mass_matrix(np.zeros(n), model.theta_true))
     if kind == "lee-khalil":
-        return LeeKhalil(model, LeeKhalilConfig(gamma=0.05, kp=list(100 * M), kd=list(20 * M),
+        return LeeKhalil(model, LeeKhalilConfig(gamma=0.05, kp=list(100 * M), kv=list(20 * M),
                                                 lambda0=5.0, epsilon=0.004, saturation=200.0,
                                                 scale_by_initial=True, **extra))
     if kind == "craig":
-        return Craig(model, CraigConfig(gamma=0.05, kp=100.0, kd=20.0, psi=5.0, K1=100.0,
+        return Craig(model, CraigConfig(gamma=0.05, kp=100.0, kv=20.0, psi=5.0, K1=100.0,
                                         K2=10000.0, scale_by_initial=True, **extra))
-    return EKF(model, EKFConfig(kp=100.0, kd=20.0, R=1e-6, Q1=1.0, Q2=1e-4, Ts=2e-3,
+    return EKF(model, EKFConfig(kp=100.0, kv=20.0, R=1e-6, Q1=1.0, Q2=1e-4, Ts=2e-3,
                                 scale_by_initial=True, **extra))
 
 

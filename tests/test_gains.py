@@ -25,10 +25,10 @@ def test_rules_hold_their_stated_conditions(robot):
     n, Ts, sigma = model.n, gs.Ts, 2 * math.pi / 2 ** gs.encoder_bits / math.sqrt(12)
     lk, cr, ekf = gs.lk, gs.craig, gs.ekf
     assert lk["epsilon"] >= Ts                                   # inside RK4's region
-    assert np.all(0 < cr["psi"]) and np.all(cr["psi"] < cr["kd"])   # SPR
+    assert np.all(0 < cr["psi"]) and np.all(cr["psi"] < cr["kv"])   # SPR
     # Craig/EKF gains critically damped; observer at least 5x the loop, inside RK4's region
     w = np.sqrt(cr["kp"])
-    assert np.allclose(cr["kd"], 2 * w, rtol=1e-3)
+    assert np.allclose(cr["kv"], 2 * w, rtol=1e-3)
     assert np.all(cr["K1"] >= 5 * w * (1 - 1e-3)) and np.all(cr["K1"] * Ts <= 1 + 1e-9)
     assert np.allclose(cr["K2"], cr["K1"] ** 2, rtol=1e-3)
     # R is at least the quantisation variance as an intensity
@@ -39,7 +39,7 @@ def test_rules_hold_their_stated_conditions(robot):
     rng = np.random.default_rng(123)
     R = joint_ranges(model.spec)
     worst = max(np.max(np.real(np.linalg.eigvals(np.linalg.solve(
-        Mf(rng.uniform(R[:, 0], R[:, 1]), gs.theta0), np.diag(lk["kd"]))))) for _ in range(100))
+        Mf(rng.uniform(R[:, 0], R[:, 1]), gs.theta0), np.diag(lk["kv"]))))) for _ in range(100))
     assert worst * Ts <= 1.5 * LK_RATE_TS
     # per-parameter scaling: the same as the controllers'
     assert np.allclose(parameter_scale(gs.theta0), controller_scale(gs.theta0, True))
@@ -92,7 +92,7 @@ def test_gains_cli_prints_and_writes_a_runnable_file(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "craig: gamma = " in text and "psi = " in text and str(out) in text
     data = tomllib.loads(out.read_text())
-    assert data["params"]["kd"] and data["duration"] == 2.0 and data["Ts"] == 0.002
+    assert data["params"]["kv"] and data["duration"] == 2.0 and data["Ts"] == 0.002
     assert main(["simulate", str(out), "--backend", "c", "--out", str(tmp_path / "sim"),
                  "--no-progress"]) == 0
     # a spec path: the file refers to it relative to itself

@@ -1,5 +1,7 @@
 """pyadapt CLI: simulate and reproduce --quick, bad input handling."""
+import dataclasses
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -64,6 +66,7 @@ def test_simulate_writes_metrics_series_and_figures(tmp_path):
     (("controller = \"craig\"", "controller = [\"craig\"]"), "controller"),
     (("duration = 60.0", "duration = 0.0001"), "duration"),
     (("seed = 1", "seed = -1"), "seed"),
+    (("kv = 4.0", "kd = 4.0"), "params.kd: renamed to kv"),
 ])
 def test_bad_experiment_exit_2_and_nothing_written(tmp_path, edit, fragment):
     text = (REPO / "experiments" / "planar2_craig.toml").read_text()
@@ -76,6 +79,39 @@ def test_bad_experiment_exit_2_and_nothing_written(tmp_path, edit, fragment):
     assert str(exp) in proc.stderr and fragment in proc.stderr
     assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+@pytest.mark.parametrize("name", ["planar2_lee_khalil", "planar2_craig", "planar2_ekf"])
+def test_old_velocity_gain_name_kd_is_refused(tmp_path, name):
+    """kd was renamed to kv (the C structs' name): an old file, tune folder or Python config
+    names the key and its new name instead of running or failing generically."""
+    from pyadapt.experiment import ExperimentError, load_experiment
+    from pyadapt.labgains import load_tuned
+
+    text = (REPO / "experiments" / f"{name}.toml").read_text()
+    assert "\nkv = " in text and "kd" not in text
+    old = tmp_path / "old.toml"
+    old.write_text(text.replace("\nkv = ", "\nkd = "))
+    with pytest.raises(ExperimentError, match=f"^{re.escape(str(old))}: params.kd: renamed to kv$"):
+        load_experiment(old)
+    folder = tmp_path / "tuned"
+    folder.mkdir()
+    (folder / "best.toml").write_text(old.read_text())
+    with pytest.raises(ExperimentError, match="best.toml: params.kd: renamed to kv$"):
+        load_tuned([folder])
+
+
+def test_python_configs_refuse_kd():
+    from pyadapt.baselines import ComputedTorqueConfig
+    from pyadapt.craig import CraigConfig
+    from pyadapt.ekf import EKFConfig
+    from pyadapt.lee_khalil import LeeKhalilConfig
+
+    for cls in (LeeKhalilConfig, CraigConfig, EKFConfig, ComputedTorqueConfig):
+        assert cls(kv=3.0).kv == 3.0
+        with pytest.raises(TypeError, match=f"{cls.__name__}.kd: renamed to kv"):
+            cls(kd=3.0)
+        assert "kd" not in {f.name for f in dataclasses.fields(cls)}
 
 
 def test_c_backend_refuses_python_only_baselines(tmp_path):

@@ -29,7 +29,7 @@ kind = "quantize"
 bits = 16
 [params]
 kp = 400.0
-kd = 40.0
+kv = 40.0
 psi = 5.0
 K1 = 200.0
 K2 = 40000.0
