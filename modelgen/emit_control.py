@@ -30,7 +30,7 @@ def control_header(spec: Spec) -> str:
     ]
     lk = _fields(r, [
         ("gamma", p, "adaptation gain Gamma = diag(gamma) >= 0, Eq. (10)"),
-        ("kp", n, "Kp >= 0 of Eq. (9)"), ("kv", n, "Kd >= 0 of Eq. (9)"),
+        ("kp", n, "Kp >= 0 of Eq. (9)"), ("kv", n, "Kv >= 0 of Eq. (9) (the paper's Kd)"),
         ("L1", n, "observer L1 = diag(L1) > 0, Eq. (11)"), ("L2", n, "observer L2 > 0, Eq. (12)"),
         ("saturation", n, "T^s level of Eq. (12) > 0, Nm or N"),
         ("torque_limit", n, "actuator saturation, <= 0: none"),

@@ -32,7 +32,7 @@ typedef struct {
 typedef struct {
     arm3_real gamma[14];       /* adaptation gain Gamma = diag(gamma) >= 0, Eq. (10) */
     arm3_real kp[3];           /* Kp >= 0 of Eq. (9) */
-    arm3_real kv[3];           /* Kd >= 0 of Eq. (9) */
+    arm3_real kv[3];           /* Kv >= 0 of Eq. (9) (the paper's Kd) */
     arm3_real L1[3];           /* observer L1 = diag(L1) > 0, Eq. (11) */
     arm3_real L2[3];           /* observer L2 > 0, Eq. (12) */
     arm3_real saturation[3];   /* T^s level of Eq. (12) > 0, Nm or N */

@@ -32,7 +32,7 @@ typedef struct {
 typedef struct {
     carleton_real gamma[3];        /* adaptation gain Gamma = diag(gamma) >= 0, Eq. (10) */
     carleton_real kp[2];           /* Kp >= 0 of Eq. (9) */
-    carleton_real kv[2];           /* Kd >= 0 of Eq. (9) */
+    carleton_real kv[2];           /* Kv >= 0 of Eq. (9) (the paper's Kd) */
     carleton_real L1[2];           /* observer L1 = diag(L1) > 0, Eq. (11) */
     carleton_real L2[2];           /* observer L2 > 0, Eq. (12) */
     carleton_real saturation[2];   /* T^s level of Eq. (12) > 0, Nm or N */

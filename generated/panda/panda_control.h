@@ -32,7 +32,7 @@ typedef struct {
 typedef struct {
     panda_real gamma[43];       /* adaptation gain Gamma = diag(gamma) >= 0, Eq. (10) */
     panda_real kp[7];           /* Kp >= 0 of Eq. (9) */
-    panda_real kv[7];           /* Kd >= 0 of Eq. (9) */
+    panda_real kv[7];           /* Kv >= 0 of Eq. (9) (the paper's Kd) */
     panda_real L1[7];           /* observer L1 = diag(L1) > 0, Eq. (11) */
     panda_real L2[7];           /* observer L2 > 0, Eq. (12) */
     panda_real saturation[7];   /* T^s level of Eq. (12) > 0, Nm or N */

@@ -32,7 +32,7 @@ typedef struct {
 typedef struct {
     planar2_real gamma[2];        /* adaptation gain Gamma = diag(gamma) >= 0, Eq. (10) */
     planar2_real kp[2];           /* Kp >= 0 of Eq. (9) */
-    planar2_real kv[2];           /* Kd >= 0 of Eq. (9) */
+    planar2_real kv[2];           /* Kv >= 0 of Eq. (9) (the paper's Kd) */
     planar2_real L1[2];           /* observer L1 = diag(L1) > 0, Eq. (11) */
     planar2_real L2[2];           /* observer L2 > 0, Eq. (12) */
     planar2_real saturation[2];   /* T^s level of Eq. (12) > 0, Nm or N */

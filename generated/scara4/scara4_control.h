@@ -32,7 +32,7 @@ typedef struct {
 typedef struct {
     scara4_real gamma[19];       /* adaptation gain Gamma = diag(gamma) >= 0, Eq. (10) */
     scara4_real kp[4];           /* Kp >= 0 of Eq. (9) */
-    scara4_real kv[4];           /* Kd >= 0 of Eq. (9) */
+    scara4_real kv[4];           /* Kv >= 0 of Eq. (9) (the paper's Kd) */
     scara4_real L1[4];           /* observer L1 = diag(L1) > 0, Eq. (11) */
     scara4_real L2[4];           /* observer L2 > 0, Eq. (12) */
     scara4_real saturation[4];   /* T^s level of Eq. (12) > 0, Nm or N */

@@ -32,7 +32,7 @@ typedef struct {
 typedef struct {
     so101_real gamma[31];       /* adaptation gain Gamma = diag(gamma) >= 0, Eq. (10) */
     so101_real kp[5];           /* Kp >= 0 of Eq. (9) */
-    so101_real kv[5];           /* Kd >= 0 of Eq. (9) */
+    so101_real kv[5];           /* Kv >= 0 of Eq. (9) (the paper's Kd) */
     so101_real L1[5];           /* observer L1 = diag(L1) > 0, Eq. (11) */
     so101_real L2[5];           /* observer L2 > 0, Eq. (12) */
     so101_real saturation[5];   /* T^s level of Eq. (12) > 0, Nm or N */

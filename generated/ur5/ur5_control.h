@@ -32,7 +32,7 @@ typedef struct {
 typedef struct {
     ur5_real gamma[36];       /* adaptation gain Gamma = diag(gamma) >= 0, Eq. (10) */
     ur5_real kp[6];           /* Kp >= 0 of Eq. (9) */
-    ur5_real kv[6];           /* Kd >= 0 of Eq. (9) */
+    ur5_real kv[6];           /* Kv >= 0 of Eq. (9) (the paper's Kd) */
     ur5_real L1[6];           /* observer L1 = diag(L1) > 0, Eq. (11) */
     ur5_real L2[6];           /* observer L2 > 0, Eq. (12) */
     ur5_real saturation[6];   /* T^s level of Eq. (12) > 0, Nm or N */
