@@ -179,25 +179,18 @@ def _homogeneous(T):
 
 def chain_from_urdf(path, key_file, urdf_file, data: bytes, root: str, tip: str, gravity,
                     lock: dict, joint_names=None) -> Chain:
-    """Parse a URDF (the bytes `data` of `urdf_file`) with yourdfpy and reduce the root..tip
+    """Parse a URDF (the bytes `data` of `urdf_file`, modelgen.urdf) and reduce the root..tip
     path to a Chain (body joint names: `joint_names`, else the URDF's). Raises SpecError
     (naming the URDF file) for unknown root/tip, a kinematic loop, an unsupported joint type
     on the path or a moving joint hanging off the path that is not locked. Links without
     <inertial> are massless (as in Pinocchio and KDL), with a note in `Chain.notes`."""
-    import io
+    from .urdf import URDFValueError, parse
 
-    import yourdfpy
-
-    # yourdfpy silently "recovers" from malformed XML (logging to stderr), expands entities
-    # and fails with KeyError/AttributeError on missing names: check the bytes strictly first
-    _check_urdf_xml(path, key_file, urdf_file, data)
+    root_elem = _check_urdf_xml(path, key_file, urdf_file, data)
     try:
-        robot = yourdfpy.URDF.load(io.BytesIO(data), build_scene_graph=False,
-                                   load_meshes=False, build_collision_scene_graph=False,
-                                   load_collision_meshes=False)
-    except Exception as exc:  # lxml and yourdfpy raise many types for malformed files
-        raise SpecError(path, key_file, f"cannot parse URDF {str(urdf_file)!r}: "
-                        f"{type(exc).__name__}: {exc}") from None
+        robot = parse(root_elem)
+    except URDFValueError as exc:
+        raise SpecError(path, key_file, f"{urdf_file.name}: {exc}") from None
     links, joints = robot.link_map, robot.joint_map
     parent_of = {}
     children = {name: [] for name in links}
@@ -346,7 +339,7 @@ def chain_from_urdf(path, key_file, urdf_file, data: bytes, root: str, tip: str,
 def _check_urdf_xml(path, key_file, urdf_file, data: bytes):
     """Well-formed XML without a DTD (no entities: no expansion bombs, no external files) with
     a <robot> root whose <link>s and <joint>s have unique names and whose joints name a type,
-    a parent and a child link."""
+    a parent and a child link; returns the <robot> element."""
     from lxml import etree
 
     name = urdf_file.name
@@ -380,6 +373,7 @@ def _check_urdf_xml(path, key_file, urdf_file, data: bytes):
                     if sub is None or not sub.get("link"):
                         raise SpecError(path, key_file, f"{name}: joint {elem_name!r} needs "
                                         f"<{end} link=\"...\"/>")
+    return root
 
 
 def _unit_axis(path, key_file, urdf_file, j):
