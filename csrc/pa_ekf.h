@@ -11,34 +11,42 @@ static void ekf_torque(const void *vc, const pa_inputs *in, const pa_real z[], p
     computed_torque(q, qd, theta, v, T);                      /* Eq. (13) */
 }
 
-/* Eqs. (25)-(26) on z = [x_hat, P]. Uses the structure F = [[0, I, 0], [Fa], [0, 0, 0]] (Fa is
- * N x NX), Gw Q Gw^T = blockdiag(0, M^-1 Q1 M^-T, Q2), H = [I 0 0] and the symmetry of P
- * (P[a][i] = P[i][a], so every product runs along contiguous rows): the upper triangle of
- * dP = F P + (F P)^T - P H^T R^-1 H P + Gw Q Gw^T is computed in O(N NX^2) instead of
- * O(NX^3) and mirrored. A rejected measurement row carries no information: R^-1 = 0 there. */
+/* Eqs. (25)-(26) on z = [x_hat, P], from the blocks of f, F and Gw that depend on x (PA_EKF_MODEL:
+ * qdd, Fa = d qdd / dx (N x NX) and M^-1; nothing constant is formed):
+ *   f = [qd, qdd, 0],  F = [[0, I, 0], [Fa], [0, 0, 0]],  Gw Q Gw^T = blockdiag(0, M^-1 Q1 M^-T, Q2)
+ * so the rows of F P are P's rows N..2N-1, then Fa P, then zero. With H = [I 0 0] and the
+ * symmetry of P (P[a][i] = P[i][a], so every product runs along contiguous rows) the upper
+ * triangle of dP = F P + (F P)^T - P H^T R^-1 H P + Gw Q Gw^T is computed in O(N NX^2) instead
+ * of O(NX^3) and mirrored. A rejected measurement row carries no information: R^-1 = 0 there. */
 static int ekf_deriv(const void *vc, const pa_inputs *in, const pa_real T[], const pa_real z[],
                      pa_real dz[])
 {
     const PA_FN(ekf_config) *cfg = &((const PA_FN(ekf) *)vc)->cfg;
     const pa_real *x = z, *P = z + PA_NX;
     pa_real *dx = dz, *dP = dz + PA_NX;
-    pa_real f[PA_NX], F[PA_NX * PA_NX], Minv[PA_N * PA_N], FP[PA_N * PA_NX], innov[PA_N];
-    pa_real rinv[PA_N], c[PA_N];
+    pa_real qdd[PA_N], Fa[PA_N * PA_NX], Minv[PA_N * PA_N], MQ[PA_N * PA_N], FP[PA_N * PA_NX];
+    pa_real innov[PA_N], rinv[PA_N], c[PA_N];
     int a, b, i;
-    PA_EKF_MODEL(x, T, f, F, Minv);                             /* Eqs. (18), (19), (21) */
-    if (!all_finite(f, PA_NX)) return -1;
+    PA_EKF_MODEL(x, T, qdd, Fa, Minv);                          /* Eqs. (18), (19), (21) */
+    if (!all_finite(x + PA_N, PA_N) || !all_finite(qdd, PA_N)) return -1;   /* f finite */
     for (i = 0; i < PA_N; ++i) {
         rinv[i] = in->accept[i] ? PA_R(1.0) / cfg->R[i] : PA_R(0.0);
         innov[i] = (in->y[i] - x[i]) * rinv[i];                 /* R^-1 (y - H x) */
     }
-    for (a = 0; a < PA_NX; ++a) dx[a] = f[a];                   /* Eq. (25): f + P H^T R^-1 (.) */
+    for (i = 0; i < PA_N; ++i) {                                /* Eq. (25): f + P H^T R^-1 (.) */
+        dx[i] = x[PA_N + i];
+        dx[PA_N + i] = qdd[i];
+    }
+    for (a = 2 * PA_N; a < PA_NX; ++a) dx[a] = PA_R(0.0);
     for (i = 0; i < PA_N; ++i)
         for (a = 0; a < PA_NX; ++a) dx[a] += P[i * PA_NX + a] * innov[i];
     if (in->frozen)                                             /* adaptation frozen */
         for (a = 2 * PA_N; a < PA_NX; ++a) dx[a] = PA_R(0.0);
     for (i = 0; i < PA_N; ++i)                                  /* FP = Fa P (rows N..2N of F P) */
         for (b = 0; b < PA_NX; ++b)                             /* (Fa P)[i][b] = Fa[i] . P[b] */
-            FP[i * PA_NX + b] = dot(PA_NX, F + (PA_N + i) * PA_NX, P + b * PA_NX);
+            FP[i * PA_NX + b] = dot(PA_NX, Fa + i * PA_NX, P + b * PA_NX);
+    for (i = 0; i < PA_N; ++i)                                  /* M^-1 Q1 */
+        for (b = 0; b < PA_N; ++b) MQ[i * PA_N + b] = Minv[i * PA_N + b] * cfg->Q1[b];
     for (a = 0; a < PA_NX; ++a) {
         pa_real *row = dP + a * PA_NX;
         /* (F P)[a][b]: rows 0..N are P[N + a][b], rows N..2N are FP, the rest zero */
@@ -60,7 +68,7 @@ static int ekf_deriv(const void *vc, const pa_inputs *in, const pa_real T[], con
         if (a >= PA_N && a < 2 * PA_N)                          /* M^-1 Q1 M^-T block */
             for (b = a; b < 2 * PA_N; ++b)
                 for (i = 0; i < PA_N; ++i)
-                    row[b] += Minv[(a - PA_N) * PA_N + i] * cfg->Q1[i] * Minv[(b - PA_N) * PA_N + i];
+                    row[b] += MQ[(a - PA_N) * PA_N + i] * Minv[(b - PA_N) * PA_N + i];
         if (a >= 2 * PA_N) row[a] += cfg->Q2[a - 2 * PA_N];     /* Q2 block */
     }
     for (a = 0; a < PA_NX; ++a)

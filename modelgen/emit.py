@@ -233,28 +233,30 @@ class ModelEmitter:
             "inverse_dynamics", f"const {r} q[], const {r} qd[], const {r} qdd[], {r} tau[]",
             ["q", "qd", "qdd"], b.early_lines, ops=pr.ops)
 
-    def _ekf_body(self, kernel, signature, args, all_outputs):
-        """F = df/dx (and, for ekf_model, f and M^-1) with one factorisation of M."""
-        d, r, N = self.d, self.real, self.NAME
-        n, p = d.n, d.p
-        nx = 2 * n + p
-        qdd_syms = {_key(a): f"qdd[{i}]" for i, a in enumerate(d.a)}
-        pr = self._x_printer(qdd_syms)
-        h = d.bias
+    def _ekf_blocks(self, J_array, qdd_array):
+        """(printer, block) of the EKF kernels: early = the lower triangle of M into L and
+        `qdd_array` = tau - h; late (after qdd is solved for) = -[dr/dq, dr/dqd, Y] at
+        a = qdd into `J_array` (N x NX, row-major), r = M a + C qd + G."""
+        d = self.d
+        n, nx = d.n, 2 * d.n + d.p
+        pr = self._x_printer({_key(a): f"{qdd_array}[{i}]" for i, a in enumerate(d.a)})
         early = self._matrix_assignments("L", d.M, triangle="lower")
-        early += [(f"qdd[{i}]", d.tau[i] - h[i]) for i in range(n)]
-        # J = d r / d[q, qd, theta] at a = qdd; then d qdd / dx = -M^-1 J
+        early += [(f"{qdd_array}[{i}]", d.tau[i] - d.bias[i]) for i in range(n)]
         J = d.ekf_J
-        late = [(f"J[{i * nx + j}]", -J[i, j]) for i in range(n) for j in range(nx)]
-        b = self._block(pr, early, late, late_symbols=d.a)
-        nan_fill = [f"        for (i = 0; i < {N}_NX * {N}_NX; ++i) F[i] = (({r})NAN);"]
-        if all_outputs:
-            nan_fill += [f"        for (i = 0; i < {N}_NX; ++i) f[i] = (({r})NAN);",
-                         f"        for (i = 0; i < {N}_N * {N}_N; ++i) Minv[i] = (({r})NAN);"]
+        late = [(f"{J_array}[{i * nx + j}]", -J[i, j]) for i in range(n) for j in range(nx)]
+        return pr, self._block(pr, early, late, late_symbols=d.a)
+
+    def ekf_jacobian(self):
+        """F = df/dx, dense NX x NX (for users and tests; the EKF step calls ekf_model)."""
+        d, r, N = self.d, self.real, self.NAME
+        n, nx = d.n, 2 * d.n + d.p
+        pr, b = self._ekf_blocks("J", "qdd")
         body = [f"    {r} L[{N}_N * {N}_N];", f"    {r} qdd[{N}_N];",
                 f"    {r} J[{N}_N * {N}_NX];", "    int i, j;"]
         body += b.early_lines
-        body += [f"    if (pa_cholesky({N}_N, L) != 0) {{", *nan_fill, "        return;", "    }",
+        body += [f"    if (pa_cholesky({N}_N, L) != 0) {{",
+                 f"        for (i = 0; i < {N}_NX * {N}_NX; ++i) F[i] = (({r})NAN);",
+                 "        return;", "    }",
                  f"    pa_cholesky_solve({N}_N, L, 1, qdd);",
                  "    /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */"]
         body += b.late_lines
@@ -267,30 +269,38 @@ class ModelEmitter:
             "    }",
         ]
         extra = cholesky_ops(n) + cholesky_solve_ops(n, 1 + nx)
-        if all_outputs:
-            body += [
-                f"    for (i = 0; i < {N}_N; ++i) {{         /* Eq. (18) */",
-                f"        f[i] = x[{N}_N + i];",
-                f"        f[{N}_N + i] = qdd[i];",
-                "    }",
-                f"    for (i = 2 * {N}_N; i < {N}_NX; ++i) f[i] = {N}_R(0.0);",
-                f"    for (i = 0; i < {N}_N * {N}_N; ++i) Minv[i] = {N}_R(0.0);",
-                f"    for (i = 0; i < {N}_N; ++i) Minv[i * {N}_N + i] = {N}_R(1.0);",
-                f"    pa_cholesky_solve({N}_N, L, {N}_N, Minv);   /* block of Gw, Eq. (21) */",
-            ]
-            extra += cholesky_solve_ops(n, n)
-        return self._function(kernel, signature, args, body, ops=pr.ops, extra_ops=extra)
-
-    def ekf_jacobian(self):
-        r = self.real
-        return self._ekf_body("ekf_jacobian", f"const {r} x[], const {r} tau[], {r} F[]",
-                              ["x", "tau"], all_outputs=False)
+        return self._function("ekf_jacobian", f"const {r} x[], const {r} tau[], {r} F[]",
+                              ["x", "tau"], body, ops=pr.ops, extra_ops=extra)
 
     def ekf_model(self):
-        r = self.real
-        return self._ekf_body("ekf_model",
-                              f"const {r} x[], const {r} tau[], {r} f[], {r} F[], {r} Minv[]",
-                              ["x", "tau"], all_outputs=True)
+        """The EKF step's kernel: only the blocks of f, F and Gw that are not constant, with one
+        factorisation of M: qdd (f = [qd, qdd, 0]), Fa = d qdd / dx (the N dense rows of
+        F = [[0, I, 0], [Fa], [0, 0, 0]]) and M^-1 (Gw = [[0, 0], [M^-1, 0], [0, I]]).
+        Nothing else is written: no zero fill of F."""
+        d, r, N = self.d, self.real, self.NAME
+        n, nx = d.n, 2 * d.n + d.p
+        pr, b = self._ekf_blocks("Fa", "acc")
+        body = [f"    {r} L[{N}_N * {N}_N];", f"    {r} acc[{N}_N];", "    int i;"]
+        body += b.early_lines
+        body += [f"    if (pa_cholesky({N}_N, L) != 0) {{",
+                 f"        for (i = 0; i < {N}_N; ++i) qdd[i] = (({r})NAN);",
+                 f"        for (i = 0; i < {N}_N * {N}_NX; ++i) Fa[i] = (({r})NAN);",
+                 f"        for (i = 0; i < {N}_N * {N}_N; ++i) Minv[i] = (({r})NAN);",
+                 "        return;", "    }",
+                 f"    pa_cholesky_solve({N}_N, L, 1, acc);   /* Eq. (19) */",
+                 "    /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */"]
+        body += b.late_lines
+        body += [
+            f"    pa_cholesky_solve({N}_N, L, {N}_NX, Fa);   /* Fa = d qdd / dx */",
+            f"    for (i = 0; i < {N}_N; ++i) qdd[i] = acc[i];",
+            f"    for (i = 0; i < {N}_N * {N}_N; ++i) Minv[i] = {N}_R(0.0);",
+            f"    for (i = 0; i < {N}_N; ++i) Minv[i * {N}_N + i] = {N}_R(1.0);",
+            f"    pa_cholesky_solve({N}_N, L, {N}_N, Minv);   /* block of Gw, Eq. (21) */",
+        ]
+        extra = cholesky_ops(n) + cholesky_solve_ops(n, 1 + nx) + cholesky_solve_ops(n, n)
+        return self._function("ekf_model",
+                              f"const {r} x[], const {r} tau[], {r} qdd[], {r} Fa[], {r} Minv[]",
+                              ["x", "tau"], body, ops=pr.ops, extra_ops=extra)
 
     def ekf_noise_input(self):
         d, r, N = self.d, self.real, self.NAME
@@ -401,8 +411,11 @@ class ModelEmitter:
             f"void {nm}_ekf_f(const {r} x[], const {r} tau[], {r} f[]);",
             f"void {nm}_ekf_jacobian(const {r} x[], const {r} tau[], {r} F[]);",
             f"void {nm}_ekf_noise_input(const {r} x[], {r} Gw[]);",
-            "/* f, F and the M^-1 block of Gw together, with one factorisation (the EKF step) */",
-            f"void {nm}_ekf_model(const {r} x[], const {r} tau[], {r} f[], {r} F[], {r} Minv[]);",
+            "/* The EKF step's kernel: the blocks of f, F and Gw that depend on x, with one",
+            " * factorisation and no constant entries written: qdd (f = [qd, qdd, 0]), Fa = d qdd / dx",
+            " * (N x NX: F = [[0, I, 0], [Fa], [0, 0, 0]]) and M^-1 (Gw = [[0, 0], [M^-1, 0], [0, I]]);",
+            " * all NaN if M is not positive definite at x. */",
+            f"void {nm}_ekf_model(const {r} x[], const {r} tau[], {r} qdd[], {r} Fa[], {r} Minv[]);",
             "",
             f"#endif /* {N}_MODEL_H */",
         ]

@@ -178,8 +178,9 @@ class ModelKernels:
         return self._call("ekf_noise_input", (self.nx, self.nw), x)
 
     def ekf_model(self, x, tau):
-        """(f, F, M^-1) from the combined kernel."""
-        outs = [np.zeros(s, dtype=self.dtype) for s in ((self.nx,), (self.nx, self.nx),
+        """(qdd, Fa, M^-1) from the EKF step's kernel: f = [qd, qdd, 0], Fa = d qdd / dx are
+        the rows n..2n-1 of F (n x nx), M^-1 the non-constant block of Gw."""
+        outs = [np.zeros(s, dtype=self.dtype) for s in ((self.n,), (self.n, self.nx),
                                                           (self.n, self.n))]
         keep = [self._in(x), self._in(tau)]
         getattr(self.lib, f"{self.name}_ekf_model")(

@@ -73,11 +73,16 @@ def test_combined_ekf_model_kernel_matches(name):
     rng = np.random.default_rng(12)
     for _ in range(50):
         args = _kernel_args(model, rng)["ekf_f"]
-        f, F, Minv = kernels.ekf_model(*args)
+        qdd, Fa, Minv = kernels.ekf_model(*args)   # the blocks of f, F, Gw that depend on x
         f_ref, F_ref, Gw_ref = model.ekf_model(*args)
         n = model.n
-        for out, ref in ((f, f_ref), (F, F_ref), (Minv, Gw_ref[n:2 * n, :n])):
+        assert qdd.shape == (n,) and Fa.shape == (n, 2 * n + model.p) and Minv.shape == (n, n)
+        for out, ref in ((qdd, f_ref[n:2 * n]), (Fa, F_ref[n:2 * n]),
+                         (Minv, Gw_ref[n:2 * n, :n])):
             assert np.abs(out - ref).max() <= 1e-12 * max(1.0, np.abs(ref).max())
+        # the rest of the reference is the constant structure the kernel leaves out
+        assert np.array_equal(f_ref[:n], args[0][n:2 * n]) and not f_ref[2 * n:].any()
+        assert np.array_equal(F_ref[:n], np.eye(n, 2 * n + model.p, n)) and not F_ref[2 * n:].any()
 
 
 def test_kernels_return_nan_when_mass_matrix_not_positive_definite():
@@ -86,6 +91,7 @@ def test_kernels_return_nan_when_mass_matrix_not_positive_definite():
     assert np.isnan(kernels.ekf_f(x, [0.0, 0.0])).all()
     assert np.isnan(kernels.ekf_jacobian(x, [0.0, 0.0])).all()
     assert np.isnan(kernels.ekf_noise_input(x)).all()
+    assert all(np.isnan(out).all() for out in kernels.ekf_model(x, [0.0, 0.0]))
 
 
 def test_golden_generated_files_are_current(tmp_path, update_golden):

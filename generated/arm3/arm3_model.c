@@ -1736,12 +1736,11 @@ void arm3_ekf_noise_input(const arm3_real x[], arm3_real Gw[])
     for (i = 0; i < ARM3_P; ++i) Gw[(2 * ARM3_N + i) * ARM3_NW + ARM3_N + i] = ARM3_R(1.0);
 }
 
-void arm3_ekf_model(const arm3_real x[], const arm3_real tau[], arm3_real f[], arm3_real F[], arm3_real Minv[])
+void arm3_ekf_model(const arm3_real x[], const arm3_real tau[], arm3_real qdd[], arm3_real Fa[], arm3_real Minv[])
 {
     arm3_real L[ARM3_N * ARM3_N];
-    arm3_real qdd[ARM3_N];
-    arm3_real J[ARM3_N * ARM3_NX];
-    int i, j;
+    arm3_real acc[ARM3_N];
+    int i;
     {
         arm3_real w[20];
         w[0] = ARM3_R(0.8);
@@ -1897,27 +1896,27 @@ void arm3_ekf_model(const arm3_real x[], const arm3_real tau[], arm3_real f[], a
         w[4] = w[4] * w[16];
         w[1] = w[1] + w[4];
         w[11] = w[11] - w[1];
-        qdd[0] = w[11];
+        acc[0] = w[11];
         w[11] = tau[1];
         w[1] = x[14];
         w[1] = w[1] * w[0];
         w[8] = w[8] + w[1];
         w[11] = w[11] - w[8];
-        qdd[1] = w[11];
+        acc[1] = w[11];
         w[11] = tau[2];
         w[8] = x[19];
         w[8] = w[8] * w[10];
         w[7] = w[7] + w[8];
         w[11] = w[11] - w[7];
-        qdd[2] = w[11];
+        acc[2] = w[11];
     }
     if (pa_cholesky(ARM3_N, L) != 0) {
-        for (i = 0; i < ARM3_NX * ARM3_NX; ++i) F[i] = ((arm3_real)NAN);
-        for (i = 0; i < ARM3_NX; ++i) f[i] = ((arm3_real)NAN);
+        for (i = 0; i < ARM3_N; ++i) qdd[i] = ((arm3_real)NAN);
+        for (i = 0; i < ARM3_N * ARM3_NX; ++i) Fa[i] = ((arm3_real)NAN);
         for (i = 0; i < ARM3_N * ARM3_N; ++i) Minv[i] = ((arm3_real)NAN);
         return;
     }
-    pa_cholesky_solve(ARM3_N, L, 1, qdd);
+    pa_cholesky_solve(ARM3_N, L, 1, acc);   /* Eq. (19) */
     /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */
     {
         arm3_real u[42];
@@ -1962,9 +1961,9 @@ void arm3_ekf_model(const arm3_real x[], const arm3_real tau[], arm3_real f[], a
         u[13] = u[13] + u[9];
         u[7] = u[7] + u[13];
         u[0] = u[0] + u[7];
-        J[0] = u[0];
+        Fa[0] = u[0];
         u[0] = ARM3_R(0.4);
-        u[9] = qdd[0];
+        u[9] = acc[0];
         u[6] = u[0] * u[9];
         u[6] = u[1] + u[6];
         u[15] = u[6] * u[2];
@@ -1990,7 +1989,7 @@ void arm3_ekf_model(const arm3_real x[], const arm3_real tau[], arm3_real f[], a
         u[19] = u[14] * u[19];
         u[20] = u[20] + u[19];
         u[18] = u[18] + u[20];
-        u[19] = qdd[1];
+        u[19] = acc[1];
         u[15] = u[9] + u[19];
         u[21] = u[15] * u[4];
         u[22] = x[4];
@@ -1998,7 +1997,7 @@ void arm3_ekf_model(const arm3_real x[], const arm3_real tau[], arm3_real f[], a
         u[24] = u[23] * u[8];
         u[25] = u[23] * u[24];
         u[21] = u[21] - u[25];
-        u[25] = qdd[2];
+        u[25] = acc[2];
         u[26] = u[15] + u[25];
         u[27] = u[26] * u[10];
         u[28] = x[5];
@@ -2027,7 +2026,7 @@ void arm3_ekf_model(const arm3_real x[], const arm3_real tau[], arm3_real f[], a
         u[21] = u[21] + u[31];
         u[21] = u[0] * u[21];
         u[21] = u[18] + u[21];
-        J[1] = u[21];
+        Fa[1] = u[21];
         u[21] = u[5] * u[6];
         u[31] = u[2] * u[17];
         u[21] = u[21] - u[31];
@@ -2062,7 +2061,7 @@ void arm3_ekf_model(const arm3_real x[], const arm3_real tau[], arm3_real f[], a
         u[37] = u[37] + u[27];
         u[37] = u[0] * u[37];
         u[37] = u[38] + u[37];
-        J[2] = u[37];
+        Fa[2] = u[37];
         u[37] = ARM3_R(0.8);
         u[27] = u[37] * u[16];
         u[32] = u[2] * u[27];
@@ -2105,7 +2104,7 @@ void arm3_ekf_model(const arm3_real x[], const arm3_real tau[], arm3_real f[], a
         u[30] = x[9];
         u[34] = u[34] + u[30];
         u[34] = -u[34];
-        J[3] = u[34];
+        Fa[3] = u[34];
         u[34] = u[11] * u[40];
         u[10] = u[10] * u[34];
         u[40] = u[12] * u[40];
@@ -2114,22 +2113,22 @@ void arm3_ekf_model(const arm3_real x[], const arm3_real tau[], arm3_real f[], a
         u[14] = u[10] - u[27];
         u[24] = u[14] - u[24];
         u[24] = -u[24];
-        J[4] = u[24];
+        Fa[4] = u[24];
         u[32] = u[5] * u[32];
         u[33] = u[2] * u[33];
         u[32] = u[32] + u[33];
         u[32] = u[0] * u[32];
         u[32] = u[27] + u[32];
-        J[5] = u[32];
+        Fa[5] = u[32];
         u[37] = u[37] * u[9];
         u[1] = u[1] + u[37];
         u[1] = -u[1];
-        J[6] = u[1];
-        J[7] = u[3];
+        Fa[6] = u[1];
+        Fa[7] = u[3];
         u[9] = -u[9];
-        J[8] = u[9];
+        Fa[8] = u[9];
         u[16] = -u[16];
-        J[9] = u[16];
+        Fa[9] = u[16];
         u[16] = (-ARM3_R(0.4));
         u[16] = u[16] * u[2];
         u[2] = u[23] * u[16];
@@ -2141,19 +2140,19 @@ void arm3_ekf_model(const arm3_real x[], const arm3_real tau[], arm3_real f[], a
         u[39] = u[39] * u[15];
         u[2] = u[2] + u[39];
         u[2] = -u[2];
-        J[10] = u[2];
+        Fa[10] = u[2];
         u[2] = u[15] * u[16];
         u[5] = u[23] * u[0];
         u[23] = u[23] * u[5];
         u[2] = u[2] - u[23];
         u[2] = u[2] - u[17];
         u[2] = -u[2];
-        J[11] = u[2];
+        Fa[11] = u[2];
         u[15] = -u[15];
-        J[12] = u[15];
+        Fa[12] = u[15];
         u[2] = ARM3_R(0.0);
-        J[13] = u[2];
-        J[14] = u[2];
+        Fa[13] = u[2];
+        Fa[14] = u[2];
         u[23] = u[12] * u[16];
         u[0] = u[0] + u[31];
         u[5] = u[11] * u[0];
@@ -2173,7 +2172,7 @@ void arm3_ekf_model(const arm3_real x[], const arm3_real tau[], arm3_real f[], a
         u[9] = u[9] * u[26];
         u[5] = u[5] + u[9];
         u[5] = -u[5];
-        J[15] = u[5];
+        Fa[15] = u[5];
         u[23] = u[26] * u[23];
         u[16] = u[29] * u[16];
         u[16] = u[29] * u[16];
@@ -2183,34 +2182,34 @@ void arm3_ekf_model(const arm3_real x[], const arm3_real tau[], arm3_real f[], a
         u[6] = u[6] + u[35];
         u[23] = u[23] - u[6];
         u[23] = -u[23];
-        J[16] = u[23];
+        Fa[16] = u[23];
         u[23] = -u[26];
-        J[17] = u[23];
-        J[18] = u[2];
-        J[19] = u[2];
-        J[20] = u[7];
-        J[21] = u[18];
-        J[22] = u[38];
+        Fa[17] = u[23];
+        Fa[18] = u[2];
+        Fa[19] = u[2];
+        Fa[20] = u[7];
+        Fa[21] = u[18];
+        Fa[22] = u[38];
         u[4] = -u[4];
-        J[23] = u[4];
+        Fa[23] = u[4];
         u[4] = x[14];
         u[14] = u[14] + u[4];
         u[14] = -u[14];
-        J[24] = u[14];
-        J[25] = u[27];
-        J[26] = u[2];
-        J[27] = u[2];
-        J[28] = u[2];
-        J[29] = u[2];
+        Fa[24] = u[14];
+        Fa[25] = u[27];
+        Fa[26] = u[2];
+        Fa[27] = u[2];
+        Fa[28] = u[2];
+        Fa[29] = u[2];
         u[21] = u[21] + u[39];
         u[21] = -u[21];
-        J[30] = u[21];
-        J[31] = u[17];
-        J[32] = u[15];
+        Fa[30] = u[21];
+        Fa[31] = u[17];
+        Fa[32] = u[15];
         u[19] = -u[19];
-        J[33] = u[19];
+        Fa[33] = u[19];
         u[22] = -u[22];
-        J[34] = u[22];
+        Fa[34] = u[22];
         u[22] = (-ARM3_R(0.35));
         u[22] = u[22] * u[11];
         u[11] = u[29] * u[22];
@@ -2221,57 +2220,48 @@ void arm3_ekf_model(const arm3_real x[], const arm3_real tau[], arm3_real f[], a
         u[11] = u[11] + u[0];
         u[11] = u[11] + u[9];
         u[11] = -u[11];
-        J[35] = u[11];
+        Fa[35] = u[11];
         u[26] = u[26] * u[22];
         u[31] = u[29] * u[31];
         u[29] = u[29] * u[31];
         u[26] = u[26] - u[29];
         u[26] = u[26] - u[6];
         u[26] = -u[26];
-        J[36] = u[26];
-        J[37] = u[23];
-        J[38] = u[2];
-        J[39] = u[2];
-        J[40] = u[13];
-        J[41] = u[20];
-        J[42] = u[36];
+        Fa[36] = u[26];
+        Fa[37] = u[23];
+        Fa[38] = u[2];
+        Fa[39] = u[2];
+        Fa[40] = u[13];
+        Fa[41] = u[20];
+        Fa[42] = u[36];
         u[8] = -u[8];
-        J[43] = u[8];
+        Fa[43] = u[8];
         u[10] = -u[10];
-        J[44] = u[10];
+        Fa[44] = u[10];
         u[10] = x[19];
         u[10] = -u[10];
-        J[45] = u[10];
-        J[46] = u[2];
-        J[47] = u[2];
-        J[48] = u[2];
-        J[49] = u[2];
-        J[50] = u[2];
-        J[51] = u[2];
-        J[52] = u[2];
-        J[53] = u[2];
-        J[54] = u[2];
+        Fa[45] = u[10];
+        Fa[46] = u[2];
+        Fa[47] = u[2];
+        Fa[48] = u[2];
+        Fa[49] = u[2];
+        Fa[50] = u[2];
+        Fa[51] = u[2];
+        Fa[52] = u[2];
+        Fa[53] = u[2];
+        Fa[54] = u[2];
         u[0] = u[0] + u[9];
         u[0] = -u[0];
-        J[55] = u[0];
-        J[56] = u[6];
-        J[57] = u[23];
+        Fa[55] = u[0];
+        Fa[56] = u[6];
+        Fa[57] = u[23];
         u[25] = -u[25];
-        J[58] = u[25];
+        Fa[58] = u[25];
         u[28] = -u[28];
-        J[59] = u[28];
+        Fa[59] = u[28];
     }
-    pa_cholesky_solve(ARM3_N, L, ARM3_NX, J);
-    for (i = 0; i < ARM3_NX * ARM3_NX; ++i) F[i] = ARM3_R(0.0);
-    for (i = 0; i < ARM3_N; ++i) {
-        F[i * ARM3_NX + ARM3_N + i] = ARM3_R(1.0);   /* d qdot / d qd = I */
-        for (j = 0; j < ARM3_NX; ++j) F[(ARM3_N + i) * ARM3_NX + j] = J[i * ARM3_NX + j];
-    }
-    for (i = 0; i < ARM3_N; ++i) {         /* Eq. (18) */
-        f[i] = x[ARM3_N + i];
-        f[ARM3_N + i] = qdd[i];
-    }
-    for (i = 2 * ARM3_N; i < ARM3_NX; ++i) f[i] = ARM3_R(0.0);
+    pa_cholesky_solve(ARM3_N, L, ARM3_NX, Fa);   /* Fa = d qdd / dx */
+    for (i = 0; i < ARM3_N; ++i) qdd[i] = acc[i];
     for (i = 0; i < ARM3_N * ARM3_N; ++i) Minv[i] = ARM3_R(0.0);
     for (i = 0; i < ARM3_N; ++i) Minv[i * ARM3_N + i] = ARM3_R(1.0);
     pa_cholesky_solve(ARM3_N, L, ARM3_N, Minv);   /* block of Gw, Eq. (21) */

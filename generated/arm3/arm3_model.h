@@ -59,7 +59,10 @@ void arm3_inverse_dynamics(const arm3_real q[], const arm3_real qd[], const arm3
 void arm3_ekf_f(const arm3_real x[], const arm3_real tau[], arm3_real f[]);
 void arm3_ekf_jacobian(const arm3_real x[], const arm3_real tau[], arm3_real F[]);
 void arm3_ekf_noise_input(const arm3_real x[], arm3_real Gw[]);
-/* f, F and the M^-1 block of Gw together, with one factorisation (the EKF step) */
-void arm3_ekf_model(const arm3_real x[], const arm3_real tau[], arm3_real f[], arm3_real F[], arm3_real Minv[]);
+/* The EKF step's kernel: the blocks of f, F and Gw that depend on x, with one
+ * factorisation and no constant entries written: qdd (f = [qd, qdd, 0]), Fa = d qdd / dx
+ * (N x NX: F = [[0, I, 0], [Fa], [0, 0, 0]]) and M^-1 (Gw = [[0, 0], [M^-1, 0], [0, I]]);
+ * all NaN if M is not positive definite at x. */
+void arm3_ekf_model(const arm3_real x[], const arm3_real tau[], arm3_real qdd[], arm3_real Fa[], arm3_real Minv[]);
 
 #endif /* ARM3_MODEL_H */

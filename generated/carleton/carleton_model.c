@@ -177,12 +177,11 @@ void carleton_ekf_noise_input(const carleton_real x[], carleton_real Gw[])
     for (i = 0; i < CARLETON_P; ++i) Gw[(2 * CARLETON_N + i) * CARLETON_NW + CARLETON_N + i] = CARLETON_R(1.0);
 }
 
-void carleton_ekf_model(const carleton_real x[], const carleton_real tau[], carleton_real f[], carleton_real F[], carleton_real Minv[])
+void carleton_ekf_model(const carleton_real x[], const carleton_real tau[], carleton_real qdd[], carleton_real Fa[], carleton_real Minv[])
 {
     carleton_real L[CARLETON_N * CARLETON_N];
-    carleton_real qdd[CARLETON_N];
-    carleton_real J[CARLETON_N * CARLETON_NX];
-    int i, j;
+    carleton_real acc[CARLETON_N];
+    int i;
     const carleton_real t0 = (x[0] - x[1]);
     const carleton_real t1 = CARLETON_COS(t0);
     const carleton_real t2 = (t1*x[6]);
@@ -195,43 +194,34 @@ void carleton_ekf_model(const carleton_real x[], const carleton_real tau[], carl
     L[0] = x[4];
     L[2] = t2;
     L[3] = x[5];
-    qdd[0] = (tau[0] - (t5*x[6]));
-    qdd[1] = (tau[1] + (t4*t6*x[6]));
+    acc[0] = (tau[0] - (t5*x[6]));
+    acc[1] = (tau[1] + (t4*t6*x[6]));
     if (pa_cholesky(CARLETON_N, L) != 0) {
-        for (i = 0; i < CARLETON_NX * CARLETON_NX; ++i) F[i] = ((carleton_real)NAN);
-        for (i = 0; i < CARLETON_NX; ++i) f[i] = ((carleton_real)NAN);
+        for (i = 0; i < CARLETON_N; ++i) qdd[i] = ((carleton_real)NAN);
+        for (i = 0; i < CARLETON_N * CARLETON_NX; ++i) Fa[i] = ((carleton_real)NAN);
         for (i = 0; i < CARLETON_N * CARLETON_N; ++i) Minv[i] = ((carleton_real)NAN);
         return;
     }
-    pa_cholesky_solve(CARLETON_N, L, 1, qdd);
+    pa_cholesky_solve(CARLETON_N, L, 1, acc);   /* Eq. (19) */
     /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */
-    const carleton_real t8 = ((qdd[1]*t7) - (t2*t3));
-    const carleton_real t10 = ((qdd[0]*t7) + (t2*t6));
-    J[0] = t8;
-    J[1] = (-t8);
-    J[2] = CARLETON_R(0.0);
-    J[3] = (-(x[3]*t9));
-    J[4] = (-qdd[0]);
-    J[5] = CARLETON_R(0.0);
-    J[6] = (-t5 - (qdd[1]*t1));
-    J[7] = t10;
-    J[8] = (-t10);
-    J[9] = (x[2]*t9);
-    J[10] = CARLETON_R(0.0);
-    J[11] = CARLETON_R(0.0);
-    J[12] = (-qdd[1]);
-    J[13] = (-(qdd[0]*t1) + (t4*t6));
-    pa_cholesky_solve(CARLETON_N, L, CARLETON_NX, J);
-    for (i = 0; i < CARLETON_NX * CARLETON_NX; ++i) F[i] = CARLETON_R(0.0);
-    for (i = 0; i < CARLETON_N; ++i) {
-        F[i * CARLETON_NX + CARLETON_N + i] = CARLETON_R(1.0);   /* d qdot / d qd = I */
-        for (j = 0; j < CARLETON_NX; ++j) F[(CARLETON_N + i) * CARLETON_NX + j] = J[i * CARLETON_NX + j];
-    }
-    for (i = 0; i < CARLETON_N; ++i) {         /* Eq. (18) */
-        f[i] = x[CARLETON_N + i];
-        f[CARLETON_N + i] = qdd[i];
-    }
-    for (i = 2 * CARLETON_N; i < CARLETON_NX; ++i) f[i] = CARLETON_R(0.0);
+    const carleton_real t8 = ((acc[1]*t7) - (t2*t3));
+    const carleton_real t10 = ((acc[0]*t7) + (t2*t6));
+    Fa[0] = t8;
+    Fa[1] = (-t8);
+    Fa[2] = CARLETON_R(0.0);
+    Fa[3] = (-(x[3]*t9));
+    Fa[4] = (-acc[0]);
+    Fa[5] = CARLETON_R(0.0);
+    Fa[6] = (-t5 - (acc[1]*t1));
+    Fa[7] = t10;
+    Fa[8] = (-t10);
+    Fa[9] = (x[2]*t9);
+    Fa[10] = CARLETON_R(0.0);
+    Fa[11] = CARLETON_R(0.0);
+    Fa[12] = (-acc[1]);
+    Fa[13] = (-(acc[0]*t1) + (t4*t6));
+    pa_cholesky_solve(CARLETON_N, L, CARLETON_NX, Fa);   /* Fa = d qdd / dx */
+    for (i = 0; i < CARLETON_N; ++i) qdd[i] = acc[i];
     for (i = 0; i < CARLETON_N * CARLETON_N; ++i) Minv[i] = CARLETON_R(0.0);
     for (i = 0; i < CARLETON_N; ++i) Minv[i * CARLETON_N + i] = CARLETON_R(1.0);
     pa_cholesky_solve(CARLETON_N, L, CARLETON_N, Minv);   /* block of Gw, Eq. (21) */

@@ -59,7 +59,10 @@ void carleton_inverse_dynamics(const carleton_real q[], const carleton_real qd[]
 void carleton_ekf_f(const carleton_real x[], const carleton_real tau[], carleton_real f[]);
 void carleton_ekf_jacobian(const carleton_real x[], const carleton_real tau[], carleton_real F[]);
 void carleton_ekf_noise_input(const carleton_real x[], carleton_real Gw[]);
-/* f, F and the M^-1 block of Gw together, with one factorisation (the EKF step) */
-void carleton_ekf_model(const carleton_real x[], const carleton_real tau[], carleton_real f[], carleton_real F[], carleton_real Minv[]);
+/* The EKF step's kernel: the blocks of f, F and Gw that depend on x, with one
+ * factorisation and no constant entries written: qdd (f = [qd, qdd, 0]), Fa = d qdd / dx
+ * (N x NX: F = [[0, I, 0], [Fa], [0, 0, 0]]) and M^-1 (Gw = [[0, 0], [M^-1, 0], [0, I]]);
+ * all NaN if M is not positive definite at x. */
+void carleton_ekf_model(const carleton_real x[], const carleton_real tau[], carleton_real qdd[], carleton_real Fa[], carleton_real Minv[]);
 
 #endif /* CARLETON_MODEL_H */

@@ -59,7 +59,10 @@ void panda_inverse_dynamics(const panda_real q[], const panda_real qd[], const p
 void panda_ekf_f(const panda_real x[], const panda_real tau[], panda_real f[]);
 void panda_ekf_jacobian(const panda_real x[], const panda_real tau[], panda_real F[]);
 void panda_ekf_noise_input(const panda_real x[], panda_real Gw[]);
-/* f, F and the M^-1 block of Gw together, with one factorisation (the EKF step) */
-void panda_ekf_model(const panda_real x[], const panda_real tau[], panda_real f[], panda_real F[], panda_real Minv[]);
+/* The EKF step's kernel: the blocks of f, F and Gw that depend on x, with one
+ * factorisation and no constant entries written: qdd (f = [qd, qdd, 0]), Fa = d qdd / dx
+ * (N x NX: F = [[0, I, 0], [Fa], [0, 0, 0]]) and M^-1 (Gw = [[0, 0], [M^-1, 0], [0, I]]);
+ * all NaN if M is not positive definite at x. */
+void panda_ekf_model(const panda_real x[], const panda_real tau[], panda_real qdd[], panda_real Fa[], panda_real Minv[]);
 
 #endif /* PANDA_MODEL_H */

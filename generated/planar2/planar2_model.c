@@ -187,12 +187,11 @@ void planar2_ekf_noise_input(const planar2_real x[], planar2_real Gw[])
     for (i = 0; i < PLANAR2_P; ++i) Gw[(2 * PLANAR2_N + i) * PLANAR2_NW + PLANAR2_N + i] = PLANAR2_R(1.0);
 }
 
-void planar2_ekf_model(const planar2_real x[], const planar2_real tau[], planar2_real f[], planar2_real F[], planar2_real Minv[])
+void planar2_ekf_model(const planar2_real x[], const planar2_real tau[], planar2_real qdd[], planar2_real Fa[], planar2_real Minv[])
 {
     planar2_real L[PLANAR2_N * PLANAR2_N];
-    planar2_real qdd[PLANAR2_N];
-    planar2_real J[PLANAR2_N * PLANAR2_NX];
-    int i, j;
+    planar2_real acc[PLANAR2_N];
+    int i;
     const planar2_real t0 = (PLANAR2_R(2.0)*x[5]);
     const planar2_real t1 = PLANAR2_COS(x[1]);
     const planar2_real t2 = (t0*t1);
@@ -208,40 +207,31 @@ void planar2_ekf_model(const planar2_real x[], const planar2_real tau[], planar2
     L[0] = (t0 + t2 + x[4]);
     L[2] = (t3 + x[5]);
     L[3] = x[5];
-    qdd[0] = (tau[0] + (x[2]*t7) + (t4*t5*x[5]));
-    qdd[1] = (tau[1] - (t9*x[5]));
+    acc[0] = (tau[0] + (x[2]*t7) + (t4*t5*x[5]));
+    acc[1] = (tau[1] - (t9*x[5]));
     if (pa_cholesky(PLANAR2_N, L) != 0) {
-        for (i = 0; i < PLANAR2_NX * PLANAR2_NX; ++i) F[i] = ((planar2_real)NAN);
-        for (i = 0; i < PLANAR2_NX; ++i) f[i] = ((planar2_real)NAN);
+        for (i = 0; i < PLANAR2_N; ++i) qdd[i] = ((planar2_real)NAN);
+        for (i = 0; i < PLANAR2_N * PLANAR2_NX; ++i) Fa[i] = ((planar2_real)NAN);
         for (i = 0; i < PLANAR2_N * PLANAR2_N; ++i) Minv[i] = ((planar2_real)NAN);
         return;
     }
-    pa_cholesky_solve(PLANAR2_N, L, 1, qdd);
+    pa_cholesky_solve(PLANAR2_N, L, 1, acc);   /* Eq. (19) */
     /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */
-    const planar2_real t12 = (PLANAR2_R(2.0)*qdd[0]);
-    J[0] = PLANAR2_R(0.0);
-    J[1] = ((qdd[0]*t6) + (qdd[1]*t10) + (t3*t5) + (x[2]*x[3]*t2));
-    J[2] = t7;
-    J[3] = (t11 + t7);
-    J[4] = (-qdd[0]);
-    J[5] = (-qdd[1] - t12 - (qdd[1]*t1) - (t1*t12) + (t4*t5) + (PLANAR2_R(2.0)*x[2]*x[3]*t4));
-    J[6] = PLANAR2_R(0.0);
-    J[7] = ((qdd[0]*t10) - (t3*t8));
-    J[8] = (-t11);
-    J[9] = PLANAR2_R(0.0);
-    J[10] = PLANAR2_R(0.0);
-    J[11] = (-qdd[0] - qdd[1] - t9 - (qdd[0]*t1));
-    pa_cholesky_solve(PLANAR2_N, L, PLANAR2_NX, J);
-    for (i = 0; i < PLANAR2_NX * PLANAR2_NX; ++i) F[i] = PLANAR2_R(0.0);
-    for (i = 0; i < PLANAR2_N; ++i) {
-        F[i * PLANAR2_NX + PLANAR2_N + i] = PLANAR2_R(1.0);   /* d qdot / d qd = I */
-        for (j = 0; j < PLANAR2_NX; ++j) F[(PLANAR2_N + i) * PLANAR2_NX + j] = J[i * PLANAR2_NX + j];
-    }
-    for (i = 0; i < PLANAR2_N; ++i) {         /* Eq. (18) */
-        f[i] = x[PLANAR2_N + i];
-        f[PLANAR2_N + i] = qdd[i];
-    }
-    for (i = 2 * PLANAR2_N; i < PLANAR2_NX; ++i) f[i] = PLANAR2_R(0.0);
+    const planar2_real t12 = (PLANAR2_R(2.0)*acc[0]);
+    Fa[0] = PLANAR2_R(0.0);
+    Fa[1] = ((acc[0]*t6) + (acc[1]*t10) + (t3*t5) + (x[2]*x[3]*t2));
+    Fa[2] = t7;
+    Fa[3] = (t11 + t7);
+    Fa[4] = (-acc[0]);
+    Fa[5] = (-acc[1] - t12 - (acc[1]*t1) - (t1*t12) + (t4*t5) + (PLANAR2_R(2.0)*x[2]*x[3]*t4));
+    Fa[6] = PLANAR2_R(0.0);
+    Fa[7] = ((acc[0]*t10) - (t3*t8));
+    Fa[8] = (-t11);
+    Fa[9] = PLANAR2_R(0.0);
+    Fa[10] = PLANAR2_R(0.0);
+    Fa[11] = (-acc[0] - acc[1] - t9 - (acc[0]*t1));
+    pa_cholesky_solve(PLANAR2_N, L, PLANAR2_NX, Fa);   /* Fa = d qdd / dx */
+    for (i = 0; i < PLANAR2_N; ++i) qdd[i] = acc[i];
     for (i = 0; i < PLANAR2_N * PLANAR2_N; ++i) Minv[i] = PLANAR2_R(0.0);
     for (i = 0; i < PLANAR2_N; ++i) Minv[i * PLANAR2_N + i] = PLANAR2_R(1.0);
     pa_cholesky_solve(PLANAR2_N, L, PLANAR2_N, Minv);   /* block of Gw, Eq. (21) */

@@ -59,7 +59,10 @@ void planar2_inverse_dynamics(const planar2_real q[], const planar2_real qd[], c
 void planar2_ekf_f(const planar2_real x[], const planar2_real tau[], planar2_real f[]);
 void planar2_ekf_jacobian(const planar2_real x[], const planar2_real tau[], planar2_real F[]);
 void planar2_ekf_noise_input(const planar2_real x[], planar2_real Gw[]);
-/* f, F and the M^-1 block of Gw together, with one factorisation (the EKF step) */
-void planar2_ekf_model(const planar2_real x[], const planar2_real tau[], planar2_real f[], planar2_real F[], planar2_real Minv[]);
+/* The EKF step's kernel: the blocks of f, F and Gw that depend on x, with one
+ * factorisation and no constant entries written: qdd (f = [qd, qdd, 0]), Fa = d qdd / dx
+ * (N x NX: F = [[0, I, 0], [Fa], [0, 0, 0]]) and M^-1 (Gw = [[0, 0], [M^-1, 0], [0, I]]);
+ * all NaN if M is not positive definite at x. */
+void planar2_ekf_model(const planar2_real x[], const planar2_real tau[], planar2_real qdd[], planar2_real Fa[], planar2_real Minv[]);
 
 #endif /* PLANAR2_MODEL_H */

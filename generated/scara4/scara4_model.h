@@ -59,7 +59,10 @@ void scara4_inverse_dynamics(const scara4_real q[], const scara4_real qd[], cons
 void scara4_ekf_f(const scara4_real x[], const scara4_real tau[], scara4_real f[]);
 void scara4_ekf_jacobian(const scara4_real x[], const scara4_real tau[], scara4_real F[]);
 void scara4_ekf_noise_input(const scara4_real x[], scara4_real Gw[]);
-/* f, F and the M^-1 block of Gw together, with one factorisation (the EKF step) */
-void scara4_ekf_model(const scara4_real x[], const scara4_real tau[], scara4_real f[], scara4_real F[], scara4_real Minv[]);
+/* The EKF step's kernel: the blocks of f, F and Gw that depend on x, with one
+ * factorisation and no constant entries written: qdd (f = [qd, qdd, 0]), Fa = d qdd / dx
+ * (N x NX: F = [[0, I, 0], [Fa], [0, 0, 0]]) and M^-1 (Gw = [[0, 0], [M^-1, 0], [0, I]]);
+ * all NaN if M is not positive definite at x. */
+void scara4_ekf_model(const scara4_real x[], const scara4_real tau[], scara4_real qdd[], scara4_real Fa[], scara4_real Minv[]);
 
 #endif /* SCARA4_MODEL_H */

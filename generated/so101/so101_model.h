@@ -59,7 +59,10 @@ void so101_inverse_dynamics(const so101_real q[], const so101_real qd[], const s
 void so101_ekf_f(const so101_real x[], const so101_real tau[], so101_real f[]);
 void so101_ekf_jacobian(const so101_real x[], const so101_real tau[], so101_real F[]);
 void so101_ekf_noise_input(const so101_real x[], so101_real Gw[]);
-/* f, F and the M^-1 block of Gw together, with one factorisation (the EKF step) */
-void so101_ekf_model(const so101_real x[], const so101_real tau[], so101_real f[], so101_real F[], so101_real Minv[]);
+/* The EKF step's kernel: the blocks of f, F and Gw that depend on x, with one
+ * factorisation and no constant entries written: qdd (f = [qd, qdd, 0]), Fa = d qdd / dx
+ * (N x NX: F = [[0, I, 0], [Fa], [0, 0, 0]]) and M^-1 (Gw = [[0, 0], [M^-1, 0], [0, I]]);
+ * all NaN if M is not positive definite at x. */
+void so101_ekf_model(const so101_real x[], const so101_real tau[], so101_real qdd[], so101_real Fa[], so101_real Minv[]);
 
 #endif /* SO101_MODEL_H */

@@ -59,7 +59,10 @@ void ur5_inverse_dynamics(const ur5_real q[], const ur5_real qd[], const ur5_rea
 void ur5_ekf_f(const ur5_real x[], const ur5_real tau[], ur5_real f[]);
 void ur5_ekf_jacobian(const ur5_real x[], const ur5_real tau[], ur5_real F[]);
 void ur5_ekf_noise_input(const ur5_real x[], ur5_real Gw[]);
-/* f, F and the M^-1 block of Gw together, with one factorisation (the EKF step) */
-void ur5_ekf_model(const ur5_real x[], const ur5_real tau[], ur5_real f[], ur5_real F[], ur5_real Minv[]);
+/* The EKF step's kernel: the blocks of f, F and Gw that depend on x, with one
+ * factorisation and no constant entries written: qdd (f = [qd, qdd, 0]), Fa = d qdd / dx
+ * (N x NX: F = [[0, I, 0], [Fa], [0, 0, 0]]) and M^-1 (Gw = [[0, 0], [M^-1, 0], [0, I]]);
+ * all NaN if M is not positive definite at x. */
+void ur5_ekf_model(const ur5_real x[], const ur5_real tau[], ur5_real qdd[], ur5_real Fa[], ur5_real Minv[]);
 
 #endif /* UR5_MODEL_H */
