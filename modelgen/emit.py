@@ -7,6 +7,7 @@ no timestamps, sorted keys, and SymPy's canonical CSE ordering.
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import sympy as sp
@@ -34,6 +35,68 @@ def cholesky_ops(n: int) -> int:
 def cholesky_solve_ops(n: int, m: int) -> int:
     """Flops of pa_cholesky_solve for m right-hand sides."""
     return 2 * n * n * m
+
+
+@dataclass(frozen=True)
+class Kernel:
+    """One model kernel: `void <name>_<kernel>(const real <inputs>[]..., real <outputs>[]...)`.
+    `doc` holds the comment lines written above its prototype in `<name>_model.h`."""
+    name: str
+    inputs: tuple
+    outputs: tuple
+    doc: tuple = ()
+
+
+# Array sizes by argument name, in the header's macros (N joints, P parameters, NX = 2N + P,
+# NW = N + P); matrices are row-major.
+ARRAY_SHAPES = {"q": ("N",), "qd": ("N",), "v": ("N",), "a": ("N",), "qdd": ("N",),
+                "tau": ("N",), "theta": ("P",), "x": ("NX",), "M": ("N", "N"), "C": ("N", "N"),
+                "g": ("N",), "h": ("N",), "Y": ("N", "P"), "tau0": ("N",), "f": ("NX",),
+                "F": ("NX", "NX"), "Gw": ("NX", "NW"), "Fa": ("N", "NX"), "Minv": ("N", "N")}
+
+# The one list of model kernels: definitions (ModelEmitter.source, in this order), prototypes
+# (ModelEmitter.header), model.json's "kernels" (and through it the benchmark harness) and the
+# cffi declarations (read from the header).
+KERNELS = (
+    Kernel("mass_matrix", ("q", "theta"), ("M",)),
+    Kernel("coriolis_matrix", ("q", "qd", "theta"), ("C",),
+           ("/* Christoffel form: Mdot - 2C is skew-symmetric */",)),
+    Kernel("gravity", ("q", "theta"), ("g",)),
+    Kernel("bias", ("q", "qd", "theta"), ("h",),
+           ("/* h = C(q, qd) qd + G(q) + friction(qd): with M, the model torque of every law */",)),
+    Kernel("regressor", ("q", "qd", "v", "a"), ("Y",),
+           ("/* Slotine-Li regressor: Y*theta = M(q) a + C(q, qd) v + G(q); Y is N x P */",)),
+    Kernel("regressor_offset", ("q", "qd", "v", "a"), ("tau0",),
+           ("/* tau0 = M a + C v + G - Y theta: the share of link quantities that are numbers in a",
+            " * `parameters = [list]` spec (identically zero otherwise) */")),
+    Kernel("inverse_dynamics", ("q", "qd", "qdd"), ("tau",),
+           ("/* Inverse dynamics at the spec's true parameters (numbers folded into the code) */",)),
+    Kernel("ekf_f", ("x", "tau"), ("f",),
+           ("/* EKF model on x = [q, qd, theta] (Eqs. 18-21): f, F = df/dx (NX x NX) and the noise",
+            " * input matrix Gw (NX x NW). M is factorised by Cholesky; if it is not positive",
+            " * definite at x, every output element is NaN. */")),
+    Kernel("ekf_jacobian", ("x", "tau"), ("F",)),
+    Kernel("ekf_noise_input", ("x",), ("Gw",)),
+    Kernel("ekf_model", ("x", "tau"), ("qdd", "Fa", "Minv"),
+           ("/* The EKF step's kernel: the blocks of f, F and Gw that depend on x, with one",
+            " * factorisation and no constant entries written: qdd (f = [qd, qdd, 0]), Fa = d qdd / dx",
+            " * (N x NX: F = [[0, I, 0], [Fa], [0, 0, 0]]) and M^-1 (Gw = [[0, 0], [M^-1, 0], [0, I]]);",
+            " * all NaN if M is not positive definite at x. */")),
+)
+KERNEL = {k.name: k for k in KERNELS}
+
+
+def signature(kernel: Kernel, real: str) -> str:
+    return ", ".join([f"const {real} {a}[]" for a in kernel.inputs]
+                     + [f"{real} {a}[]" for a in kernel.outputs])
+
+
+def kernels_json(n: int, p: int) -> list:
+    """model.json's "kernels": name, and each argument with its shape in numbers."""
+    size = {"N": n, "P": p, "NX": 2 * n + p, "NW": n + p}
+    arg = lambda a: {"name": a, "shape": [size[d] for d in ARRAY_SHAPES[a]]}  # noqa: E731
+    return [{"name": k.name, "inputs": [arg(a) for a in k.inputs],
+             "outputs": [arg(a) for a in k.outputs]} for k in KERNELS]
 
 
 class Block:
@@ -104,11 +167,14 @@ class ModelEmitter:
     def _printer(self, groups):
         return CPrinter(self.name, _arg_map(groups))
 
-    def _function(self, kernel, signature, args, body_lines, extra_ops=0, ops=0):
-        used = _used_arrays(body_lines, args)
+    def _function(self, kernel, body_lines, extra_ops=0, ops=0):
+        """The C definition of a KERNELS entry (inputs that the body never reads are cast to
+        void)."""
+        k = KERNEL[kernel]
+        used = _used_arrays(body_lines, list(k.inputs))
         self.ops[kernel] = ops + extra_ops
-        lines = [f"void {self.name}_{kernel}({signature})", "{"]
-        lines += _unused(used, args)
+        lines = [f"void {self.name}_{kernel}({signature(k, self.real)})", "{"]
+        lines += _unused(used, list(k.inputs))
         lines += body_lines
         lines.append("}")
         return "\n".join(lines)
@@ -145,46 +211,36 @@ class ModelEmitter:
 
     # --- kernels -------------------------------------------------------------------------
     def mass_matrix(self):
-        d, r = self.d, self.real
+        d = self.d
         pr = self._printer({"q": (d.q, 0), "theta": (d.theta, 0)})
         b = self._block(pr, self._matrix_assignments("M", d.M, triangle="upper"))
         body = b.early_lines + self._symmetric_copy("M", d.n)
-        return self._function("mass_matrix",
-                              f"const {r} q[], const {r} theta[], {r} M[]",
-                              ["q", "theta"], body, ops=pr.ops)
+        return self._function("mass_matrix", body, ops=pr.ops)
 
     def coriolis_matrix(self):
-        d, r = self.d, self.real
+        d = self.d
         pr = self._printer({"q": (d.q, 0), "qd": (d.qd, 0), "theta": (d.theta, 0)})
         b = self._block(pr, self._matrix_assignments("C", d.C))
-        return self._function("coriolis_matrix",
-                              f"const {r} q[], const {r} qd[], const {r} theta[], {r} C[]",
-                              ["q", "qd", "theta"], b.early_lines, ops=pr.ops)
+        return self._function("coriolis_matrix", b.early_lines, ops=pr.ops)
 
     def gravity(self):
-        d, r = self.d, self.real
+        d = self.d
         pr = self._printer({"q": (d.q, 0), "theta": (d.theta, 0)})
         b = self._block(pr, self._matrix_assignments("g", d.G))
-        return self._function("gravity", f"const {r} q[], const {r} theta[], {r} g[]",
-                              ["q", "theta"], b.early_lines, ops=pr.ops)
+        return self._function("gravity", b.early_lines, ops=pr.ops)
 
     def bias(self):
         """h = C(q, qd) qd + G(q) (+ friction): every torque of Eq. (1) but M qdd."""
-        d, r = self.d, self.real
+        d = self.d
         pr = self._printer({"q": (d.q, 0), "qd": (d.qd, 0), "theta": (d.theta, 0)})
         b = self._block(pr, self._matrix_assignments("h", d.bias))
-        return self._function("bias",
-                              f"const {r} q[], const {r} qd[], const {r} theta[], {r} h[]",
-                              ["q", "qd", "theta"], b.early_lines, ops=pr.ops)
+        return self._function("bias", b.early_lines, ops=pr.ops)
 
     def regressor(self):
-        d, r = self.d, self.real
+        d = self.d
         pr = self._printer({"q": (d.q, 0), "qd": (d.qd, 0), "v": (d.v, 0), "a": (d.a, 0)})
         b = self._block(pr, self._matrix_assignments("Y", d.Y))
-        return self._function(
-            "regressor",
-            f"const {r} q[], const {r} qd[], const {r} v[], const {r} a[], {r} Y[]",
-            ["q", "qd", "v", "a"], b.early_lines, ops=pr.ops)
+        return self._function("regressor", b.early_lines, ops=pr.ops)
 
     def ekf_f(self):
         d, r, N = self.d, self.real, self.NAME
@@ -209,29 +265,23 @@ class ModelEmitter:
             "    }",
             f"    for (i = 2 * {N}_N; i < {N}_NX; ++i) f[i] = {N}_R(0.0);",
         ]
-        return self._function("ekf_f", f"const {r} x[], const {r} tau[], {r} f[]",
-                              ["x", "tau"], body,
+        return self._function("ekf_f", body,
                               ops=pr.ops, extra_ops=cholesky_ops(n) + cholesky_solve_ops(n, 1))
 
     def regressor_offset(self):
         """tau0 with Y theta + tau0 = M a + C v + G (+ friction): the torque of the link
         quantities that are numbers (a `parameters = [list]` spec); zero otherwise."""
-        d, r = self.d, self.real
+        d = self.d
         pr = self._printer({"q": (d.q, 0), "qd": (d.qd, 0), "v": (d.v, 0), "a": (d.a, 0)})
         b = self._block(pr, self._matrix_assignments("tau0", d.Y0))
-        return self._function(
-            "regressor_offset",
-            f"const {r} q[], const {r} qd[], const {r} v[], const {r} a[], {r} tau0[]",
-            ["q", "qd", "v", "a"], b.early_lines, ops=pr.ops)
+        return self._function("regressor_offset", b.early_lines, ops=pr.ops)
 
     def inverse_dynamics(self):
         """tau = M qdd + C qd + G (+ friction) at the spec's true parameters, numbers folded."""
-        d, r = self.d, self.real
+        d = self.d
         pr = self._printer({"q": (d.q, 0), "qd": (d.qd, 0), "qdd": (d.a, 0)})
         b = self._block(pr, self._matrix_assignments("tau", d.inverse_dynamics))
-        return self._function(
-            "inverse_dynamics", f"const {r} q[], const {r} qd[], const {r} qdd[], {r} tau[]",
-            ["q", "qd", "qdd"], b.early_lines, ops=pr.ops)
+        return self._function("inverse_dynamics", b.early_lines, ops=pr.ops)
 
     def _ekf_blocks(self, J_array, qdd_array):
         """(printer, block) of the EKF kernels: early = the lower triangle of M into L and
@@ -269,8 +319,7 @@ class ModelEmitter:
             "    }",
         ]
         extra = cholesky_ops(n) + cholesky_solve_ops(n, 1 + nx)
-        return self._function("ekf_jacobian", f"const {r} x[], const {r} tau[], {r} F[]",
-                              ["x", "tau"], body, ops=pr.ops, extra_ops=extra)
+        return self._function("ekf_jacobian", body, ops=pr.ops, extra_ops=extra)
 
     def ekf_model(self):
         """The EKF step's kernel: only the blocks of f, F and Gw that are not constant, with one
@@ -298,9 +347,7 @@ class ModelEmitter:
             f"    pa_cholesky_solve({N}_N, L, {N}_N, Minv);   /* block of Gw, Eq. (21) */",
         ]
         extra = cholesky_ops(n) + cholesky_solve_ops(n, 1 + nx) + cholesky_solve_ops(n, n)
-        return self._function("ekf_model",
-                              f"const {r} x[], const {r} tau[], {r} qdd[], {r} Fa[], {r} Minv[]",
-                              ["x", "tau"], body, ops=pr.ops, extra_ops=extra)
+        return self._function("ekf_model", body, ops=pr.ops, extra_ops=extra)
 
     def ekf_noise_input(self):
         d, r, N = self.d, self.real, self.NAME
@@ -323,15 +370,13 @@ class ModelEmitter:
             f"        for (j = 0; j < {N}_N; ++j) Gw[({N}_N + i) * {N}_NW + j] = Minv[i * {N}_N + j];",
             f"    for (i = 0; i < {N}_P; ++i) Gw[(2 * {N}_N + i) * {N}_NW + {N}_N + i] = {N}_R(1.0);",
         ]
-        return self._function("ekf_noise_input", f"const {r} x[], {r} Gw[]", ["x"], body,
+        return self._function("ekf_noise_input", body,
                               ops=pr.ops,
                               extra_ops=cholesky_ops(n) + cholesky_solve_ops(n, n))
 
     # --- files ---------------------------------------------------------------------------
     def source(self):
-        funcs = [self.mass_matrix(), self.coriolis_matrix(), self.gravity(), self.bias(),
-                 self.regressor(), self.regressor_offset(), self.inverse_dynamics(), self.ekf_f(),
-                 self.ekf_jacobian(), self.ekf_noise_input(), self.ekf_model()]
+        funcs = [getattr(self, k.name)() for k in KERNELS]
         N = self.NAME
         pre = [
             f'#include "{self.name}_model.h"',
@@ -392,30 +437,8 @@ class ModelEmitter:
             "#endif",
             "",
             "/* Matrices are row-major. */",
-            f"void {nm}_mass_matrix(const {r} q[], const {r} theta[], {r} M[]);",
-            "/* Christoffel form: Mdot - 2C is skew-symmetric */",
-            f"void {nm}_coriolis_matrix(const {r} q[], const {r} qd[], const {r} theta[], {r} C[]);",
-            f"void {nm}_gravity(const {r} q[], const {r} theta[], {r} g[]);",
-            "/* h = C(q, qd) qd + G(q) + friction(qd): with M, the model torque of every law */",
-            f"void {nm}_bias(const {r} q[], const {r} qd[], const {r} theta[], {r} h[]);",
-            "/* Slotine-Li regressor: Y*theta = M(q) a + C(q, qd) v + G(q); Y is N x P */",
-            f"void {nm}_regressor(const {r} q[], const {r} qd[], const {r} v[], const {r} a[], {r} Y[]);",
-            "/* tau0 = M a + C v + G - Y theta: the share of link quantities that are numbers in a",
-            " * `parameters = [list]` spec (identically zero otherwise) */",
-            f"void {nm}_regressor_offset(const {r} q[], const {r} qd[], const {r} v[], const {r} a[], {r} tau0[]);",
-            "/* Inverse dynamics at the spec's true parameters (numbers folded into the code) */",
-            f"void {nm}_inverse_dynamics(const {r} q[], const {r} qd[], const {r} qdd[], {r} tau[]);",
-            "/* EKF model on x = [q, qd, theta] (Eqs. 18-21): f, F = df/dx (NX x NX) and the noise",
-            " * input matrix Gw (NX x NW). M is factorised by Cholesky; if it is not positive",
-            " * definite at x, every output element is NaN. */",
-            f"void {nm}_ekf_f(const {r} x[], const {r} tau[], {r} f[]);",
-            f"void {nm}_ekf_jacobian(const {r} x[], const {r} tau[], {r} F[]);",
-            f"void {nm}_ekf_noise_input(const {r} x[], {r} Gw[]);",
-            "/* The EKF step's kernel: the blocks of f, F and Gw that depend on x, with one",
-            " * factorisation and no constant entries written: qdd (f = [qd, qdd, 0]), Fa = d qdd / dx",
-            " * (N x NX: F = [[0, I, 0], [Fa], [0, 0, 0]]) and M^-1 (Gw = [[0, 0], [M^-1, 0], [0, I]]);",
-            " * all NaN if M is not positive definite at x. */",
-            f"void {nm}_ekf_model(const {r} x[], const {r} tau[], {r} qdd[], {r} Fa[], {r} Minv[]);",
+            *(line for k in KERNELS
+              for line in (*k.doc, f"void {nm}_{k.name}({signature(k, r)});")),
             "",
             f"#endif /* {N}_MODEL_H */",
         ]
@@ -444,6 +467,7 @@ def model_json(spec: Spec, deriv: Derivation, ops: dict) -> str:
                         "bounds": list(p.bounds)} for p in spec.parameters],
         "torque_limit": list(spec.torque_limit) if spec.torque_limit else None,
         "ops": dict(ops),
+        "kernels": kernels_json(deriv.n, deriv.p),
     }
     pset = spec.parameter_set
     if pset is not None:   # serial robots: theta in terms of the standard link quantities

@@ -177,16 +177,14 @@ def pinocchio_program() -> Path:
 
 
 def kernel_signature(robot: str, kernel: str, generated: Path = GENERATED) -> list[tuple[bool, str]]:
-    """[(is_input, name)] of a generated kernel's array arguments, from its prototype."""
-    header = (generated / robot / f"{robot}_model.h").read_text()
-    m = re.search(rf"void {robot}_{kernel}\(([^)]*)\);", header)
-    if m is None:
-        raise RuntimeError(f"{robot}_model.h declares no {robot}_{kernel}")
-    args = []
-    for arg in m.group(1).split(","):
-        name = re.search(r"(\w+)\s*\[\]", arg)
-        args.append((arg.strip().startswith("const"), name.group(1)))
-    return args
+    """[(is_input, name)] of a generated kernel's array arguments, in order, from the kernel
+    table in its model.json (modelgen.emit.KERNELS)."""
+    table = json.loads((generated / robot / "model.json").read_text()).get("kernels", [])
+    entry = next((k for k in table if k["name"] == kernel), None)
+    if entry is None:
+        raise RuntimeError(f"{robot}/model.json lists no kernel {kernel!r}")
+    return [(True, a["name"]) for a in entry["inputs"]] + \
+        [(False, a["name"]) for a in entry["outputs"]]
 
 
 def _buflen(n, p):

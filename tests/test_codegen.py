@@ -160,3 +160,31 @@ def test_float_build_uses_float_math_only(tmp_path):
     syms = subprocess.run(["nm", "-u", str(obj)], capture_output=True, text=True).stdout.split()
     assert "cosf" in syms and "sinf" in syms
     assert not {"cos", "sin", "sqrt"} & set(syms)
+
+
+def test_one_kernel_table_gives_prototypes_model_json_and_cffi():
+    """modelgen.emit.KERNELS produces the header's prototypes, model.json's "kernels" (with
+    shapes in numbers) and, through the header, the cffi declarations."""
+    import json
+    import re
+
+    from modelgen.emit import KERNELS
+    from pyadapt.native import GENERATED, load_model_lib
+
+    for robot in ("planar2", "ur5"):
+        meta = json.loads((GENERATED / robot / "model.json").read_text())
+        n, p = meta["n"], meta["p"]
+        header = (GENERATED / robot / f"{robot}_model.h").read_text()
+        protos = re.findall(rf"void {robot}_(\w+)\(([^)]*)\);", header)
+        assert [k for k, _ in protos] == [k.name for k in KERNELS] == \
+            [k["name"] for k in meta["kernels"]]
+        for (name, args), entry in zip(protos, meta["kernels"]):
+            names = [re.search(r"(\w+)\[\]", a).group(1) for a in args.split(",")]
+            assert names == [a["name"] for a in entry["inputs"] + entry["outputs"]], name
+        shapes = {k["name"]: {a["name"]: a["shape"] for a in k["inputs"] + k["outputs"]}
+                  for k in meta["kernels"]}
+        assert shapes["regressor"]["Y"] == [n, p]
+        assert shapes["ekf_model"]["Fa"] == [n, 2 * n + p]
+        assert shapes["ekf_noise_input"]["Gw"] == [2 * n + p, n + p]
+        _, lib = load_model_lib(robot)
+        assert all(hasattr(lib, f"{robot}_{k.name}") for k in KERNELS)

@@ -27,10 +27,12 @@ def test_generated_kernels_and_pinocchio_agree_on_the_exported_model():
     assert "| ur5 | inverse_dynamics | rnea |" in pinbench.format_against(result)
 
 
-def test_kernel_signatures_come_from_the_generated_header():
+def test_kernel_signatures_come_from_the_kernel_table():
     assert pinbench.kernel_signature("ur5", "inverse_dynamics") == [
         (True, "q"), (True, "qd"), (True, "qdd"), (False, "tau")]
-    with pytest.raises(RuntimeError, match="declares no"):
+    assert pinbench.kernel_signature("panda", "ekf_model") == [
+        (True, "x"), (True, "tau"), (False, "qdd"), (False, "Fa"), (False, "Minv")]
+    with pytest.raises(RuntimeError, match="lists no kernel"):
         pinbench.kernel_signature("ur5", "no_such_kernel")
 
 
