@@ -8,66 +8,35 @@ pyadapt.native can hand them to cffi unchanged.
 """
 from __future__ import annotations
 
+from .config_schema import SCHEMAS
 from .physical import layout as physical_layout
 from .spec import Spec
 
 
-def _fields(real, rows):
-    return "\n".join(f"    {real} {name}[{size}];{' ' * max(1, 14 - len(name) - len(str(size)))}/* {doc} */"
-                     if size else f"    {real} {name};{' ' * max(1, 16 - len(name))}/* {doc} */"
-                     for name, size, doc in rows)
+def _fields(real, schema, sizes, name) -> str:
+    """A config struct's members from its modelgen.config_schema table, each with its doc,
+    valid range, unit and typical value."""
+    lines = []
+    for f in schema:
+        if f.size in ("long", "int"):
+            decl = f"{f.size} {f.name};"
+        elif f.size:
+            decl = f"{real} {f.name}[{sizes[f.size]}];"
+        else:
+            decl = f"{real} {f.name};"
+        text = "; ".join([f.doc, *([f"valid {f.valid}"] if f.valid else []),
+                          *([f"unit {f.unit}"] if f.unit != "-" else []),
+                          f"typical {f.typical.format(name=name)}"])
+        lines.append(f"    {decl}{' ' * max(1, 28 - len(decl))}/* {text} */")
+    return "\n".join(lines)
 
 
 def control_header(spec: Spec) -> str:
     nm, r = spec.name, f"{spec.name}_real"
     n, p = spec.n, spec.p
     nx = 2 * n + p
-    gate = [
-        ("y_min", n, "plausible measurement range [y_min, y_max] (y_min == y_max: none)"),
-        ("y_max", n, "rad or m"),
-        ("y_jump", n, "largest accepted |y - predicted position| (<= 0: no check)"),
-        ("y_stuck", n, "stuck: y unchanged while q_d moved more than this (<= 0: no check)"),
-    ]
-    lk = _fields(r, [
-        ("gamma", p, "adaptation gain Gamma = diag(gamma) >= 0, Eq. (10)"),
-        ("kp", n, "Kp >= 0 of Eq. (9)"), ("kv", n, "Kv >= 0 of Eq. (9) (the paper's Kd)"),
-        ("L1", n, "observer L1 = diag(L1) > 0, Eq. (11)"), ("L2", n, "observer L2 > 0, Eq. (12)"),
-        ("saturation", n, "T^s level of Eq. (12) > 0, Nm or N"),
-        ("torque_limit", n, "actuator saturation, <= 0: none"),
-        ("lower", p, "projection bounds a_i < b_i, Eq. (10)"), ("upper", p, "b_i"),
-        ("theta0", p, "initial estimate, inside [a_i, b_i]"),
-        *gate,
-        ("lambda0", 0, "lambda = lambda0 / (1 + |e|), lambda0 > 0"),
-        ("epsilon", 0, "high-gain observer parameter eps > 0, s"),
-        ("delta", 0, "projection margin delta > 0"),
-        ("Ts", 0, "sample time > 0, s"),
-    ])
-    craig = _fields(r, [
-        ("gamma", p, "adaptation gain >= 0, Eq. (15)"),
-        ("kp", n, "Kp >= 0 of Eq. (14)"), ("kv", n, "Kv >= 0 of Eq. (14)"),
-        ("psi", n, "Psi >= 0 of E1 = E' + Psi E"),
-        ("K1", n, "observer gains >= 0, Eq. (17)"), ("K2", n, "observer gains >= 0, Eq. (17)"),
-        ("torque_limit", n, "actuator saturation, <= 0: none"),
-        ("lower", p, "reset bounds a_i < b_i, Eq. (16)"), ("upper", p, "b_i"),
-        ("theta0", p, "initial estimate, inside [a_i, b_i]"),
-        *gate,
-        ("delta", 0, "reset margin delta > 0"),
-        ("Ts", 0, "sample time > 0, s"),
-    ])
-    ekf = _fields(r, [
-        ("kp", n, "Kp >= 0 of Eq. (14)"), ("kv", n, "Kv >= 0 of Eq. (14)"),
-        ("R", n, "measurement-noise intensity > 0 (diagonal), Eqs. (25)-(26)"),
-        ("Q1", n, "input-disturbance intensity >= 0 (diagonal)"),
-        ("Q2", p, "parameter-variation intensity >= 0 (diagonal)"),
-        ("P0", nx, "initial covariance > 0 (diagonal)"),
-        ("torque_limit", n, "actuator saturation, <= 0: none"),
-        ("lower", p, "parameter bounds: theta_hat is clipped to [lower, upper]"),
-        ("upper", p, "upper bounds"),
-        ("theta0", p, "initial estimate, inside [lower, upper]"),
-        *gate,
-        ("gate_chi2", 0, "innovation gate nu^T S^-1 nu <= gate_chi2 (<= 0: off)"),
-        ("Ts", 0, "sample time > 0, s"),
-    ])
+    sizes = {"N": n, "P": p, "NX": nx}
+    lk, craig, ekf = (_fields(r, SCHEMAS[k], sizes, nm) for k in ("lk", "craig", "ekf"))
     step_args = (f"const {r} y[], const {r} q_d[], const {r} qd_d[], const {r} qdd_d[], "
                  f"{r} tau[]")
     sim_args = (f"long steps, int substeps, const {r} theta[], const {r} theta_after[], "
@@ -104,7 +73,6 @@ typedef struct {{
 
 typedef struct {{
 {lk}
-    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init */
 }} {nm}_lk_config;
 
 typedef struct {{
@@ -119,8 +87,6 @@ typedef struct {{
 
 typedef struct {{
 {craig}
-    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init */
-    int position_measured;      /* 1: measured y instead of q_hat in M, C, G, Y */
 }} {nm}_craig_config;
 
 typedef struct {{
@@ -133,7 +99,6 @@ typedef struct {{
 
 typedef struct {{
 {ekf}
-    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init */
 }} {nm}_ekf_config;
 
 typedef struct {{

@@ -31,7 +31,7 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from modelgen import untrusted
+from modelgen import config_schema, untrusted
 
 from .baselines import ComputedTorque, ComputedTorqueConfig
 from .budget import check_run
@@ -132,9 +132,10 @@ def _number(path, key, value, positive=True):
     return value
 
 
-# controller parameters that must be positive, or non-negative (the C *_init checks the same)
-POSITIVE = {"epsilon", "delta", "lambda0", "saturation", "L1", "L2", "R", "P0", "Ts"}
-NON_NEGATIVE = {"gamma", "Q1", "Q2"}
+# controller parameters that must be positive, or non-negative: the configs' table
+# (modelgen.config_schema), which the C *_init checks enforce too (tests/test_config_schema.py)
+POSITIVE = config_schema.positive()
+NON_NEGATIVE = config_schema.non_negative()
 
 
 def _check_param(path, key, value, fld):

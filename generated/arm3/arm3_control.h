@@ -30,25 +30,25 @@ typedef struct {
 } arm3_guard;
 
 typedef struct {
-    arm3_real gamma[14];       /* adaptation gain Gamma = diag(gamma) >= 0, Eq. (10) */
-    arm3_real kp[3];           /* Kp >= 0 of Eq. (9) */
-    arm3_real kv[3];           /* Kv >= 0 of Eq. (9) (the paper's Kd) */
-    arm3_real L1[3];           /* observer L1 = diag(L1) > 0, Eq. (11) */
-    arm3_real L2[3];           /* observer L2 > 0, Eq. (12) */
-    arm3_real saturation[3];   /* T^s level of Eq. (12) > 0, Nm or N */
-    arm3_real torque_limit[3]; /* actuator saturation, <= 0: none */
-    arm3_real lower[14];       /* projection bounds a_i < b_i, Eq. (10) */
-    arm3_real upper[14];       /* b_i */
-    arm3_real theta0[14];      /* initial estimate, inside [a_i, b_i] */
-    arm3_real y_min[3];        /* plausible measurement range [y_min, y_max] (y_min == y_max: none) */
-    arm3_real y_max[3];        /* rad or m */
-    arm3_real y_jump[3];       /* largest accepted |y - predicted position| (<= 0: no check) */
-    arm3_real y_stuck[3];      /* stuck: y unchanged while q_d moved more than this (<= 0: no check) */
-    arm3_real lambda0;         /* lambda = lambda0 / (1 + |e|), lambda0 > 0 */
-    arm3_real epsilon;         /* high-gain observer parameter eps > 0, s */
-    arm3_real delta;           /* projection margin delta > 0 */
-    arm3_real Ts;              /* sample time > 0, s */
-    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init */
+    arm3_real gamma[14];        /* adaptation gain Gamma = diag(gamma), Eq. (10); valid >= 0; unit theta^2 s/rad^2; typical paper: 1 (planar2), 0.3 (Carleton); arm3_defaults.h */
+    arm3_real kp[3];            /* Kp of Eq. (9); valid >= 0; unit 1/s^2; typical paper: 4 (planar2), 36 (Carleton) */
+    arm3_real kv[3];            /* Kv of Eq. (9) (the paper's Kd); valid >= 0; unit 1/s; typical paper: 4 (planar2), 12 (Carleton) */
+    arm3_real L1[3];            /* observer L1 = diag(L1), Eq. (11); valid > 0; typical 1 */
+    arm3_real L2[3];            /* observer L2, Eq. (12); valid > 0; typical 1 */
+    arm3_real saturation[3];    /* T^s level of Eq. (12); valid > 0; unit Nm or N; typical 150 (planar2; unstated in the paper); arm3_defaults.h */
+    arm3_real torque_limit[3];  /* actuator saturation, <= 0: none; unit Nm or N; typical the spec's [limits] torque */
+    arm3_real lower[14];        /* projection bounds a_i < b_i, Eq. (10); unit theta; typical the spec's bounds */
+    arm3_real upper[14];        /* b_i; unit theta; typical the spec's bounds */
+    arm3_real theta0[14];       /* initial estimate, inside [a_i, b_i]; unit theta; typical the spec's initial values */
+    arm3_real y_min[3];         /* plausible measurement range [y_min, y_max] (y_min == y_max: none); unit rad or m; typical 0 = off; fault campaign: the reference span - 1 */
+    arm3_real y_max[3];         /* upper end of the range; unit rad or m; typical 0 = off; fault campaign: the reference span + 1 */
+    arm3_real y_jump[3];        /* largest accepted |y - predicted position| (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.5 */
+    arm3_real y_stuck[3];       /* stuck: y unchanged while q_d moved more than this (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.05 */
+    arm3_real lambda0;          /* lambda = lambda0 / (1 + |e|); valid > 0; typical 0.5 */
+    arm3_real epsilon;          /* high-gain observer parameter eps; valid > 0; unit s; typical 1e-3 (planar2, Sec. 3.1), 0.01 (Carleton); >= Ts; arm3_defaults.h */
+    arm3_real delta;            /* projection margin delta; valid > 0; unit theta; typical 0.05 */
+    arm3_real Ts;               /* sample time; valid > 0; unit s; typical 0.001 (planar2), 0.002 (Carleton) */
+    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init; unit samples; typical 500; 2.5 s / Ts in the fault campaign */
 } arm3_lk_config;
 
 typedef struct {
@@ -62,24 +62,24 @@ typedef struct {
 } arm3_lk;
 
 typedef struct {
-    arm3_real gamma[14];       /* adaptation gain >= 0, Eq. (15) */
-    arm3_real kp[3];           /* Kp >= 0 of Eq. (14) */
-    arm3_real kv[3];           /* Kv >= 0 of Eq. (14) */
-    arm3_real psi[3];          /* Psi >= 0 of E1 = E' + Psi E */
-    arm3_real K1[3];           /* observer gains >= 0, Eq. (17) */
-    arm3_real K2[3];           /* observer gains >= 0, Eq. (17) */
-    arm3_real torque_limit[3]; /* actuator saturation, <= 0: none */
-    arm3_real lower[14];       /* reset bounds a_i < b_i, Eq. (16) */
-    arm3_real upper[14];       /* b_i */
-    arm3_real theta0[14];      /* initial estimate, inside [a_i, b_i] */
-    arm3_real y_min[3];        /* plausible measurement range [y_min, y_max] (y_min == y_max: none) */
-    arm3_real y_max[3];        /* rad or m */
-    arm3_real y_jump[3];       /* largest accepted |y - predicted position| (<= 0: no check) */
-    arm3_real y_stuck[3];      /* stuck: y unchanged while q_d moved more than this (<= 0: no check) */
-    arm3_real delta;           /* reset margin delta > 0 */
-    arm3_real Ts;              /* sample time > 0, s */
-    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init */
-    int position_measured;      /* 1: measured y instead of q_hat in M, C, G, Y */
+    arm3_real gamma[14];        /* adaptation gain, Eq. (15); valid >= 0; unit theta^2 s/rad^2; typical paper: 1 (planar2), 0.1 (Carleton); arm3_defaults.h */
+    arm3_real kp[3];            /* Kp of Eq. (14); valid >= 0; unit 1/s^2; typical paper: 4 (planar2), 36 (Carleton) */
+    arm3_real kv[3];            /* Kv of Eq. (14); valid >= 0; unit 1/s; typical paper: 4 (planar2), 12 (Carleton) */
+    arm3_real psi[3];           /* Psi of E1 = E' + Psi E; valid >= 0; unit 1/s; typical 1; psi < kv (SPR); arm3_defaults.h */
+    arm3_real K1[3];            /* observer gains, Eq. (17); valid >= 0; unit 1/s; typical 20 (planar2, Sec. 4.1); arm3_defaults.h */
+    arm3_real K2[3];            /* observer gains, Eq. (17); valid >= 0; unit 1/s^2; typical 300 (planar2, Sec. 4.1), 500 (Carleton); arm3_defaults.h */
+    arm3_real torque_limit[3];  /* actuator saturation, <= 0: none; unit Nm or N; typical the spec's [limits] torque */
+    arm3_real lower[14];        /* reset bounds a_i < b_i, Eq. (16); unit theta; typical the spec's bounds */
+    arm3_real upper[14];        /* b_i; unit theta; typical the spec's bounds */
+    arm3_real theta0[14];       /* initial estimate, inside [a_i, b_i]; unit theta; typical the spec's initial values */
+    arm3_real y_min[3];         /* plausible measurement range [y_min, y_max] (y_min == y_max: none); unit rad or m; typical 0 = off; fault campaign: the reference span - 1 */
+    arm3_real y_max[3];         /* upper end of the range; unit rad or m; typical 0 = off; fault campaign: the reference span + 1 */
+    arm3_real y_jump[3];        /* largest accepted |y - predicted position| (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.5 */
+    arm3_real y_stuck[3];       /* stuck: y unchanged while q_d moved more than this (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.05 */
+    arm3_real delta;            /* reset margin delta; valid > 0; unit theta; typical 0.1 */
+    arm3_real Ts;               /* sample time; valid > 0; unit s; typical 0.001 (planar2), 0.002 (Carleton) */
+    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init; unit samples; typical 500; 2.5 s / Ts in the fault campaign */
+    int position_measured;      /* 1: measured y instead of q_hat in M, C, G, Y; typical 0 */
 } arm3_craig_config;
 
 typedef struct {
@@ -91,23 +91,23 @@ typedef struct {
 } arm3_craig;
 
 typedef struct {
-    arm3_real kp[3];           /* Kp >= 0 of Eq. (14) */
-    arm3_real kv[3];           /* Kv >= 0 of Eq. (14) */
-    arm3_real R[3];            /* measurement-noise intensity > 0 (diagonal), Eqs. (25)-(26) */
-    arm3_real Q1[3];           /* input-disturbance intensity >= 0 (diagonal) */
-    arm3_real Q2[14];          /* parameter-variation intensity >= 0 (diagonal) */
-    arm3_real P0[20];          /* initial covariance > 0 (diagonal) */
-    arm3_real torque_limit[3]; /* actuator saturation, <= 0: none */
-    arm3_real lower[14];       /* parameter bounds: theta_hat is clipped to [lower, upper] */
-    arm3_real upper[14];       /* upper bounds */
-    arm3_real theta0[14];      /* initial estimate, inside [lower, upper] */
-    arm3_real y_min[3];        /* plausible measurement range [y_min, y_max] (y_min == y_max: none) */
-    arm3_real y_max[3];        /* rad or m */
-    arm3_real y_jump[3];       /* largest accepted |y - predicted position| (<= 0: no check) */
-    arm3_real y_stuck[3];      /* stuck: y unchanged while q_d moved more than this (<= 0: no check) */
-    arm3_real gate_chi2;       /* innovation gate nu^T S^-1 nu <= gate_chi2 (<= 0: off) */
-    arm3_real Ts;              /* sample time > 0, s */
-    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init */
+    arm3_real kp[3];            /* Kp of Eq. (14); valid >= 0; unit 1/s^2; typical paper: 4 (planar2), 36 (Carleton) */
+    arm3_real kv[3];            /* Kv of Eq. (14); valid >= 0; unit 1/s; typical paper: 4 (planar2), 12 (Carleton) */
+    arm3_real R[3];             /* measurement-noise intensity (diagonal), Eqs. (25)-(26); valid > 0; unit rad^2 s; typical 1e-4 (planar2, Sec. 5.1), 2e-4 (Carleton); arm3_defaults.h */
+    arm3_real Q1[3];            /* input-disturbance intensity (diagonal); valid >= 0; unit (Nm)^2 s; typical 1e-2 (planar2), 0.8 (Carleton); arm3_defaults.h */
+    arm3_real Q2[14];           /* parameter-variation intensity (diagonal); valid >= 0; unit theta^2/s; typical 2.5e-3 (planar2), 1e-3 (Carleton) */
+    arm3_real P0[20];           /* initial covariance (diagonal); valid > 0; unit x^2; typical 1e-4 (q, qd), 1e-2 (theta) (planar2); arm3_defaults.h */
+    arm3_real torque_limit[3];  /* actuator saturation, <= 0: none; unit Nm or N; typical the spec's [limits] torque */
+    arm3_real lower[14];        /* parameter bounds: theta_hat is clipped to [lower, upper]; unit theta; typical the spec's bounds */
+    arm3_real upper[14];        /* upper bounds; unit theta; typical the spec's bounds */
+    arm3_real theta0[14];       /* initial estimate, inside [lower, upper]; unit theta; typical the spec's initial values */
+    arm3_real y_min[3];         /* plausible measurement range [y_min, y_max] (y_min == y_max: none); unit rad or m; typical 0 = off; fault campaign: the reference span - 1 */
+    arm3_real y_max[3];         /* upper end of the range; unit rad or m; typical 0 = off; fault campaign: the reference span + 1 */
+    arm3_real y_jump[3];        /* largest accepted |y - predicted position| (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.5 */
+    arm3_real y_stuck[3];       /* stuck: y unchanged while q_d moved more than this (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.05 */
+    arm3_real gate_chi2;        /* innovation gate nu^T S^-1 nu <= gate_chi2 (<= 0: off); typical 100 (fault campaign); 0: off */
+    arm3_real Ts;               /* sample time; valid > 0; unit s; typical 0.001 (planar2), 0.002 (Carleton) */
+    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init; unit samples; typical 500; 2.5 s / Ts in the fault campaign */
 } arm3_ekf_config;
 
 typedef struct {

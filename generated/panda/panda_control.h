@@ -30,25 +30,25 @@ typedef struct {
 } panda_guard;
 
 typedef struct {
-    panda_real gamma[43];       /* adaptation gain Gamma = diag(gamma) >= 0, Eq. (10) */
-    panda_real kp[7];           /* Kp >= 0 of Eq. (9) */
-    panda_real kv[7];           /* Kv >= 0 of Eq. (9) (the paper's Kd) */
-    panda_real L1[7];           /* observer L1 = diag(L1) > 0, Eq. (11) */
-    panda_real L2[7];           /* observer L2 > 0, Eq. (12) */
-    panda_real saturation[7];   /* T^s level of Eq. (12) > 0, Nm or N */
-    panda_real torque_limit[7]; /* actuator saturation, <= 0: none */
-    panda_real lower[43];       /* projection bounds a_i < b_i, Eq. (10) */
-    panda_real upper[43];       /* b_i */
-    panda_real theta0[43];      /* initial estimate, inside [a_i, b_i] */
-    panda_real y_min[7];        /* plausible measurement range [y_min, y_max] (y_min == y_max: none) */
-    panda_real y_max[7];        /* rad or m */
-    panda_real y_jump[7];       /* largest accepted |y - predicted position| (<= 0: no check) */
-    panda_real y_stuck[7];      /* stuck: y unchanged while q_d moved more than this (<= 0: no check) */
-    panda_real lambda0;         /* lambda = lambda0 / (1 + |e|), lambda0 > 0 */
-    panda_real epsilon;         /* high-gain observer parameter eps > 0, s */
-    panda_real delta;           /* projection margin delta > 0 */
-    panda_real Ts;              /* sample time > 0, s */
-    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init */
+    panda_real gamma[43];       /* adaptation gain Gamma = diag(gamma), Eq. (10); valid >= 0; unit theta^2 s/rad^2; typical paper: 1 (planar2), 0.3 (Carleton); panda_defaults.h */
+    panda_real kp[7];           /* Kp of Eq. (9); valid >= 0; unit 1/s^2; typical paper: 4 (planar2), 36 (Carleton) */
+    panda_real kv[7];           /* Kv of Eq. (9) (the paper's Kd); valid >= 0; unit 1/s; typical paper: 4 (planar2), 12 (Carleton) */
+    panda_real L1[7];           /* observer L1 = diag(L1), Eq. (11); valid > 0; typical 1 */
+    panda_real L2[7];           /* observer L2, Eq. (12); valid > 0; typical 1 */
+    panda_real saturation[7];   /* T^s level of Eq. (12); valid > 0; unit Nm or N; typical 150 (planar2; unstated in the paper); panda_defaults.h */
+    panda_real torque_limit[7]; /* actuator saturation, <= 0: none; unit Nm or N; typical the spec's [limits] torque */
+    panda_real lower[43];       /* projection bounds a_i < b_i, Eq. (10); unit theta; typical the spec's bounds */
+    panda_real upper[43];       /* b_i; unit theta; typical the spec's bounds */
+    panda_real theta0[43];      /* initial estimate, inside [a_i, b_i]; unit theta; typical the spec's initial values */
+    panda_real y_min[7];        /* plausible measurement range [y_min, y_max] (y_min == y_max: none); unit rad or m; typical 0 = off; fault campaign: the reference span - 1 */
+    panda_real y_max[7];        /* upper end of the range; unit rad or m; typical 0 = off; fault campaign: the reference span + 1 */
+    panda_real y_jump[7];       /* largest accepted |y - predicted position| (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.5 */
+    panda_real y_stuck[7];      /* stuck: y unchanged while q_d moved more than this (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.05 */
+    panda_real lambda0;         /* lambda = lambda0 / (1 + |e|); valid > 0; typical 0.5 */
+    panda_real epsilon;         /* high-gain observer parameter eps; valid > 0; unit s; typical 1e-3 (planar2, Sec. 3.1), 0.01 (Carleton); >= Ts; panda_defaults.h */
+    panda_real delta;           /* projection margin delta; valid > 0; unit theta; typical 0.05 */
+    panda_real Ts;              /* sample time; valid > 0; unit s; typical 0.001 (planar2), 0.002 (Carleton) */
+    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init; unit samples; typical 500; 2.5 s / Ts in the fault campaign */
 } panda_lk_config;
 
 typedef struct {
@@ -62,24 +62,24 @@ typedef struct {
 } panda_lk;
 
 typedef struct {
-    panda_real gamma[43];       /* adaptation gain >= 0, Eq. (15) */
-    panda_real kp[7];           /* Kp >= 0 of Eq. (14) */
-    panda_real kv[7];           /* Kv >= 0 of Eq. (14) */
-    panda_real psi[7];          /* Psi >= 0 of E1 = E' + Psi E */
-    panda_real K1[7];           /* observer gains >= 0, Eq. (17) */
-    panda_real K2[7];           /* observer gains >= 0, Eq. (17) */
-    panda_real torque_limit[7]; /* actuator saturation, <= 0: none */
-    panda_real lower[43];       /* reset bounds a_i < b_i, Eq. (16) */
-    panda_real upper[43];       /* b_i */
-    panda_real theta0[43];      /* initial estimate, inside [a_i, b_i] */
-    panda_real y_min[7];        /* plausible measurement range [y_min, y_max] (y_min == y_max: none) */
-    panda_real y_max[7];        /* rad or m */
-    panda_real y_jump[7];       /* largest accepted |y - predicted position| (<= 0: no check) */
-    panda_real y_stuck[7];      /* stuck: y unchanged while q_d moved more than this (<= 0: no check) */
-    panda_real delta;           /* reset margin delta > 0 */
-    panda_real Ts;              /* sample time > 0, s */
-    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init */
-    int position_measured;      /* 1: measured y instead of q_hat in M, C, G, Y */
+    panda_real gamma[43];       /* adaptation gain, Eq. (15); valid >= 0; unit theta^2 s/rad^2; typical paper: 1 (planar2), 0.1 (Carleton); panda_defaults.h */
+    panda_real kp[7];           /* Kp of Eq. (14); valid >= 0; unit 1/s^2; typical paper: 4 (planar2), 36 (Carleton) */
+    panda_real kv[7];           /* Kv of Eq. (14); valid >= 0; unit 1/s; typical paper: 4 (planar2), 12 (Carleton) */
+    panda_real psi[7];          /* Psi of E1 = E' + Psi E; valid >= 0; unit 1/s; typical 1; psi < kv (SPR); panda_defaults.h */
+    panda_real K1[7];           /* observer gains, Eq. (17); valid >= 0; unit 1/s; typical 20 (planar2, Sec. 4.1); panda_defaults.h */
+    panda_real K2[7];           /* observer gains, Eq. (17); valid >= 0; unit 1/s^2; typical 300 (planar2, Sec. 4.1), 500 (Carleton); panda_defaults.h */
+    panda_real torque_limit[7]; /* actuator saturation, <= 0: none; unit Nm or N; typical the spec's [limits] torque */
+    panda_real lower[43];       /* reset bounds a_i < b_i, Eq. (16); unit theta; typical the spec's bounds */
+    panda_real upper[43];       /* b_i; unit theta; typical the spec's bounds */
+    panda_real theta0[43];      /* initial estimate, inside [a_i, b_i]; unit theta; typical the spec's initial values */
+    panda_real y_min[7];        /* plausible measurement range [y_min, y_max] (y_min == y_max: none); unit rad or m; typical 0 = off; fault campaign: the reference span - 1 */
+    panda_real y_max[7];        /* upper end of the range; unit rad or m; typical 0 = off; fault campaign: the reference span + 1 */
+    panda_real y_jump[7];       /* largest accepted |y - predicted position| (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.5 */
+    panda_real y_stuck[7];      /* stuck: y unchanged while q_d moved more than this (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.05 */
+    panda_real delta;           /* reset margin delta; valid > 0; unit theta; typical 0.1 */
+    panda_real Ts;              /* sample time; valid > 0; unit s; typical 0.001 (planar2), 0.002 (Carleton) */
+    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init; unit samples; typical 500; 2.5 s / Ts in the fault campaign */
+    int position_measured;      /* 1: measured y instead of q_hat in M, C, G, Y; typical 0 */
 } panda_craig_config;
 
 typedef struct {
@@ -91,23 +91,23 @@ typedef struct {
 } panda_craig;
 
 typedef struct {
-    panda_real kp[7];           /* Kp >= 0 of Eq. (14) */
-    panda_real kv[7];           /* Kv >= 0 of Eq. (14) */
-    panda_real R[7];            /* measurement-noise intensity > 0 (diagonal), Eqs. (25)-(26) */
-    panda_real Q1[7];           /* input-disturbance intensity >= 0 (diagonal) */
-    panda_real Q2[43];          /* parameter-variation intensity >= 0 (diagonal) */
-    panda_real P0[57];          /* initial covariance > 0 (diagonal) */
-    panda_real torque_limit[7]; /* actuator saturation, <= 0: none */
-    panda_real lower[43];       /* parameter bounds: theta_hat is clipped to [lower, upper] */
-    panda_real upper[43];       /* upper bounds */
-    panda_real theta0[43];      /* initial estimate, inside [lower, upper] */
-    panda_real y_min[7];        /* plausible measurement range [y_min, y_max] (y_min == y_max: none) */
-    panda_real y_max[7];        /* rad or m */
-    panda_real y_jump[7];       /* largest accepted |y - predicted position| (<= 0: no check) */
-    panda_real y_stuck[7];      /* stuck: y unchanged while q_d moved more than this (<= 0: no check) */
-    panda_real gate_chi2;       /* innovation gate nu^T S^-1 nu <= gate_chi2 (<= 0: off) */
-    panda_real Ts;              /* sample time > 0, s */
-    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init */
+    panda_real kp[7];           /* Kp of Eq. (14); valid >= 0; unit 1/s^2; typical paper: 4 (planar2), 36 (Carleton) */
+    panda_real kv[7];           /* Kv of Eq. (14); valid >= 0; unit 1/s; typical paper: 4 (planar2), 12 (Carleton) */
+    panda_real R[7];            /* measurement-noise intensity (diagonal), Eqs. (25)-(26); valid > 0; unit rad^2 s; typical 1e-4 (planar2, Sec. 5.1), 2e-4 (Carleton); panda_defaults.h */
+    panda_real Q1[7];           /* input-disturbance intensity (diagonal); valid >= 0; unit (Nm)^2 s; typical 1e-2 (planar2), 0.8 (Carleton); panda_defaults.h */
+    panda_real Q2[43];          /* parameter-variation intensity (diagonal); valid >= 0; unit theta^2/s; typical 2.5e-3 (planar2), 1e-3 (Carleton) */
+    panda_real P0[57];          /* initial covariance (diagonal); valid > 0; unit x^2; typical 1e-4 (q, qd), 1e-2 (theta) (planar2); panda_defaults.h */
+    panda_real torque_limit[7]; /* actuator saturation, <= 0: none; unit Nm or N; typical the spec's [limits] torque */
+    panda_real lower[43];       /* parameter bounds: theta_hat is clipped to [lower, upper]; unit theta; typical the spec's bounds */
+    panda_real upper[43];       /* upper bounds; unit theta; typical the spec's bounds */
+    panda_real theta0[43];      /* initial estimate, inside [lower, upper]; unit theta; typical the spec's initial values */
+    panda_real y_min[7];        /* plausible measurement range [y_min, y_max] (y_min == y_max: none); unit rad or m; typical 0 = off; fault campaign: the reference span - 1 */
+    panda_real y_max[7];        /* upper end of the range; unit rad or m; typical 0 = off; fault campaign: the reference span + 1 */
+    panda_real y_jump[7];       /* largest accepted |y - predicted position| (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.5 */
+    panda_real y_stuck[7];      /* stuck: y unchanged while q_d moved more than this (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.05 */
+    panda_real gate_chi2;       /* innovation gate nu^T S^-1 nu <= gate_chi2 (<= 0: off); typical 100 (fault campaign); 0: off */
+    panda_real Ts;              /* sample time; valid > 0; unit s; typical 0.001 (planar2), 0.002 (Carleton) */
+    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init; unit samples; typical 500; 2.5 s / Ts in the fault campaign */
 } panda_ekf_config;
 
 typedef struct {

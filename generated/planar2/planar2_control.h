@@ -30,25 +30,25 @@ typedef struct {
 } planar2_guard;
 
 typedef struct {
-    planar2_real gamma[2];        /* adaptation gain Gamma = diag(gamma) >= 0, Eq. (10) */
-    planar2_real kp[2];           /* Kp >= 0 of Eq. (9) */
-    planar2_real kv[2];           /* Kv >= 0 of Eq. (9) (the paper's Kd) */
-    planar2_real L1[2];           /* observer L1 = diag(L1) > 0, Eq. (11) */
-    planar2_real L2[2];           /* observer L2 > 0, Eq. (12) */
-    planar2_real saturation[2];   /* T^s level of Eq. (12) > 0, Nm or N */
-    planar2_real torque_limit[2]; /* actuator saturation, <= 0: none */
-    planar2_real lower[2];        /* projection bounds a_i < b_i, Eq. (10) */
-    planar2_real upper[2];        /* b_i */
-    planar2_real theta0[2];       /* initial estimate, inside [a_i, b_i] */
-    planar2_real y_min[2];        /* plausible measurement range [y_min, y_max] (y_min == y_max: none) */
-    planar2_real y_max[2];        /* rad or m */
-    planar2_real y_jump[2];       /* largest accepted |y - predicted position| (<= 0: no check) */
-    planar2_real y_stuck[2];      /* stuck: y unchanged while q_d moved more than this (<= 0: no check) */
-    planar2_real lambda0;         /* lambda = lambda0 / (1 + |e|), lambda0 > 0 */
-    planar2_real epsilon;         /* high-gain observer parameter eps > 0, s */
-    planar2_real delta;           /* projection margin delta > 0 */
-    planar2_real Ts;              /* sample time > 0, s */
-    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init */
+    planar2_real gamma[2];      /* adaptation gain Gamma = diag(gamma), Eq. (10); valid >= 0; unit theta^2 s/rad^2; typical paper: 1 (planar2), 0.3 (Carleton); planar2_defaults.h */
+    planar2_real kp[2];         /* Kp of Eq. (9); valid >= 0; unit 1/s^2; typical paper: 4 (planar2), 36 (Carleton) */
+    planar2_real kv[2];         /* Kv of Eq. (9) (the paper's Kd); valid >= 0; unit 1/s; typical paper: 4 (planar2), 12 (Carleton) */
+    planar2_real L1[2];         /* observer L1 = diag(L1), Eq. (11); valid > 0; typical 1 */
+    planar2_real L2[2];         /* observer L2, Eq. (12); valid > 0; typical 1 */
+    planar2_real saturation[2]; /* T^s level of Eq. (12); valid > 0; unit Nm or N; typical 150 (planar2; unstated in the paper); planar2_defaults.h */
+    planar2_real torque_limit[2]; /* actuator saturation, <= 0: none; unit Nm or N; typical the spec's [limits] torque */
+    planar2_real lower[2];      /* projection bounds a_i < b_i, Eq. (10); unit theta; typical the spec's bounds */
+    planar2_real upper[2];      /* b_i; unit theta; typical the spec's bounds */
+    planar2_real theta0[2];     /* initial estimate, inside [a_i, b_i]; unit theta; typical the spec's initial values */
+    planar2_real y_min[2];      /* plausible measurement range [y_min, y_max] (y_min == y_max: none); unit rad or m; typical 0 = off; fault campaign: the reference span - 1 */
+    planar2_real y_max[2];      /* upper end of the range; unit rad or m; typical 0 = off; fault campaign: the reference span + 1 */
+    planar2_real y_jump[2];     /* largest accepted |y - predicted position| (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.5 */
+    planar2_real y_stuck[2];    /* stuck: y unchanged while q_d moved more than this (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.05 */
+    planar2_real lambda0;       /* lambda = lambda0 / (1 + |e|); valid > 0; typical 0.5 */
+    planar2_real epsilon;       /* high-gain observer parameter eps; valid > 0; unit s; typical 1e-3 (planar2, Sec. 3.1), 0.01 (Carleton); >= Ts; planar2_defaults.h */
+    planar2_real delta;         /* projection margin delta; valid > 0; unit theta; typical 0.05 */
+    planar2_real Ts;            /* sample time; valid > 0; unit s; typical 0.001 (planar2), 0.002 (Carleton) */
+    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init; unit samples; typical 500; 2.5 s / Ts in the fault campaign */
 } planar2_lk_config;
 
 typedef struct {
@@ -62,24 +62,24 @@ typedef struct {
 } planar2_lk;
 
 typedef struct {
-    planar2_real gamma[2];        /* adaptation gain >= 0, Eq. (15) */
-    planar2_real kp[2];           /* Kp >= 0 of Eq. (14) */
-    planar2_real kv[2];           /* Kv >= 0 of Eq. (14) */
-    planar2_real psi[2];          /* Psi >= 0 of E1 = E' + Psi E */
-    planar2_real K1[2];           /* observer gains >= 0, Eq. (17) */
-    planar2_real K2[2];           /* observer gains >= 0, Eq. (17) */
-    planar2_real torque_limit[2]; /* actuator saturation, <= 0: none */
-    planar2_real lower[2];        /* reset bounds a_i < b_i, Eq. (16) */
-    planar2_real upper[2];        /* b_i */
-    planar2_real theta0[2];       /* initial estimate, inside [a_i, b_i] */
-    planar2_real y_min[2];        /* plausible measurement range [y_min, y_max] (y_min == y_max: none) */
-    planar2_real y_max[2];        /* rad or m */
-    planar2_real y_jump[2];       /* largest accepted |y - predicted position| (<= 0: no check) */
-    planar2_real y_stuck[2];      /* stuck: y unchanged while q_d moved more than this (<= 0: no check) */
-    planar2_real delta;           /* reset margin delta > 0 */
-    planar2_real Ts;              /* sample time > 0, s */
-    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init */
-    int position_measured;      /* 1: measured y instead of q_hat in M, C, G, Y */
+    planar2_real gamma[2];      /* adaptation gain, Eq. (15); valid >= 0; unit theta^2 s/rad^2; typical paper: 1 (planar2), 0.1 (Carleton); planar2_defaults.h */
+    planar2_real kp[2];         /* Kp of Eq. (14); valid >= 0; unit 1/s^2; typical paper: 4 (planar2), 36 (Carleton) */
+    planar2_real kv[2];         /* Kv of Eq. (14); valid >= 0; unit 1/s; typical paper: 4 (planar2), 12 (Carleton) */
+    planar2_real psi[2];        /* Psi of E1 = E' + Psi E; valid >= 0; unit 1/s; typical 1; psi < kv (SPR); planar2_defaults.h */
+    planar2_real K1[2];         /* observer gains, Eq. (17); valid >= 0; unit 1/s; typical 20 (planar2, Sec. 4.1); planar2_defaults.h */
+    planar2_real K2[2];         /* observer gains, Eq. (17); valid >= 0; unit 1/s^2; typical 300 (planar2, Sec. 4.1), 500 (Carleton); planar2_defaults.h */
+    planar2_real torque_limit[2]; /* actuator saturation, <= 0: none; unit Nm or N; typical the spec's [limits] torque */
+    planar2_real lower[2];      /* reset bounds a_i < b_i, Eq. (16); unit theta; typical the spec's bounds */
+    planar2_real upper[2];      /* b_i; unit theta; typical the spec's bounds */
+    planar2_real theta0[2];     /* initial estimate, inside [a_i, b_i]; unit theta; typical the spec's initial values */
+    planar2_real y_min[2];      /* plausible measurement range [y_min, y_max] (y_min == y_max: none); unit rad or m; typical 0 = off; fault campaign: the reference span - 1 */
+    planar2_real y_max[2];      /* upper end of the range; unit rad or m; typical 0 = off; fault campaign: the reference span + 1 */
+    planar2_real y_jump[2];     /* largest accepted |y - predicted position| (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.5 */
+    planar2_real y_stuck[2];    /* stuck: y unchanged while q_d moved more than this (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.05 */
+    planar2_real delta;         /* reset margin delta; valid > 0; unit theta; typical 0.1 */
+    planar2_real Ts;            /* sample time; valid > 0; unit s; typical 0.001 (planar2), 0.002 (Carleton) */
+    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init; unit samples; typical 500; 2.5 s / Ts in the fault campaign */
+    int position_measured;      /* 1: measured y instead of q_hat in M, C, G, Y; typical 0 */
 } planar2_craig_config;
 
 typedef struct {
@@ -91,23 +91,23 @@ typedef struct {
 } planar2_craig;
 
 typedef struct {
-    planar2_real kp[2];           /* Kp >= 0 of Eq. (14) */
-    planar2_real kv[2];           /* Kv >= 0 of Eq. (14) */
-    planar2_real R[2];            /* measurement-noise intensity > 0 (diagonal), Eqs. (25)-(26) */
-    planar2_real Q1[2];           /* input-disturbance intensity >= 0 (diagonal) */
-    planar2_real Q2[2];           /* parameter-variation intensity >= 0 (diagonal) */
-    planar2_real P0[6];           /* initial covariance > 0 (diagonal) */
-    planar2_real torque_limit[2]; /* actuator saturation, <= 0: none */
-    planar2_real lower[2];        /* parameter bounds: theta_hat is clipped to [lower, upper] */
-    planar2_real upper[2];        /* upper bounds */
-    planar2_real theta0[2];       /* initial estimate, inside [lower, upper] */
-    planar2_real y_min[2];        /* plausible measurement range [y_min, y_max] (y_min == y_max: none) */
-    planar2_real y_max[2];        /* rad or m */
-    planar2_real y_jump[2];       /* largest accepted |y - predicted position| (<= 0: no check) */
-    planar2_real y_stuck[2];      /* stuck: y unchanged while q_d moved more than this (<= 0: no check) */
-    planar2_real gate_chi2;       /* innovation gate nu^T S^-1 nu <= gate_chi2 (<= 0: off) */
-    planar2_real Ts;              /* sample time > 0, s */
-    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init */
+    planar2_real kp[2];         /* Kp of Eq. (14); valid >= 0; unit 1/s^2; typical paper: 4 (planar2), 36 (Carleton) */
+    planar2_real kv[2];         /* Kv of Eq. (14); valid >= 0; unit 1/s; typical paper: 4 (planar2), 12 (Carleton) */
+    planar2_real R[2];          /* measurement-noise intensity (diagonal), Eqs. (25)-(26); valid > 0; unit rad^2 s; typical 1e-4 (planar2, Sec. 5.1), 2e-4 (Carleton); planar2_defaults.h */
+    planar2_real Q1[2];         /* input-disturbance intensity (diagonal); valid >= 0; unit (Nm)^2 s; typical 1e-2 (planar2), 0.8 (Carleton); planar2_defaults.h */
+    planar2_real Q2[2];         /* parameter-variation intensity (diagonal); valid >= 0; unit theta^2/s; typical 2.5e-3 (planar2), 1e-3 (Carleton) */
+    planar2_real P0[6];         /* initial covariance (diagonal); valid > 0; unit x^2; typical 1e-4 (q, qd), 1e-2 (theta) (planar2); planar2_defaults.h */
+    planar2_real torque_limit[2]; /* actuator saturation, <= 0: none; unit Nm or N; typical the spec's [limits] torque */
+    planar2_real lower[2];      /* parameter bounds: theta_hat is clipped to [lower, upper]; unit theta; typical the spec's bounds */
+    planar2_real upper[2];      /* upper bounds; unit theta; typical the spec's bounds */
+    planar2_real theta0[2];     /* initial estimate, inside [lower, upper]; unit theta; typical the spec's initial values */
+    planar2_real y_min[2];      /* plausible measurement range [y_min, y_max] (y_min == y_max: none); unit rad or m; typical 0 = off; fault campaign: the reference span - 1 */
+    planar2_real y_max[2];      /* upper end of the range; unit rad or m; typical 0 = off; fault campaign: the reference span + 1 */
+    planar2_real y_jump[2];     /* largest accepted |y - predicted position| (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.5 */
+    planar2_real y_stuck[2];    /* stuck: y unchanged while q_d moved more than this (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.05 */
+    planar2_real gate_chi2;     /* innovation gate nu^T S^-1 nu <= gate_chi2 (<= 0: off); typical 100 (fault campaign); 0: off */
+    planar2_real Ts;            /* sample time; valid > 0; unit s; typical 0.001 (planar2), 0.002 (Carleton) */
+    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init; unit samples; typical 500; 2.5 s / Ts in the fault campaign */
 } planar2_ekf_config;
 
 typedef struct {

@@ -30,25 +30,25 @@ typedef struct {
 } scara4_guard;
 
 typedef struct {
-    scara4_real gamma[19];       /* adaptation gain Gamma = diag(gamma) >= 0, Eq. (10) */
-    scara4_real kp[4];           /* Kp >= 0 of Eq. (9) */
-    scara4_real kv[4];           /* Kv >= 0 of Eq. (9) (the paper's Kd) */
-    scara4_real L1[4];           /* observer L1 = diag(L1) > 0, Eq. (11) */
-    scara4_real L2[4];           /* observer L2 > 0, Eq. (12) */
-    scara4_real saturation[4];   /* T^s level of Eq. (12) > 0, Nm or N */
-    scara4_real torque_limit[4]; /* actuator saturation, <= 0: none */
-    scara4_real lower[19];       /* projection bounds a_i < b_i, Eq. (10) */
-    scara4_real upper[19];       /* b_i */
-    scara4_real theta0[19];      /* initial estimate, inside [a_i, b_i] */
-    scara4_real y_min[4];        /* plausible measurement range [y_min, y_max] (y_min == y_max: none) */
-    scara4_real y_max[4];        /* rad or m */
-    scara4_real y_jump[4];       /* largest accepted |y - predicted position| (<= 0: no check) */
-    scara4_real y_stuck[4];      /* stuck: y unchanged while q_d moved more than this (<= 0: no check) */
-    scara4_real lambda0;         /* lambda = lambda0 / (1 + |e|), lambda0 > 0 */
-    scara4_real epsilon;         /* high-gain observer parameter eps > 0, s */
-    scara4_real delta;           /* projection margin delta > 0 */
-    scara4_real Ts;              /* sample time > 0, s */
-    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init */
+    scara4_real gamma[19];      /* adaptation gain Gamma = diag(gamma), Eq. (10); valid >= 0; unit theta^2 s/rad^2; typical paper: 1 (planar2), 0.3 (Carleton); scara4_defaults.h */
+    scara4_real kp[4];          /* Kp of Eq. (9); valid >= 0; unit 1/s^2; typical paper: 4 (planar2), 36 (Carleton) */
+    scara4_real kv[4];          /* Kv of Eq. (9) (the paper's Kd); valid >= 0; unit 1/s; typical paper: 4 (planar2), 12 (Carleton) */
+    scara4_real L1[4];          /* observer L1 = diag(L1), Eq. (11); valid > 0; typical 1 */
+    scara4_real L2[4];          /* observer L2, Eq. (12); valid > 0; typical 1 */
+    scara4_real saturation[4];  /* T^s level of Eq. (12); valid > 0; unit Nm or N; typical 150 (planar2; unstated in the paper); scara4_defaults.h */
+    scara4_real torque_limit[4]; /* actuator saturation, <= 0: none; unit Nm or N; typical the spec's [limits] torque */
+    scara4_real lower[19];      /* projection bounds a_i < b_i, Eq. (10); unit theta; typical the spec's bounds */
+    scara4_real upper[19];      /* b_i; unit theta; typical the spec's bounds */
+    scara4_real theta0[19];     /* initial estimate, inside [a_i, b_i]; unit theta; typical the spec's initial values */
+    scara4_real y_min[4];       /* plausible measurement range [y_min, y_max] (y_min == y_max: none); unit rad or m; typical 0 = off; fault campaign: the reference span - 1 */
+    scara4_real y_max[4];       /* upper end of the range; unit rad or m; typical 0 = off; fault campaign: the reference span + 1 */
+    scara4_real y_jump[4];      /* largest accepted |y - predicted position| (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.5 */
+    scara4_real y_stuck[4];     /* stuck: y unchanged while q_d moved more than this (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.05 */
+    scara4_real lambda0;        /* lambda = lambda0 / (1 + |e|); valid > 0; typical 0.5 */
+    scara4_real epsilon;        /* high-gain observer parameter eps; valid > 0; unit s; typical 1e-3 (planar2, Sec. 3.1), 0.01 (Carleton); >= Ts; scara4_defaults.h */
+    scara4_real delta;          /* projection margin delta; valid > 0; unit theta; typical 0.05 */
+    scara4_real Ts;             /* sample time; valid > 0; unit s; typical 0.001 (planar2), 0.002 (Carleton) */
+    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init; unit samples; typical 500; 2.5 s / Ts in the fault campaign */
 } scara4_lk_config;
 
 typedef struct {
@@ -62,24 +62,24 @@ typedef struct {
 } scara4_lk;
 
 typedef struct {
-    scara4_real gamma[19];       /* adaptation gain >= 0, Eq. (15) */
-    scara4_real kp[4];           /* Kp >= 0 of Eq. (14) */
-    scara4_real kv[4];           /* Kv >= 0 of Eq. (14) */
-    scara4_real psi[4];          /* Psi >= 0 of E1 = E' + Psi E */
-    scara4_real K1[4];           /* observer gains >= 0, Eq. (17) */
-    scara4_real K2[4];           /* observer gains >= 0, Eq. (17) */
-    scara4_real torque_limit[4]; /* actuator saturation, <= 0: none */
-    scara4_real lower[19];       /* reset bounds a_i < b_i, Eq. (16) */
-    scara4_real upper[19];       /* b_i */
-    scara4_real theta0[19];      /* initial estimate, inside [a_i, b_i] */
-    scara4_real y_min[4];        /* plausible measurement range [y_min, y_max] (y_min == y_max: none) */
-    scara4_real y_max[4];        /* rad or m */
-    scara4_real y_jump[4];       /* largest accepted |y - predicted position| (<= 0: no check) */
-    scara4_real y_stuck[4];      /* stuck: y unchanged while q_d moved more than this (<= 0: no check) */
-    scara4_real delta;           /* reset margin delta > 0 */
-    scara4_real Ts;              /* sample time > 0, s */
-    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init */
-    int position_measured;      /* 1: measured y instead of q_hat in M, C, G, Y */
+    scara4_real gamma[19];      /* adaptation gain, Eq. (15); valid >= 0; unit theta^2 s/rad^2; typical paper: 1 (planar2), 0.1 (Carleton); scara4_defaults.h */
+    scara4_real kp[4];          /* Kp of Eq. (14); valid >= 0; unit 1/s^2; typical paper: 4 (planar2), 36 (Carleton) */
+    scara4_real kv[4];          /* Kv of Eq. (14); valid >= 0; unit 1/s; typical paper: 4 (planar2), 12 (Carleton) */
+    scara4_real psi[4];         /* Psi of E1 = E' + Psi E; valid >= 0; unit 1/s; typical 1; psi < kv (SPR); scara4_defaults.h */
+    scara4_real K1[4];          /* observer gains, Eq. (17); valid >= 0; unit 1/s; typical 20 (planar2, Sec. 4.1); scara4_defaults.h */
+    scara4_real K2[4];          /* observer gains, Eq. (17); valid >= 0; unit 1/s^2; typical 300 (planar2, Sec. 4.1), 500 (Carleton); scara4_defaults.h */
+    scara4_real torque_limit[4]; /* actuator saturation, <= 0: none; unit Nm or N; typical the spec's [limits] torque */
+    scara4_real lower[19];      /* reset bounds a_i < b_i, Eq. (16); unit theta; typical the spec's bounds */
+    scara4_real upper[19];      /* b_i; unit theta; typical the spec's bounds */
+    scara4_real theta0[19];     /* initial estimate, inside [a_i, b_i]; unit theta; typical the spec's initial values */
+    scara4_real y_min[4];       /* plausible measurement range [y_min, y_max] (y_min == y_max: none); unit rad or m; typical 0 = off; fault campaign: the reference span - 1 */
+    scara4_real y_max[4];       /* upper end of the range; unit rad or m; typical 0 = off; fault campaign: the reference span + 1 */
+    scara4_real y_jump[4];      /* largest accepted |y - predicted position| (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.5 */
+    scara4_real y_stuck[4];     /* stuck: y unchanged while q_d moved more than this (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.05 */
+    scara4_real delta;          /* reset margin delta; valid > 0; unit theta; typical 0.1 */
+    scara4_real Ts;             /* sample time; valid > 0; unit s; typical 0.001 (planar2), 0.002 (Carleton) */
+    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init; unit samples; typical 500; 2.5 s / Ts in the fault campaign */
+    int position_measured;      /* 1: measured y instead of q_hat in M, C, G, Y; typical 0 */
 } scara4_craig_config;
 
 typedef struct {
@@ -91,23 +91,23 @@ typedef struct {
 } scara4_craig;
 
 typedef struct {
-    scara4_real kp[4];           /* Kp >= 0 of Eq. (14) */
-    scara4_real kv[4];           /* Kv >= 0 of Eq. (14) */
-    scara4_real R[4];            /* measurement-noise intensity > 0 (diagonal), Eqs. (25)-(26) */
-    scara4_real Q1[4];           /* input-disturbance intensity >= 0 (diagonal) */
-    scara4_real Q2[19];          /* parameter-variation intensity >= 0 (diagonal) */
-    scara4_real P0[27];          /* initial covariance > 0 (diagonal) */
-    scara4_real torque_limit[4]; /* actuator saturation, <= 0: none */
-    scara4_real lower[19];       /* parameter bounds: theta_hat is clipped to [lower, upper] */
-    scara4_real upper[19];       /* upper bounds */
-    scara4_real theta0[19];      /* initial estimate, inside [lower, upper] */
-    scara4_real y_min[4];        /* plausible measurement range [y_min, y_max] (y_min == y_max: none) */
-    scara4_real y_max[4];        /* rad or m */
-    scara4_real y_jump[4];       /* largest accepted |y - predicted position| (<= 0: no check) */
-    scara4_real y_stuck[4];      /* stuck: y unchanged while q_d moved more than this (<= 0: no check) */
-    scara4_real gate_chi2;       /* innovation gate nu^T S^-1 nu <= gate_chi2 (<= 0: off) */
-    scara4_real Ts;              /* sample time > 0, s */
-    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init */
+    scara4_real kp[4];          /* Kp of Eq. (14); valid >= 0; unit 1/s^2; typical paper: 4 (planar2), 36 (Carleton) */
+    scara4_real kv[4];          /* Kv of Eq. (14); valid >= 0; unit 1/s; typical paper: 4 (planar2), 12 (Carleton) */
+    scara4_real R[4];           /* measurement-noise intensity (diagonal), Eqs. (25)-(26); valid > 0; unit rad^2 s; typical 1e-4 (planar2, Sec. 5.1), 2e-4 (Carleton); scara4_defaults.h */
+    scara4_real Q1[4];          /* input-disturbance intensity (diagonal); valid >= 0; unit (Nm)^2 s; typical 1e-2 (planar2), 0.8 (Carleton); scara4_defaults.h */
+    scara4_real Q2[19];         /* parameter-variation intensity (diagonal); valid >= 0; unit theta^2/s; typical 2.5e-3 (planar2), 1e-3 (Carleton) */
+    scara4_real P0[27];         /* initial covariance (diagonal); valid > 0; unit x^2; typical 1e-4 (q, qd), 1e-2 (theta) (planar2); scara4_defaults.h */
+    scara4_real torque_limit[4]; /* actuator saturation, <= 0: none; unit Nm or N; typical the spec's [limits] torque */
+    scara4_real lower[19];      /* parameter bounds: theta_hat is clipped to [lower, upper]; unit theta; typical the spec's bounds */
+    scara4_real upper[19];      /* upper bounds; unit theta; typical the spec's bounds */
+    scara4_real theta0[19];     /* initial estimate, inside [lower, upper]; unit theta; typical the spec's initial values */
+    scara4_real y_min[4];       /* plausible measurement range [y_min, y_max] (y_min == y_max: none); unit rad or m; typical 0 = off; fault campaign: the reference span - 1 */
+    scara4_real y_max[4];       /* upper end of the range; unit rad or m; typical 0 = off; fault campaign: the reference span + 1 */
+    scara4_real y_jump[4];      /* largest accepted |y - predicted position| (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.5 */
+    scara4_real y_stuck[4];     /* stuck: y unchanged while q_d moved more than this (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.05 */
+    scara4_real gate_chi2;      /* innovation gate nu^T S^-1 nu <= gate_chi2 (<= 0: off); typical 100 (fault campaign); 0: off */
+    scara4_real Ts;             /* sample time; valid > 0; unit s; typical 0.001 (planar2), 0.002 (Carleton) */
+    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init; unit samples; typical 500; 2.5 s / Ts in the fault campaign */
 } scara4_ekf_config;
 
 typedef struct {

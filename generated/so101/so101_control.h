@@ -30,25 +30,25 @@ typedef struct {
 } so101_guard;
 
 typedef struct {
-    so101_real gamma[31];       /* adaptation gain Gamma = diag(gamma) >= 0, Eq. (10) */
-    so101_real kp[5];           /* Kp >= 0 of Eq. (9) */
-    so101_real kv[5];           /* Kv >= 0 of Eq. (9) (the paper's Kd) */
-    so101_real L1[5];           /* observer L1 = diag(L1) > 0, Eq. (11) */
-    so101_real L2[5];           /* observer L2 > 0, Eq. (12) */
-    so101_real saturation[5];   /* T^s level of Eq. (12) > 0, Nm or N */
-    so101_real torque_limit[5]; /* actuator saturation, <= 0: none */
-    so101_real lower[31];       /* projection bounds a_i < b_i, Eq. (10) */
-    so101_real upper[31];       /* b_i */
-    so101_real theta0[31];      /* initial estimate, inside [a_i, b_i] */
-    so101_real y_min[5];        /* plausible measurement range [y_min, y_max] (y_min == y_max: none) */
-    so101_real y_max[5];        /* rad or m */
-    so101_real y_jump[5];       /* largest accepted |y - predicted position| (<= 0: no check) */
-    so101_real y_stuck[5];      /* stuck: y unchanged while q_d moved more than this (<= 0: no check) */
-    so101_real lambda0;         /* lambda = lambda0 / (1 + |e|), lambda0 > 0 */
-    so101_real epsilon;         /* high-gain observer parameter eps > 0, s */
-    so101_real delta;           /* projection margin delta > 0 */
-    so101_real Ts;              /* sample time > 0, s */
-    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init */
+    so101_real gamma[31];       /* adaptation gain Gamma = diag(gamma), Eq. (10); valid >= 0; unit theta^2 s/rad^2; typical paper: 1 (planar2), 0.3 (Carleton); so101_defaults.h */
+    so101_real kp[5];           /* Kp of Eq. (9); valid >= 0; unit 1/s^2; typical paper: 4 (planar2), 36 (Carleton) */
+    so101_real kv[5];           /* Kv of Eq. (9) (the paper's Kd); valid >= 0; unit 1/s; typical paper: 4 (planar2), 12 (Carleton) */
+    so101_real L1[5];           /* observer L1 = diag(L1), Eq. (11); valid > 0; typical 1 */
+    so101_real L2[5];           /* observer L2, Eq. (12); valid > 0; typical 1 */
+    so101_real saturation[5];   /* T^s level of Eq. (12); valid > 0; unit Nm or N; typical 150 (planar2; unstated in the paper); so101_defaults.h */
+    so101_real torque_limit[5]; /* actuator saturation, <= 0: none; unit Nm or N; typical the spec's [limits] torque */
+    so101_real lower[31];       /* projection bounds a_i < b_i, Eq. (10); unit theta; typical the spec's bounds */
+    so101_real upper[31];       /* b_i; unit theta; typical the spec's bounds */
+    so101_real theta0[31];      /* initial estimate, inside [a_i, b_i]; unit theta; typical the spec's initial values */
+    so101_real y_min[5];        /* plausible measurement range [y_min, y_max] (y_min == y_max: none); unit rad or m; typical 0 = off; fault campaign: the reference span - 1 */
+    so101_real y_max[5];        /* upper end of the range; unit rad or m; typical 0 = off; fault campaign: the reference span + 1 */
+    so101_real y_jump[5];       /* largest accepted |y - predicted position| (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.5 */
+    so101_real y_stuck[5];      /* stuck: y unchanged while q_d moved more than this (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.05 */
+    so101_real lambda0;         /* lambda = lambda0 / (1 + |e|); valid > 0; typical 0.5 */
+    so101_real epsilon;         /* high-gain observer parameter eps; valid > 0; unit s; typical 1e-3 (planar2, Sec. 3.1), 0.01 (Carleton); >= Ts; so101_defaults.h */
+    so101_real delta;           /* projection margin delta; valid > 0; unit theta; typical 0.05 */
+    so101_real Ts;              /* sample time; valid > 0; unit s; typical 0.001 (planar2), 0.002 (Carleton) */
+    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init; unit samples; typical 500; 2.5 s / Ts in the fault campaign */
 } so101_lk_config;
 
 typedef struct {
@@ -62,24 +62,24 @@ typedef struct {
 } so101_lk;
 
 typedef struct {
-    so101_real gamma[31];       /* adaptation gain >= 0, Eq. (15) */
-    so101_real kp[5];           /* Kp >= 0 of Eq. (14) */
-    so101_real kv[5];           /* Kv >= 0 of Eq. (14) */
-    so101_real psi[5];          /* Psi >= 0 of E1 = E' + Psi E */
-    so101_real K1[5];           /* observer gains >= 0, Eq. (17) */
-    so101_real K2[5];           /* observer gains >= 0, Eq. (17) */
-    so101_real torque_limit[5]; /* actuator saturation, <= 0: none */
-    so101_real lower[31];       /* reset bounds a_i < b_i, Eq. (16) */
-    so101_real upper[31];       /* b_i */
-    so101_real theta0[31];      /* initial estimate, inside [a_i, b_i] */
-    so101_real y_min[5];        /* plausible measurement range [y_min, y_max] (y_min == y_max: none) */
-    so101_real y_max[5];        /* rad or m */
-    so101_real y_jump[5];       /* largest accepted |y - predicted position| (<= 0: no check) */
-    so101_real y_stuck[5];      /* stuck: y unchanged while q_d moved more than this (<= 0: no check) */
-    so101_real delta;           /* reset margin delta > 0 */
-    so101_real Ts;              /* sample time > 0, s */
-    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init */
-    int position_measured;      /* 1: measured y instead of q_hat in M, C, G, Y */
+    so101_real gamma[31];       /* adaptation gain, Eq. (15); valid >= 0; unit theta^2 s/rad^2; typical paper: 1 (planar2), 0.1 (Carleton); so101_defaults.h */
+    so101_real kp[5];           /* Kp of Eq. (14); valid >= 0; unit 1/s^2; typical paper: 4 (planar2), 36 (Carleton) */
+    so101_real kv[5];           /* Kv of Eq. (14); valid >= 0; unit 1/s; typical paper: 4 (planar2), 12 (Carleton) */
+    so101_real psi[5];          /* Psi of E1 = E' + Psi E; valid >= 0; unit 1/s; typical 1; psi < kv (SPR); so101_defaults.h */
+    so101_real K1[5];           /* observer gains, Eq. (17); valid >= 0; unit 1/s; typical 20 (planar2, Sec. 4.1); so101_defaults.h */
+    so101_real K2[5];           /* observer gains, Eq. (17); valid >= 0; unit 1/s^2; typical 300 (planar2, Sec. 4.1), 500 (Carleton); so101_defaults.h */
+    so101_real torque_limit[5]; /* actuator saturation, <= 0: none; unit Nm or N; typical the spec's [limits] torque */
+    so101_real lower[31];       /* reset bounds a_i < b_i, Eq. (16); unit theta; typical the spec's bounds */
+    so101_real upper[31];       /* b_i; unit theta; typical the spec's bounds */
+    so101_real theta0[31];      /* initial estimate, inside [a_i, b_i]; unit theta; typical the spec's initial values */
+    so101_real y_min[5];        /* plausible measurement range [y_min, y_max] (y_min == y_max: none); unit rad or m; typical 0 = off; fault campaign: the reference span - 1 */
+    so101_real y_max[5];        /* upper end of the range; unit rad or m; typical 0 = off; fault campaign: the reference span + 1 */
+    so101_real y_jump[5];       /* largest accepted |y - predicted position| (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.5 */
+    so101_real y_stuck[5];      /* stuck: y unchanged while q_d moved more than this (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.05 */
+    so101_real delta;           /* reset margin delta; valid > 0; unit theta; typical 0.1 */
+    so101_real Ts;              /* sample time; valid > 0; unit s; typical 0.001 (planar2), 0.002 (Carleton) */
+    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init; unit samples; typical 500; 2.5 s / Ts in the fault campaign */
+    int position_measured;      /* 1: measured y instead of q_hat in M, C, G, Y; typical 0 */
 } so101_craig_config;
 
 typedef struct {
@@ -91,23 +91,23 @@ typedef struct {
 } so101_craig;
 
 typedef struct {
-    so101_real kp[5];           /* Kp >= 0 of Eq. (14) */
-    so101_real kv[5];           /* Kv >= 0 of Eq. (14) */
-    so101_real R[5];            /* measurement-noise intensity > 0 (diagonal), Eqs. (25)-(26) */
-    so101_real Q1[5];           /* input-disturbance intensity >= 0 (diagonal) */
-    so101_real Q2[31];          /* parameter-variation intensity >= 0 (diagonal) */
-    so101_real P0[41];          /* initial covariance > 0 (diagonal) */
-    so101_real torque_limit[5]; /* actuator saturation, <= 0: none */
-    so101_real lower[31];       /* parameter bounds: theta_hat is clipped to [lower, upper] */
-    so101_real upper[31];       /* upper bounds */
-    so101_real theta0[31];      /* initial estimate, inside [lower, upper] */
-    so101_real y_min[5];        /* plausible measurement range [y_min, y_max] (y_min == y_max: none) */
-    so101_real y_max[5];        /* rad or m */
-    so101_real y_jump[5];       /* largest accepted |y - predicted position| (<= 0: no check) */
-    so101_real y_stuck[5];      /* stuck: y unchanged while q_d moved more than this (<= 0: no check) */
-    so101_real gate_chi2;       /* innovation gate nu^T S^-1 nu <= gate_chi2 (<= 0: off) */
-    so101_real Ts;              /* sample time > 0, s */
-    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init */
+    so101_real kp[5];           /* Kp of Eq. (14); valid >= 0; unit 1/s^2; typical paper: 4 (planar2), 36 (Carleton) */
+    so101_real kv[5];           /* Kv of Eq. (14); valid >= 0; unit 1/s; typical paper: 4 (planar2), 12 (Carleton) */
+    so101_real R[5];            /* measurement-noise intensity (diagonal), Eqs. (25)-(26); valid > 0; unit rad^2 s; typical 1e-4 (planar2, Sec. 5.1), 2e-4 (Carleton); so101_defaults.h */
+    so101_real Q1[5];           /* input-disturbance intensity (diagonal); valid >= 0; unit (Nm)^2 s; typical 1e-2 (planar2), 0.8 (Carleton); so101_defaults.h */
+    so101_real Q2[31];          /* parameter-variation intensity (diagonal); valid >= 0; unit theta^2/s; typical 2.5e-3 (planar2), 1e-3 (Carleton) */
+    so101_real P0[41];          /* initial covariance (diagonal); valid > 0; unit x^2; typical 1e-4 (q, qd), 1e-2 (theta) (planar2); so101_defaults.h */
+    so101_real torque_limit[5]; /* actuator saturation, <= 0: none; unit Nm or N; typical the spec's [limits] torque */
+    so101_real lower[31];       /* parameter bounds: theta_hat is clipped to [lower, upper]; unit theta; typical the spec's bounds */
+    so101_real upper[31];       /* upper bounds; unit theta; typical the spec's bounds */
+    so101_real theta0[31];      /* initial estimate, inside [lower, upper]; unit theta; typical the spec's initial values */
+    so101_real y_min[5];        /* plausible measurement range [y_min, y_max] (y_min == y_max: none); unit rad or m; typical 0 = off; fault campaign: the reference span - 1 */
+    so101_real y_max[5];        /* upper end of the range; unit rad or m; typical 0 = off; fault campaign: the reference span + 1 */
+    so101_real y_jump[5];       /* largest accepted |y - predicted position| (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.5 */
+    so101_real y_stuck[5];      /* stuck: y unchanged while q_d moved more than this (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.05 */
+    so101_real gate_chi2;       /* innovation gate nu^T S^-1 nu <= gate_chi2 (<= 0: off); typical 100 (fault campaign); 0: off */
+    so101_real Ts;              /* sample time; valid > 0; unit s; typical 0.001 (planar2), 0.002 (Carleton) */
+    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init; unit samples; typical 500; 2.5 s / Ts in the fault campaign */
 } so101_ekf_config;
 
 typedef struct {

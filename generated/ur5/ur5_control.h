@@ -30,25 +30,25 @@ typedef struct {
 } ur5_guard;
 
 typedef struct {
-    ur5_real gamma[36];       /* adaptation gain Gamma = diag(gamma) >= 0, Eq. (10) */
-    ur5_real kp[6];           /* Kp >= 0 of Eq. (9) */
-    ur5_real kv[6];           /* Kv >= 0 of Eq. (9) (the paper's Kd) */
-    ur5_real L1[6];           /* observer L1 = diag(L1) > 0, Eq. (11) */
-    ur5_real L2[6];           /* observer L2 > 0, Eq. (12) */
-    ur5_real saturation[6];   /* T^s level of Eq. (12) > 0, Nm or N */
-    ur5_real torque_limit[6]; /* actuator saturation, <= 0: none */
-    ur5_real lower[36];       /* projection bounds a_i < b_i, Eq. (10) */
-    ur5_real upper[36];       /* b_i */
-    ur5_real theta0[36];      /* initial estimate, inside [a_i, b_i] */
-    ur5_real y_min[6];        /* plausible measurement range [y_min, y_max] (y_min == y_max: none) */
-    ur5_real y_max[6];        /* rad or m */
-    ur5_real y_jump[6];       /* largest accepted |y - predicted position| (<= 0: no check) */
-    ur5_real y_stuck[6];      /* stuck: y unchanged while q_d moved more than this (<= 0: no check) */
-    ur5_real lambda0;         /* lambda = lambda0 / (1 + |e|), lambda0 > 0 */
-    ur5_real epsilon;         /* high-gain observer parameter eps > 0, s */
-    ur5_real delta;           /* projection margin delta > 0 */
-    ur5_real Ts;              /* sample time > 0, s */
-    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init */
+    ur5_real gamma[36];         /* adaptation gain Gamma = diag(gamma), Eq. (10); valid >= 0; unit theta^2 s/rad^2; typical paper: 1 (planar2), 0.3 (Carleton); ur5_defaults.h */
+    ur5_real kp[6];             /* Kp of Eq. (9); valid >= 0; unit 1/s^2; typical paper: 4 (planar2), 36 (Carleton) */
+    ur5_real kv[6];             /* Kv of Eq. (9) (the paper's Kd); valid >= 0; unit 1/s; typical paper: 4 (planar2), 12 (Carleton) */
+    ur5_real L1[6];             /* observer L1 = diag(L1), Eq. (11); valid > 0; typical 1 */
+    ur5_real L2[6];             /* observer L2, Eq. (12); valid > 0; typical 1 */
+    ur5_real saturation[6];     /* T^s level of Eq. (12); valid > 0; unit Nm or N; typical 150 (planar2; unstated in the paper); ur5_defaults.h */
+    ur5_real torque_limit[6];   /* actuator saturation, <= 0: none; unit Nm or N; typical the spec's [limits] torque */
+    ur5_real lower[36];         /* projection bounds a_i < b_i, Eq. (10); unit theta; typical the spec's bounds */
+    ur5_real upper[36];         /* b_i; unit theta; typical the spec's bounds */
+    ur5_real theta0[36];        /* initial estimate, inside [a_i, b_i]; unit theta; typical the spec's initial values */
+    ur5_real y_min[6];          /* plausible measurement range [y_min, y_max] (y_min == y_max: none); unit rad or m; typical 0 = off; fault campaign: the reference span - 1 */
+    ur5_real y_max[6];          /* upper end of the range; unit rad or m; typical 0 = off; fault campaign: the reference span + 1 */
+    ur5_real y_jump[6];         /* largest accepted |y - predicted position| (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.5 */
+    ur5_real y_stuck[6];        /* stuck: y unchanged while q_d moved more than this (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.05 */
+    ur5_real lambda0;           /* lambda = lambda0 / (1 + |e|); valid > 0; typical 0.5 */
+    ur5_real epsilon;           /* high-gain observer parameter eps; valid > 0; unit s; typical 1e-3 (planar2, Sec. 3.1), 0.01 (Carleton); >= Ts; ur5_defaults.h */
+    ur5_real delta;             /* projection margin delta; valid > 0; unit theta; typical 0.05 */
+    ur5_real Ts;                /* sample time; valid > 0; unit s; typical 0.001 (planar2), 0.002 (Carleton) */
+    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init; unit samples; typical 500; 2.5 s / Ts in the fault campaign */
 } ur5_lk_config;
 
 typedef struct {
@@ -62,24 +62,24 @@ typedef struct {
 } ur5_lk;
 
 typedef struct {
-    ur5_real gamma[36];       /* adaptation gain >= 0, Eq. (15) */
-    ur5_real kp[6];           /* Kp >= 0 of Eq. (14) */
-    ur5_real kv[6];           /* Kv >= 0 of Eq. (14) */
-    ur5_real psi[6];          /* Psi >= 0 of E1 = E' + Psi E */
-    ur5_real K1[6];           /* observer gains >= 0, Eq. (17) */
-    ur5_real K2[6];           /* observer gains >= 0, Eq. (17) */
-    ur5_real torque_limit[6]; /* actuator saturation, <= 0: none */
-    ur5_real lower[36];       /* reset bounds a_i < b_i, Eq. (16) */
-    ur5_real upper[36];       /* b_i */
-    ur5_real theta0[36];      /* initial estimate, inside [a_i, b_i] */
-    ur5_real y_min[6];        /* plausible measurement range [y_min, y_max] (y_min == y_max: none) */
-    ur5_real y_max[6];        /* rad or m */
-    ur5_real y_jump[6];       /* largest accepted |y - predicted position| (<= 0: no check) */
-    ur5_real y_stuck[6];      /* stuck: y unchanged while q_d moved more than this (<= 0: no check) */
-    ur5_real delta;           /* reset margin delta > 0 */
-    ur5_real Ts;              /* sample time > 0, s */
-    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init */
-    int position_measured;      /* 1: measured y instead of q_hat in M, C, G, Y */
+    ur5_real gamma[36];         /* adaptation gain, Eq. (15); valid >= 0; unit theta^2 s/rad^2; typical paper: 1 (planar2), 0.1 (Carleton); ur5_defaults.h */
+    ur5_real kp[6];             /* Kp of Eq. (14); valid >= 0; unit 1/s^2; typical paper: 4 (planar2), 36 (Carleton) */
+    ur5_real kv[6];             /* Kv of Eq. (14); valid >= 0; unit 1/s; typical paper: 4 (planar2), 12 (Carleton) */
+    ur5_real psi[6];            /* Psi of E1 = E' + Psi E; valid >= 0; unit 1/s; typical 1; psi < kv (SPR); ur5_defaults.h */
+    ur5_real K1[6];             /* observer gains, Eq. (17); valid >= 0; unit 1/s; typical 20 (planar2, Sec. 4.1); ur5_defaults.h */
+    ur5_real K2[6];             /* observer gains, Eq. (17); valid >= 0; unit 1/s^2; typical 300 (planar2, Sec. 4.1), 500 (Carleton); ur5_defaults.h */
+    ur5_real torque_limit[6];   /* actuator saturation, <= 0: none; unit Nm or N; typical the spec's [limits] torque */
+    ur5_real lower[36];         /* reset bounds a_i < b_i, Eq. (16); unit theta; typical the spec's bounds */
+    ur5_real upper[36];         /* b_i; unit theta; typical the spec's bounds */
+    ur5_real theta0[36];        /* initial estimate, inside [a_i, b_i]; unit theta; typical the spec's initial values */
+    ur5_real y_min[6];          /* plausible measurement range [y_min, y_max] (y_min == y_max: none); unit rad or m; typical 0 = off; fault campaign: the reference span - 1 */
+    ur5_real y_max[6];          /* upper end of the range; unit rad or m; typical 0 = off; fault campaign: the reference span + 1 */
+    ur5_real y_jump[6];         /* largest accepted |y - predicted position| (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.5 */
+    ur5_real y_stuck[6];        /* stuck: y unchanged while q_d moved more than this (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.05 */
+    ur5_real delta;             /* reset margin delta; valid > 0; unit theta; typical 0.1 */
+    ur5_real Ts;                /* sample time; valid > 0; unit s; typical 0.001 (planar2), 0.002 (Carleton) */
+    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init; unit samples; typical 500; 2.5 s / Ts in the fault campaign */
+    int position_measured;      /* 1: measured y instead of q_hat in M, C, G, Y; typical 0 */
 } ur5_craig_config;
 
 typedef struct {
@@ -91,23 +91,23 @@ typedef struct {
 } ur5_craig;
 
 typedef struct {
-    ur5_real kp[6];           /* Kp >= 0 of Eq. (14) */
-    ur5_real kv[6];           /* Kv >= 0 of Eq. (14) */
-    ur5_real R[6];            /* measurement-noise intensity > 0 (diagonal), Eqs. (25)-(26) */
-    ur5_real Q1[6];           /* input-disturbance intensity >= 0 (diagonal) */
-    ur5_real Q2[36];          /* parameter-variation intensity >= 0 (diagonal) */
-    ur5_real P0[48];          /* initial covariance > 0 (diagonal) */
-    ur5_real torque_limit[6]; /* actuator saturation, <= 0: none */
-    ur5_real lower[36];       /* parameter bounds: theta_hat is clipped to [lower, upper] */
-    ur5_real upper[36];       /* upper bounds */
-    ur5_real theta0[36];      /* initial estimate, inside [lower, upper] */
-    ur5_real y_min[6];        /* plausible measurement range [y_min, y_max] (y_min == y_max: none) */
-    ur5_real y_max[6];        /* rad or m */
-    ur5_real y_jump[6];       /* largest accepted |y - predicted position| (<= 0: no check) */
-    ur5_real y_stuck[6];      /* stuck: y unchanged while q_d moved more than this (<= 0: no check) */
-    ur5_real gate_chi2;       /* innovation gate nu^T S^-1 nu <= gate_chi2 (<= 0: off) */
-    ur5_real Ts;              /* sample time > 0, s */
-    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init */
+    ur5_real kp[6];             /* Kp of Eq. (14); valid >= 0; unit 1/s^2; typical paper: 4 (planar2), 36 (Carleton) */
+    ur5_real kv[6];             /* Kv of Eq. (14); valid >= 0; unit 1/s; typical paper: 4 (planar2), 12 (Carleton) */
+    ur5_real R[6];              /* measurement-noise intensity (diagonal), Eqs. (25)-(26); valid > 0; unit rad^2 s; typical 1e-4 (planar2, Sec. 5.1), 2e-4 (Carleton); ur5_defaults.h */
+    ur5_real Q1[6];             /* input-disturbance intensity (diagonal); valid >= 0; unit (Nm)^2 s; typical 1e-2 (planar2), 0.8 (Carleton); ur5_defaults.h */
+    ur5_real Q2[36];            /* parameter-variation intensity (diagonal); valid >= 0; unit theta^2/s; typical 2.5e-3 (planar2), 1e-3 (Carleton) */
+    ur5_real P0[48];            /* initial covariance (diagonal); valid > 0; unit x^2; typical 1e-4 (q, qd), 1e-2 (theta) (planar2); ur5_defaults.h */
+    ur5_real torque_limit[6];   /* actuator saturation, <= 0: none; unit Nm or N; typical the spec's [limits] torque */
+    ur5_real lower[36];         /* parameter bounds: theta_hat is clipped to [lower, upper]; unit theta; typical the spec's bounds */
+    ur5_real upper[36];         /* upper bounds; unit theta; typical the spec's bounds */
+    ur5_real theta0[36];        /* initial estimate, inside [lower, upper]; unit theta; typical the spec's initial values */
+    ur5_real y_min[6];          /* plausible measurement range [y_min, y_max] (y_min == y_max: none); unit rad or m; typical 0 = off; fault campaign: the reference span - 1 */
+    ur5_real y_max[6];          /* upper end of the range; unit rad or m; typical 0 = off; fault campaign: the reference span + 1 */
+    ur5_real y_jump[6];         /* largest accepted |y - predicted position| (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.5 */
+    ur5_real y_stuck[6];        /* stuck: y unchanged while q_d moved more than this (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.05 */
+    ur5_real gate_chi2;         /* innovation gate nu^T S^-1 nu <= gate_chi2 (<= 0: off); typical 100 (fault campaign); 0: off */
+    ur5_real Ts;                /* sample time; valid > 0; unit s; typical 0.001 (planar2), 0.002 (Carleton) */
+    long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init; unit samples; typical 500; 2.5 s / Ts in the fault campaign */
 } ur5_ekf_config;
 
 typedef struct {

@@ -1,0 +1,92 @@
+"""The controller configs' table (modelgen.config_schema) against what it feeds: the C config
+structs (member names and order), the C *_init checks (every field the table calls > 0 or
+>= 0 is rejected below that by init, in C), and the experiment-file validation."""
+import math
+
+import pytest
+
+from modelgen.config_schema import SCHEMAS
+from pyadapt.cli import main
+from pyadapt.craig import Craig, CraigConfig
+from pyadapt.ekf import EKF, EKFConfig
+from pyadapt.lee_khalil import LeeKhalil, LeeKhalilConfig
+from pyadapt.model import load_robot
+from pyadapt.native import _c_config, load_model_lib
+from pyadapt.status import PA_ERR_CONFIG, PA_OK
+
+ROBOT = "scara4"   # 4 joints, one prismatic, friction extras
+CONTROLLERS = {"lk": (LeeKhalil, LeeKhalilConfig), "craig": (Craig, CraigConfig),
+               "ekf": (EKF, EKFConfig)}
+
+
+def _config(kind):
+    model = load_robot(ROBOT)
+    ffi, lib = load_model_lib(ROBOT)
+    cls, cfg_cls = CONTROLLERS[kind]
+    _, cfg = _c_config(ffi, ROBOT, cls(model, cfg_cls()), 2e-3, model.torque_limit)
+    return model, ffi, lib, cfg
+
+
+def _init(ffi, lib, kind, cfg):
+    c = ffi.new(f"{ROBOT}_{kind} *")
+    return getattr(lib, f"{ROBOT}_{kind}_init")(c, cfg)
+
+
+@pytest.mark.parametrize("kind", sorted(SCHEMAS))
+def test_struct_members_are_the_table_in_order(kind):
+    _, ffi, _, _ = _config(kind)
+    members = [name for name, _ in ffi.typeof(f"{ROBOT}_{kind}_config").fields]
+    assert members == [f.name for f in SCHEMAS[kind]]
+
+
+@pytest.mark.parametrize("kind", sorted(SCHEMAS))
+def test_init_rejects_what_the_table_calls_invalid(kind):
+    model, ffi, lib, cfg = _config(kind)
+    assert _init(ffi, lib, kind, cfg) == PA_OK
+    checked = [f for f in SCHEMAS[kind] if f.valid]
+    assert checked, kind
+    for f in checked:
+        bad = [-1.0, math.nan, math.inf] + ([0.0] if f.valid == "> 0" else [])
+        for value in bad:
+            trial = ffi.new(f"{ROBOT}_{kind}_config *", cfg[0])
+            if f.size:
+                getattr(trial, f.name)[0] = value
+            else:
+                setattr(trial, f.name, value)
+            assert _init(ffi, lib, kind, trial) == PA_ERR_CONFIG, (f.name, value)
+        if f.valid == ">= 0":   # the boundary itself is valid
+            trial = ffi.new(f"{ROBOT}_{kind}_config *", cfg[0])
+            if f.size:
+                getattr(trial, f.name)[0] = 0.0
+            else:
+                setattr(trial, f.name, 0.0)
+            assert _init(ffi, lib, kind, trial) == PA_OK, f.name
+
+
+EXPERIMENT = """robot = "scara4"
+controller = "{controller}"
+duration = 0.1
+Ts = 0.002
+[trajectory]
+kind = "sines"
+amplitude = [0.1, 0.1, 0.02, 0.1]
+y0 = [0.0, 0.0, 0.1, 0.0]
+[params]
+{key} = {value}
+"""
+
+
+@pytest.mark.parametrize("kind,controller", [("lk", "lee-khalil"), ("craig", "craig"),
+                                             ("ekf", "ekf")])
+def test_experiment_files_refuse_what_the_table_calls_invalid(kind, controller, tmp_path, capsys):
+    cfg_fields = set(CONTROLLERS[kind][1].__dataclass_fields__)
+    checked = [f for f in SCHEMAS[kind] if f.valid and f.name in cfg_fields]
+    assert checked
+    for f in checked:
+        path = tmp_path / f"{f.name}.toml"
+        value = 0.0 if f.valid == "> 0" else -1.0
+        path.write_text(EXPERIMENT.format(controller=controller, key=f.name, value=value))
+        assert main(["simulate", str(path), "--out", str(tmp_path / "out"), "--no-progress"]) == 2
+        err = capsys.readouterr().err
+        assert f"params.{f.name}" in err, err
+        assert not (tmp_path / "out").exists()
