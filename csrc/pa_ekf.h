@@ -14,10 +14,11 @@ static void ekf_torque(const void *vc, const pa_inputs *in, const pa_real z[], p
 /* Eqs. (25)-(26) on z = [x_hat, P], from the blocks of f, F and Gw that depend on x (PA_EKF_MODEL:
  * qdd, Fa = d qdd / dx (N x NX) and M^-1; nothing constant is formed):
  *   f = [qd, qdd, 0],  F = [[0, I, 0], [Fa], [0, 0, 0]],  Gw Q Gw^T = blockdiag(0, M^-1 Q1 M^-T, Q2)
- * so the rows of F P are P's rows N..2N-1, then Fa P, then zero. With H = [I 0 0] and the
- * symmetry of P (P[a][i] = P[i][a], so every product runs along contiguous rows) the upper
- * triangle of dP = F P + (F P)^T - P H^T R^-1 H P + Gw Q Gw^T is computed in O(N NX^2) instead
- * of O(NX^3) and mirrored. A rejected measurement row carries no information: R^-1 = 0 there. */
+ * so the rows of F P are P's rows N..2N-1, then Fa P, then zero. With H = [I 0 0] (Eq. (24))
+ * and the symmetry of P (P[a][i] = P[i][a], so every product runs along contiguous rows) the
+ * upper triangle of dP = F P + (F P)^T - P H^T R^-1 H P + Gw Q Gw^T is computed in O(N NX^2)
+ * instead of O(NX^3) and mirrored. A rejected measurement row carries no information:
+ * R^-1 = 0 there. */
 static int ekf_deriv(const void *vc, const pa_inputs *in, const pa_real T[], const pa_real z[],
                      pa_real dz[])
 {

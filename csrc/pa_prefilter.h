@@ -70,7 +70,7 @@ static int pa_prefilter_init(pa_prefilter *f, pa_real h)
     return 0;
 }
 
-/* One sample of one joint's filter. state = (y, ydot) at the current sample; u = the command held
+/* One Eq. (4) sample of one joint. state = (y, ydot) at the current sample; u = the command held
  * until the next one. Writes out = (y, ydot, yddot) at the current sample, BEFORE the update, with
  * yddot = 4 (u - y) - 4 ydot (the acceleration just after u was applied), then advances
  * state <- Phi state + Gamma u. Returns 0, or -1 when u is not finite: u is then replaced by the

@@ -101,7 +101,10 @@ def _check_linear(spec, key, expr, theta):
 
 
 def christoffel(M: sp.Matrix, q, qd) -> sp.Matrix:
-    """C_kj = sum_i c_ijk qd_i with the Christoffel symbols of the first kind."""
+    """C_kj = sum_i c_ijk qd_i with the Christoffel symbols of the first kind.
+
+    For the Carleton robot's M of Eq. (5) this is the paper's Eq. (6); for planar2 it differs
+    from the printed Eq. (3), which gives only the product C(q, qd) qd."""
     n = len(q)
     dM = [M.diff(qi) for qi in q]  # dM[i][k, j] = dM_kj / dq_i
     C = sp.zeros(n, n)

@@ -154,6 +154,8 @@ class ModelEmitter:
                               ["q", "theta"], body, ops=pr.ops)
 
     def coriolis_matrix(self):
+        """C(q, qd) in the Christoffel form (modelgen.derive.christoffel): the paper's Eq. (6)
+        for the Carleton robot."""
         d, r = self.d, self.real
         pr = self._printer({"q": (d.q, 0), "qd": (d.qd, 0), "theta": (d.theta, 0)})
         b = self._block(pr, self._matrix_assignments("C", d.C))
@@ -225,7 +227,8 @@ class ModelEmitter:
             ["q", "qd", "v", "a"], b.early_lines, ops=pr.ops)
 
     def inverse_dynamics(self):
-        """tau = M qdd + C qd + G (+ friction) at the spec's true parameters, numbers folded."""
+        """Eq. (1): tau = M qdd + C qd + G (+ friction) at the spec's true parameters, numbers
+        folded."""
         d, r = self.d, self.real
         pr = self._printer({"q": (d.q, 0), "qd": (d.qd, 0), "qdd": (d.a, 0)})
         b = self._block(pr, self._matrix_assignments("tau", d.inverse_dynamics))

@@ -104,6 +104,8 @@ class Craig(Controller):
         return self.model.computed_torque(q, qd, theta, v)                  # Eq. (13)
 
     def derivative(self, z, meas, ref, T):
+        """The linear observer of Eq. (17) driven by v = qdd* of Eq. (14), and the adaptation
+        law of Eq. (15) at the observer's estimates."""
         n = self.n
         q, qd = self._state(z, meas)
         theta = z[2 * n:]

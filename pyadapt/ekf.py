@@ -97,6 +97,8 @@ class EKF(Controller):
         return self.model.computed_torque(q, qd, theta, v)              # Eq. (13)
 
     def derivative(self, z, meas, ref, T):
+        """The filter, Eqs. (25)-(26), with H = [I 0 0] of Eq. (24) (P H^T = the first n columns
+        of P) and f, F, Gw of Eqs. (18)-(21) from `RobotModel.ekf_model`."""
         n = self.n
         x, P = self._split(z)
         PHt = P[:, :n]                       # P H^T with H = [I 0 0]

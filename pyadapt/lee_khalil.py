@@ -118,6 +118,8 @@ class LeeKhalil(Controller):
         return self._law(z, meas, ref)[0]
 
     def derivative(self, z, meas, ref, T):
+        """Eq. (10) (projected adaptation) and the high-gain observer of Eqs. (11)-(12), driven by
+        T^s of Eq. (9) at the observer's own state (not the held torque T)."""
         n = self.n
         T_s, Yr, e, edot, lam, q_hat = self._law(z, meas, ref)
         theta = z[2 * n:]
