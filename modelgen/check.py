@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-from .derive import Derivation
+from .derivation import Derivation
 from .numeric import NumericModel
 from .regular import null_joint
 

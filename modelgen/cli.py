@@ -39,7 +39,7 @@ def _stage_key(spec_kind):
 def load_and_derive(path, budget):
     """Load, derive and check regularity within the time budget (SpecError naming the key of
     the stage that ran out)."""
-    from .derive import derive
+    from .derivation import derive
     from .spec import load_spec
 
     stage = "model"

@@ -21,7 +21,7 @@ from .emit_defaults import defaults_header, defaults_source
 from .gains import model_based_gains
 from .physical import layout as physical_layout
 from .emit_build import cmake_lists, makefile
-from .derive import Derivation, derive
+from .derivation import Derivation, derive
 from .errors import SpecError
 from .spec import Spec
 from .untrusted import comment_text, file_label
@@ -218,7 +218,7 @@ class ModelEmitter:
         return self._function("mass_matrix", body, ops=pr.ops)
 
     def coriolis_matrix(self):
-        """C(q, qd) in the Christoffel form (modelgen.derive.christoffel): the paper's Eq. (6)
+        """C(q, qd) in the Christoffel form (modelgen.derivation.christoffel): the paper's Eq. (6)
         for the Carleton robot."""
         d = self.d
         pr = self._printer({"q": (d.q, 0), "qd": (d.qd, 0), "theta": (d.theta, 0)})

@@ -204,7 +204,7 @@ def _sx(values):
 
 @dataclass
 class SerialDerivation:
-    """The same pieces as `modelgen.derive.Derivation`, as CasADi SX matrices."""
+    """The same pieces as `modelgen.derivation.Derivation`, as CasADi SX matrices."""
     spec: object
     q: tuple
     qd: tuple

@@ -176,3 +176,18 @@ def test_each_modelgen_module_alone_pulls_in_no_pyadapt():
         assert mod in r["loaded"]
         pulled = [m for m in r["loaded"] if m.split(".")[0] == "pyadapt"]
         assert not pulled, f"importing {mod} loads {pulled}"
+
+
+def test_lazy_package_attributes_are_the_functions_even_after_submodule_imports():
+    """`modelgen.derive` etc. are loaded on first use (PEP 562); importing the submodules first
+    (as any emitter does) must not replace them with a module of the same name."""
+    import importlib
+    import pkgutil
+
+    import modelgen
+    for info in pkgutil.iter_modules(modelgen.__path__):   # every submodule, as a build does
+        importlib.import_module(f"modelgen.{info.name}")
+    for name in modelgen.__all__:
+        value = getattr(modelgen, name)
+        assert not isinstance(value, type(modelgen)), name
+    assert callable(modelgen.derive) and callable(modelgen.load_spec)
