@@ -417,14 +417,24 @@ def figures(out, trials):
     plt.close(fig)
 
 
+SINGLE_THREADED = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+
+
 class _Processes:
     """The same runs on a plain pool of worker processes, no Dask: the machine's own scaling
     for this workload, the ceiling the Dask runner is compared with."""
 
     def __init__(self, workers: int):
         import multiprocessing
+        import os
         from concurrent.futures import ProcessPoolExecutor
         self.n_workers = workers
+        # one BLAS/OpenMP thread per process, as Dask's nanny gives its workers
+        # (distributed.nanny.pre-spawn-environ): two processes with a pool of threads each
+        # oversubscribe the cores (measured: 0.12 s runs took 0.19 s two at a time)
+        # (set while the pool lives: its processes start on demand)
+        self._saved = {k: os.environ.get(k) for k in SINGLE_THREADED}
+        os.environ.update(SINGLE_THREADED)
         self.pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
 
     def map(self, fn, items):
@@ -434,7 +444,13 @@ class _Processes:
         return self
 
     def __exit__(self, *exc):
+        import os
         self.pool.shutdown()
+        for k, v in self._saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def throughput(path, runs_per_worker=16, workers_list=(1, 2), repeats=3) -> list:
