@@ -111,10 +111,6 @@ SCHEMAS = {
 }
 
 
-def fields(kind: str, name: str) -> list[Field]:
-    return [f for f in SCHEMAS[kind] if f.name == name]
-
-
 def positive() -> set:
     """Field names every controller that has them requires > 0."""
     return {f.name for fs in SCHEMAS.values() for f in fs if f.valid == "> 0"}

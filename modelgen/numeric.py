@@ -84,11 +84,6 @@ def evaluator(form: dict):
     return evaluate
 
 
-def lambdify(args, matrix):
-    """A numeric function of the scalar arguments (`evaluator` of its `portable` form)."""
-    return evaluator(portable(args, matrix))
-
-
 def is_zero(matrix) -> bool:
     """Structurally zero (SymPy matrix or CasADi SX)."""
     if _is_sympy(matrix):

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import time
-import tomllib
 
 import numpy as np
 
@@ -235,9 +234,8 @@ def inverse_dynamics_comparison(robot="ur5", calls=200_000, repeats=7):
         return {"robot": robot, "skipped": "Pinocchio (pip package `pin`) is not installed"}
     model = load_robot(robot)
     ffi, lib = load_model_lib(robot)
-    spec_path = model.spec.path   # the spec's [model] file, relative to the spec
-    urdf = spec_path.parent / tomllib.loads(spec_path.read_text())["model"]["file"]
-    pmodel = pin.buildModelFromUrdf(str(urdf))
+    from .pinbench import pinocchio_model
+    pmodel = pinocchio_model(robot)   # the spec's URDF, gravity and locks
     pdata = pmodel.createData()
     empty = pin.Model()
     edata = empty.createData()

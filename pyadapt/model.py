@@ -43,6 +43,7 @@ class RobotModel(NumericModel):
         self._set_meta(spec_meta(deriv.spec))
 
     def _set_meta(self, meta: dict):
+        self.meta = meta   # spec_meta: what the cache stores
         self.name = meta["name"]
         self.spec_path = Path(meta["path"])
         self.spec_sha256 = meta["sha256"]
@@ -247,7 +248,7 @@ def write_cached(key: str, model: RobotModel):
         target.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=".tmp_", dir=target.parent)
         with os.fdopen(fd, "w") as fh:
-            json.dump({"key": key, "meta": spec_meta(model.spec), "forms": model.forms}, fh)
+            json.dump({"key": key, "meta": model.meta, "forms": model.forms}, fh)
         os.replace(tmp, target)
     except OSError:
         pass

@@ -306,15 +306,17 @@ def against_pinocchio(robots=ROBOTS, kernels=tuple(COUNTERPARTS), repeats=5, cal
                 export_model(pmodel, work / f"{robot}.model")
                 st = draw_states(pmodel)
                 states[robot] = (model, st)
-                for which, third in (("rnea", 2), ("crba", 2), ("coriolis", 2),
-                                     ("regressor", 2), ("aba_derivatives", 3)):
-                    np.hstack([st[0], st[1], st[third]]).tofile(work / f"{robot}_{which}.bin")
+                # rows (q, v, a); computeABADerivatives takes (q, v, tau)
+                np.hstack([st[0], st[1], st[2]]).tofile(work / f"{robot}_qva.bin")
+                np.hstack([st[0], st[1], st[3]]).tofile(work / f"{robot}_qvtau.bin")
             model, st = states[robot]
             for algo in COUNTERPARTS[kernel]:
                 if (robot, algo) not in measured:
+                    states_file = work / (f"{robot}_qvtau.bin" if algo == "aba_derivatives"
+                                          else f"{robot}_qva.bin")
                     measured[robot, algo] = measure(
-                        lambda c, a=algo: [str(pin_exe), str(work / f"{robot}.model"),
-                                           str(work / f"{robot}_{a}.bin"), str(STATES), str(c), a],
+                        lambda c, a=algo, f=states_file: [str(pin_exe), str(work / f"{robot}.model"),
+                                                   str(f), str(STATES), str(c), a],
                         calls, repeats, count_calls, callgrind)
             theirs = _sum([measured[robot, a] for a in COUNTERPARTS[kernel]])
             exe = kernel_program(robot, kernel, model.n, model.p)

@@ -53,6 +53,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import time
 from pathlib import Path
 
@@ -426,7 +427,6 @@ class _Processes:
 
     def __init__(self, workers: int):
         import multiprocessing
-        import os
         from concurrent.futures import ProcessPoolExecutor
         self.n_workers = workers
         # one BLAS/OpenMP thread per process, as Dask's nanny gives its workers
@@ -444,7 +444,6 @@ class _Processes:
         return self
 
     def __exit__(self, *exc):
-        import os
         self.pool.shutdown()
         for k, v in self._saved.items():
             if v is None:
