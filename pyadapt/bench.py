@@ -73,10 +73,10 @@ def step_times(robot, controller, real="double", steps=1_000_000, setup=None, bi
     return out
 
 
-def closed_loop_times(robot, controller, seconds=100.0, python_seconds=100.0):
+def closed_loop_times(robot, controller, seconds=100.0, python_seconds=100.0, setup=None):
     from .simulate import SimConfig, simulate
 
-    model, ctrl, traj, Ts = paper_setup(robot, controller)
+    model, ctrl, traj, Ts = (setup or paper_setup)(robot, controller)
     sensor = PositionSensor("quantize")
     t0 = time.perf_counter()
     simulate(model, ctrl, traj, sensor, SimConfig(Ts=Ts, duration=seconds), backend="c")
@@ -102,23 +102,44 @@ def closed_loop_times(robot, controller, seconds=100.0, python_seconds=100.0):
             "python_simulated_s": python_seconds, "ratio": py / c_call}
 
 
+def any_setup(robot: str, controller: str):
+    """(model, controller, trajectory, Ts) for any robot -- a bundled name or a spec path: the
+    paper's gains for planar2 and carleton, else the bundled experiments/<robot>_<ctrl>.toml
+    where there is one, else the robot's model-based starting gains (`pyadapt gains`) on its
+    default trajectory."""
+    from .experiment import Experiment, validate
+    from .gains import experiment_dict, resolve_robot, robot_gains
+    from .model import REPO_ROOT
+    from .trajectories import make_trajectory
+
+    if robot in ROBOTS:
+        return paper_setup(robot, controller)
+    if (REPO_ROOT / "experiments" / f"{robot}_{controller.replace('-', '_')}.toml").is_file():
+        return experiment_setup(robot, controller)
+    ref = resolve_robot(robot)
+    model, gs = robot_gains(ref)
+    data = experiment_dict(model, gs, controller, ref)
+    exp = validate(Experiment(robot=ref, source=f"pyadapt gains {robot}",
+                              **{k: v for k, v in data.items() if k != "robot"}))
+    return model, exp.make_controller(model), make_trajectory(exp.trajectory, model.n), exp.Ts
+
+
 def run_bench(steps=1_000_000, python_seconds=100.0, robots=ROBOTS, reals=("double", "float"),
               progress=True):
-    from .native import load_model_lib
+    from .native import generated_for
 
-    for robot in robots:
-        for real in reals:
-            load_model_lib(robot, real)
+    models = {r: any_setup(r, CONTROLLERS[0])[0] for r in robots}   # bad input fails first
     jobs = [(r, c, real) for r in robots for c in CONTROLLERS for real in reals]
     result = {"steps": [], "closed_loop": [], "ops": {}}
     for robot, ctrl, real in _progress(jobs, progress, "step times"):
-        result["steps"].append(step_times(robot, ctrl, real, steps))
+        result["steps"].append(step_times(robot, ctrl, real, steps, setup=any_setup))
     for robot, ctrl in _progress([(r, c) for r in robots for c in CONTROLLERS], progress,
                                  "closed loop"):
-        result["closed_loop"].append(closed_loop_times(robot, ctrl, 100.0, python_seconds))
-    from .native import GENERATED
-    for robot in robots:
-        result["ops"][robot] = json.loads((GENERATED / robot / "model.json").read_text())["ops"]
+        result["closed_loop"].append(closed_loop_times(robot, ctrl, 100.0, python_seconds,
+                                                       setup=any_setup))
+    for robot, model in models.items():
+        result["ops"][robot] = json.loads(
+            (generated_for(model) / model.name / "model.json").read_text())["ops"]
     return result
 
 

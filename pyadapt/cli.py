@@ -93,10 +93,13 @@ def cmd_bench(args) -> int:
             raise ExperimentError("--against", None, str(exc)) from None
         print(dumps_against(result) if args.json else format_against(result))
         return 0
-    if args.robot and not set(args.robot) <= {"planar2", "carleton"}:
-        raise ExperimentError("--robot", None, "step times: planar2 or carleton (the paper's "
-                              "gains); --serial for ur5 and panda, --against pinocchio for any "
-                              "bundled URDF robot")
+    if args.robot:
+        from .gains import resolve_robot
+        for robot in args.robot:       # a bundled name or an existing spec file (exit 2)
+            try:
+                resolve_robot(robot)
+            except ExperimentError as exc:
+                raise ExperimentError("--robot", None, str(exc).split(": ", 1)[-1]) from None
     if args.serial:
         if args.steps < 1000:
             raise ExperimentError("--steps", None, "need at least 1000 steps")
@@ -196,8 +199,11 @@ def main(argv=None) -> int:
     b.add_argument("--python-seconds", type=float, default=100.0,
                    help="simulated seconds of the Python run (its time is scaled to 100 s)")
     b.add_argument("--robot", action="append",
-                   help="robot(s) to benchmark (default: planar2 and carleton; with --against "
-                        "pinocchio: ur5 and panda, or any bundled URDF robot)")
+                   help="robot(s) to benchmark: a bundled name or a spec path, repeatable "
+                        "(default: planar2 and carleton with the paper's gains; other robots "
+                        "run their experiments/<robot>_<controller>.toml, else their "
+                        "model-based gains; with --against pinocchio: ur5 and panda, or any "
+                        "bundled URDF robot)")
     b.add_argument("--against", choices=["pinocchio"],
                    help="each generated model kernel against its Pinocchio counterpart: "
                         "instructions per call (callgrind) and time per call")

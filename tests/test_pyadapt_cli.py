@@ -169,3 +169,24 @@ def test_reproduce_quick_c_backend_gives_the_same_table(tmp_path):
         assert got["diverged"] == ref["diverged"]
         for key in ("peak_error", "final_theta", "torque_noise_rms"):
             np.testing.assert_allclose(got[key], ref[key], rtol=1e-9, atol=1e-12)
+
+
+def test_bench_runs_a_spec_outside_the_checkout(tmp_path):
+    """`pyadapt bench --robot SPEC`: a robot of no bundled experiment runs its model-based gains
+    in C (double and float) and in Python; a name that is neither bundled nor a file: exit 2
+    naming --robot."""
+    spec = tmp_path / "rrpr.toml"
+    spec.write_text((REPO / "tests" / "fixtures" / "scara_rrpr.toml").read_text())
+    proc = run("bench", "--robot", str(spec), "--steps", "1000", "--python-seconds", "0.02",
+               "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    steps = result["steps"]
+    assert sorted((s["controller"], s["real"]) for s in steps) == sorted(
+        (c, r) for c in ("lee-khalil", "craig", "ekf") for r in ("double", "float"))
+    assert all(s["samples"] == 1000 and 0 < s["median_ns"] <= s["max_ns"] for s in steps)
+    loops = result["closed_loop"]
+    assert len(loops) == 3 and all(c["seconds_c"] > 0 and c["seconds_python"] > 0 for c in loops)
+    assert result["ops"][str(spec)]
+    proc = run("bench", "--robot", "no_such_robot", "--steps", "1000")
+    assert proc.returncode == 2 and "--robot" in proc.stderr and proc.stdout == ""
