@@ -18,6 +18,8 @@ the same numbers whatever the cluster (each run is deterministic: seeded noise, 
 """
 from __future__ import annotations
 
+import functools
+import json
 import math
 import os
 import time
@@ -44,6 +46,19 @@ def experiment_from_dict(data: dict, source="<run>") -> Experiment:
     return validate(Experiment(source=str(source), **fields))
 
 
+@functools.lru_cache(maxsize=4)
+def _reference(trajectory: str, n: int, steps: int, Ts: float) -> np.ndarray:
+    """[q_d, qd_d, qdd_d] at the steps + 1 samples (read-only): kept per process, as a study's
+    runs share a few trajectories and evaluating the prefiltered reference was a third of a
+    run's time (45 of 137 ms per 60 s arm3 run)."""
+    from .trajectories import make_trajectory
+
+    t = np.arange(steps + 1) * Ts
+    ref = np.concatenate(make_trajectory(json.loads(trajectory), n).evaluate(t), axis=1)
+    ref.flags.writeable = False
+    return ref
+
+
 def run_closed_loop(run: dict) -> dict:
     """Execute one run (see the module docstring) in C; returns its metrics:
     rms_error (rad or m, all joints, second half), peak_error, torque_hf_rms (per joint, above
@@ -52,7 +67,6 @@ def run_closed_loop(run: dict) -> dict:
     an error, a rejected sample or the covariance warning), diverged, diverged_at, seconds (wall time)."""
     from .controller import Reference
     from .native import NativeController
-    from .trajectories import make_trajectory
 
     t0 = time.perf_counter()
     exp = experiment_from_dict(run["experiment"])
@@ -63,12 +77,11 @@ def run_closed_loop(run: dict) -> dict:
         params.setdefault("Ts", exp.Ts)
     theta0 = None if run.get("theta0") is None else np.asarray(run["theta0"], float)
     controller = cls(model, cfg_cls(**params), theta0=theta0)
-    trajectory = make_trajectory(exp.trajectory, model.n)
     sensor = exp.make_sensor()
     steps = int(round(exp.duration / exp.Ts))
-    t = np.arange(steps + 1) * exp.Ts
-    rq, rqd, rqdd = trajectory.evaluate(t)
-    ref = np.concatenate([rq, rqd, rqdd], axis=1)
+    ref = _reference(json.dumps(exp.trajectory, sort_keys=True), model.n, steps, exp.Ts)
+    n = model.n
+    rq, rqd, rqdd = ref[:, :n], ref[:, n:2 * n], ref[:, 2 * n:]
     native = NativeController(model, controller, exp.Ts)
     native.reset(rq[0].copy(), Reference(rq[0], rqd[0], rqdd[0]))
     noise, lsb = None, 0.0
@@ -142,6 +155,26 @@ def check_c_experiment(exp: Experiment):
                               "craig or ekf without full_state")
 
 
+# The local cluster's bookkeeping, slowed so that it leaves the two cores to the runs: an idle
+# LocalCluster of 2 workers used 16 % of a core with Dask's defaults (the nannies' memory
+# monitor every 100 ms, every process's event-loop tick every 20 ms, the system monitor every
+# 0.5 s, the workers' statistical profiler sampling the running task every 10 ms) and 3 % with
+# these (measured with psutil over 10 s). Memory limits are still enforced, once a second.
+LOCAL_WORKER_CONFIG = {"distributed.worker.profile.enabled": False,
+                       "distributed.admin.system-monitor.interval": "5s",
+                       "distributed.admin.system-monitor.gil.enabled": False,
+                       "distributed.worker.memory.monitor-interval": "1s",
+                       "distributed.admin.tick.interval": "500ms"}
+CHUNKS_PER_WORKER = 4     # tasks per worker and map: few enough that Dask's per-task cost
+                          # stays small, enough that the last chunk does not keep one worker
+                          # busy alone for long
+
+
+def _run_chunk(job):
+    fn, items = job
+    return [fn(item) for item in items]
+
+
 class Runner:
     """Map runs over a Dask cluster (LocalCluster of `workers` processes, or `scheduler`)."""
 
@@ -165,27 +198,35 @@ class Runner:
             if workers < 1:
                 raise ExperimentError("--workers", None, "need at least one worker")
             # one thread per process: the C loop holds the GIL-free CPU, processes scale
-            self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                        dashboard_address=None, silence_logs=40)
+            import dask
+            with dask.config.set(LOCAL_WORKER_CONFIG):
+                self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
+                                            processes=True, dashboard_address=None,
+                                            silence_logs=40)
             self.client = Client(self.cluster)
 
     @property
     def n_workers(self) -> int:
         return len(self.client.scheduler_info(n_workers=-1)["workers"])
 
-    def map(self, fn, items, progress=None):
+    def map(self, fn, items, progress=None, chunks_per_worker=CHUNKS_PER_WORKER):
         """[fn(item) for item in items], computed on the cluster, in order. `progress` is a
-        tqdm bar (or None) advanced as runs finish."""
+        tqdm bar (or None) advanced as runs finish. The items go out in chunks, about
+        `chunks_per_worker` per worker (one task per chunk): a task costs the scheduler,
+        which shares this machine's cores with the workers, a few milliseconds each way."""
         from dask.distributed import as_completed
 
-        futures = self.client.map(fn, list(items), pure=False)
+        items = list(items)
+        size = max(1, math.ceil(len(items) / (chunks_per_worker * max(self.n_workers, 1))))
+        chunks = [(fn, items[i:i + size]) for i in range(0, len(items), size)]
+        futures = self.client.map(_run_chunk, chunks, pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
-        out = [None] * len(futures)
+        out = [None] * len(chunks)
         for fut in as_completed(futures):
             out[index[fut.key]] = fut.result()
             if progress is not None:
-                progress.update(1)
-        return out
+                progress.update(len(out[index[fut.key]]))
+        return [r for chunk in out for r in chunk]
 
     def close(self):
         self.client.close()

@@ -452,9 +452,9 @@ class _Processes:
                 os.environ[k] = v
 
 
-def throughput(path, runs_per_worker=16, workers_list=(1, 2), repeats=3) -> list:
+def throughput(path, runs_per_worker=32, workers_list=(1, 2), repeats=3) -> list:
     """Trials per second with each worker count in one process (the same trials each time:
-    the experiment's start gains, `runs_per_worker * max(workers_list)` runs: 32 by default,
+    the experiment's start gains, `runs_per_worker * max(workers_list)` runs: 64 by default,
     long enough that the batch's last straggler and the task start-up do not dominate), on the
     Dask runner and, as the machine's ceiling for this workload, on a plain process pool.
     Runners and worker counts alternate `repeats` times, so a burst of load elsewhere on the

@@ -268,3 +268,22 @@ def test_throughput_rows_and_identical_results_on_both_runners(experiment):
         (up,) = speedups(rows, runner)
         two, one = [r for r in rows if r["runner"] == runner][::-1]
         assert up == pytest.approx(two["trials_per_second"] / one["trials_per_second"])
+
+
+def test_runner_map_chunks_keep_order_and_count_every_item():
+    """Runner.map sends the items in chunks (a few per worker): the results come back in the
+    items' order, one per item, and the progress bar counts items, not chunks."""
+    from pyadapt.runner import Runner
+
+    class Bar:
+        n = 0
+
+        def update(self, k):
+            self.n += k
+
+    items = [-i for i in range(11)]          # 11 items: no chunk size divides them evenly
+    bar = Bar()
+    with Runner(None, 2) as runner:
+        assert runner.map(abs, items, progress=bar, chunks_per_worker=2) == list(range(11))
+        assert bar.n == 11
+        assert runner.map(abs, [], progress=bar) == []
