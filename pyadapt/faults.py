@@ -20,9 +20,15 @@ when, after the fault ends at t_end,
     laws keep it there, [a, b] for the EKF, which clips) and torque and estimates stayed finite
     at every sample, during the fault too.
 
+Each row also carries the plant's open-loop growth rate at the fault's start
+(`open_loop_rate`) and the blind amplification exp(rate x fault length): beyond
+`HORIZON_GAIN` (100) the fault outlasts what any controller without a measurement can ride
+out, since an uncorrected deviation (quantisation, a parameter error of 0.1 %) grows past the
+arm's workspace; the table counts the episodes within and beyond that horizon apart.
+
 The runs use the C core (`simulate(backend="c")`) with the gate settings of `guard_params`:
 the experiment file's gains plus a position gate (range: the reference's span +- 1 rad; jump:
-0.5 rad from the prediction; stuck: no change while the reference moved 0.02 rad),
+0.5 rad from the prediction; stuck: no change while the reference moved 0.005 rad),
 re-initialisation after 2.5 s of consecutive rejections (longer
 than the longest fault, so that a jump is never mistaken for a move) and, for the EKF, an
 innovation gate of chi2 = 100.
@@ -51,7 +57,9 @@ SETTLE = 2.0         # s after the fault: tracking error back within 2x the clea
 WINDOW = 1.0         # s: length of the error window
 FLOOR_LSB = 2        # error floor in encoder steps
 JUMP_GATE = 0.5      # rad (m): largest accepted |y - prediction|
-STUCK_GATE = 0.02    # rad (m): reference motion that must change an honest reading
+STUCK_GATE = 0.005    # rad (m): reference motion that must change an honest reading (>= 3
+                      # steps of a 12-bit encoder; 0.02 let a 0.2 s stuck sensor go unseen
+                      # while the arm drifted 0.09 rad: 689 of 768 episodes recovered, 697 now)
 RANGE_MARGIN = 1.0   # rad (m) beyond the reference's span
 REINIT_SECONDS = 2.5
 CHI2_GATE = 100.0
@@ -122,6 +130,28 @@ def run_episode(ep: Episode, longest: int = max(DURATIONS), backend="c"):
     return result, exp, model
 
 
+HORIZON_GAIN = 100.0  # blind amplification beyond which an episode is past the open-loop horizon
+
+
+def open_loop_rate(model, q, joints=None) -> float:
+    """Largest growth rate (1/s) of the blind joints b (default: all) of the plant held by its
+    gravity torque at q, linearised about (q, 0) with the other joints held where they are (their
+    sensors still close their loops): the largest real part of the eigenvalues of
+    [[0, I], [-M_bb^-1 (dG/dq)_bb, 0]] (true parameters; friction, which only damps, left out).
+    A controller without a measurement cannot correct a deviation of those joints, which grows
+    like exp(rate t): all joints of arm3 and ur5 at the campaign's fault state about 6 and
+    5 /s, a doubling every 0.1-0.15 s."""
+    q = np.asarray(q, float)
+    n, h, theta = model.n, 1e-6, model.theta_true
+    b = list(range(n)) if joints is None else list(joints)
+    dG = np.column_stack([(model.gravity(q + h * e, theta) - model.gravity(q - h * e, theta))
+                          / (2 * h) for e in np.eye(n)])[np.ix_(b, b)]
+    M = model.mass_matrix(q, theta)[np.ix_(b, b)]
+    k = len(b)
+    A = np.block([[np.zeros((k, k)), np.eye(k)], [-np.linalg.solve(M, dG), np.zeros((k, k))]])
+    return max(0.0, float(np.linalg.eigvals(A).real.max()))
+
+
 def _window_error(result, t0, t1):
     sel = (result.t >= t0) & (result.t < t1)
     return float(np.abs(result.error[sel]).max()) if sel.any() else math.inf
@@ -151,11 +181,17 @@ def evaluate(ep: Episode, result, clean, exp, model) -> dict:
     ok_in_time = recovery_time is not None and recovery_time <= OK_WITHIN + 1e-9
     recovered = bool(ok_in_time and err <= limit and in_bounds and finite
                      and not result.diverged and len(status) == int(round(exp.duration / Ts)))
+    k_start = min(int(round(START / Ts)), len(result.q) - 1)
+    rate = open_loop_rate(model, result.q[k_start], None if ep.joints == "all"
+                          else [int(ep.joints)])
+    amplification = math.exp(min(rate * ep.samples * Ts, 700.0))
     return {"robot": ep.robot, "controller": ep.controller, "fault": ep.fault,
             "samples": ep.samples, "joints": ep.joints, "recovered": recovered,
             "recovery_time": recovery_time, "error": err, "clean_error": ref_err,
             "error_limit": limit, "theta_in_bounds": in_bounds, "finite": finite,
-            "diverged": bool(result.diverged), "outliers": int(result.outliers),
+            "diverged": bool(result.diverged), "open_loop_rate": rate,
+            "blind_amplification": amplification,
+            "within_horizon": amplification <= HORIZON_GAIN, "outliers": int(result.outliers),
             "recoveries": int(result.recoveries), "status_counts": status_counts(status)}
 
 
@@ -221,6 +257,12 @@ def format_table(rows) -> str:
     failed = [r for r in rows if not r["recovered"]]
     total = len(rows)
     lines.append(f"total: {total - len(failed)} of {total} episodes recovered")
+    for within, label in ((True, "within"), (False, "beyond")):
+        sel = [r for r in rows if r["within_horizon"] == within]
+        if sel:
+            lines.append(f"  {label} the open-loop horizon (blind amplification exp(rate x "
+                         f"fault length) {'<=' if within else '>'} {HORIZON_GAIN:g}): "
+                         f"{sum(r['recovered'] for r in sel)} of {len(sel)} recovered")
     for r in failed[:20]:
         lines.append(f"  not recovered: {r['robot']} {r['controller']} {r['fault']} "
                      f"{r['samples']} samples joints={r['joints']}: recovery_time="

@@ -46,8 +46,9 @@ def test_cli_json_rows(capsys):
     rows = json.loads(capsys.readouterr().out)
     assert len(rows) == 2
     for r in rows:
-        assert {"robot", "controller", "fault", "samples", "recovered",
-                "recovery_time"} <= set(r)
+        assert {"robot", "controller", "fault", "samples", "recovered", "recovery_time",
+                "open_loop_rate", "blind_amplification", "within_horizon"} <= set(r)
+        assert r["open_loop_rate"] == 0.0 and r["within_horizon"]   # Carleton: no gravity
         assert r["robot"] == "carleton" and r["samples"] == 10 and r["recovered"]
 
 
@@ -65,3 +66,19 @@ def test_table_names_every_robot_and_controller():
     text = format_table(rows)
     assert "planar2   craig" in text and "planar2   ekf" in text
     assert "total: 2 of 2 episodes recovered" in text
+
+
+def test_open_loop_rate_of_a_pendulum_link():
+    """arm3's last link alone (the others held), gravity along -y: an inverted pendulum above
+    the horizontal, rate sqrt(m g c sin(phi) / I) with the spec's mass 0.8 kg, centre of mass
+    0.125 m from the joint and I = izz + m c^2 + rotor inertia; zero below the horizontal."""
+    from pyadapt.faults import open_loop_rate
+    from pyadapt.model import load_robot
+
+    model = load_robot("arm3")
+    inertia = 0.0045 + 0.8 * 0.125 ** 2 + 0.01
+    for phi in (np.pi / 2, 0.3, -0.5):
+        q = np.array([phi, 0.0, 0.0])
+        expect = np.sqrt(max(0.0, 0.8 * 9.81 * 0.125 * np.sin(phi) / inertia))
+        assert open_loop_rate(model, q, [2]) == pytest.approx(expect, rel=1e-6, abs=1e-9)
+    assert open_loop_rate(load_robot("planar2"), np.array([0.3, 0.2])) == 0.0   # horizontal
