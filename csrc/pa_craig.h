@@ -71,6 +71,14 @@ static void position_reinit_joint(const void *vc, const pa_inputs *in, pa_real z
     z[i] = y;
 }
 
+static void position_follow_reference(const void *vc, const pa_inputs *in, pa_real z[],
+                                      int i, pa_real pos)
+{
+    (void)vc;
+    z[i] = pos;
+    z[PA_N + i] = in->qd_d[i];
+}
+
 static void craig_restart(const void *vc, const pa_inputs *in, pa_real z[], const pa_real ypos[],
                           const pa_real theta[])
 {
@@ -93,7 +101,8 @@ static void craig_update(const void *vc, pa_real z[])
 }
 
 static const pa_ops craig_ops = {PA_CR_NZ, 2 * PA_N, craig_torque, craig_deriv, craig_predict,
-                                 position_reinit_joint, craig_restart, craig_update, 0, 1};
+                                 position_reinit_joint, position_follow_reference,
+                                 craig_restart, craig_update, 0, 1};
 
 int PA_FN(craig_init)(PA_FN(craig) *c, const PA_FN(craig_config) *cfg)
 {

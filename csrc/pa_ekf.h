@@ -115,6 +115,22 @@ static void ekf_reinit_joint(const void *vc, const pa_inputs *in, pa_real z[], i
     P[i * PA_NX + i] = cfg->P0[i];
 }
 
+static void ekf_follow_reference(const void *vc, const pa_inputs *in, pa_real z[], int i,
+                                 pa_real pos)
+{
+    const PA_FN(ekf_config) *cfg = &((const PA_FN(ekf) *)vc)->cfg;
+    pa_real *P = z + PA_NX;
+    int a, r;
+    position_follow_reference(vc, in, z, i, pos);
+    for (r = i; r < 2 * PA_N; r += PA_N) {            /* rows and columns of q_i, qd_i := P0 */
+        for (a = 0; a < PA_NX; ++a) {
+            P[r * PA_NX + a] = PA_R(0.0);
+            P[a * PA_NX + r] = PA_R(0.0);
+        }
+        P[r * PA_NX + r] = cfg->P0[r];
+    }
+}
+
 static void ekf_restart(const void *vc, const pa_inputs *in, pa_real z[], const pa_real ypos[],
                         const pa_real theta[])
 {
@@ -144,7 +160,8 @@ static void ekf_update(const void *vc, pa_real z[])
 }
 
 static const pa_ops ekf_ops = {PA_EKF_NZ, 2 * PA_N, ekf_torque, ekf_deriv, craig_predict,
-                               ekf_reinit_joint, ekf_restart, ekf_update, ekf_gate, 0};
+                               ekf_reinit_joint, ekf_follow_reference, ekf_restart, ekf_update,
+                               ekf_gate, 0};
 
 int PA_FN(ekf_init)(PA_FN(ekf) *c, const PA_FN(ekf_config) *cfg)
 {

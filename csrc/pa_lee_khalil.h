@@ -78,6 +78,14 @@ static void lk_reinit_joint(const void *vc, const pa_inputs *in, pa_real z[], in
     z[i] = y - in->q_d[i];
 }
 
+static void lk_follow_reference(const void *vc, const pa_inputs *in, pa_real z[], int i,
+                                pa_real pos)
+{
+    (void)vc;
+    z[i] = pos - in->q_d[i];
+    z[PA_N + i] = PA_R(0.0);                                   /* edot_hat = 0: qd_d */
+}
+
 static void lk_restart(const void *vc, const pa_inputs *in, pa_real z[], const pa_real ypos[],
                        const pa_real theta[])
 {
@@ -103,7 +111,7 @@ static void lk_update(const void *vc, pa_real z[])
 }
 
 static const pa_ops lk_ops = {PA_LK_NZ, 2 * PA_N, lk_torque, lk_deriv, lk_predict,
-                              lk_reinit_joint, lk_restart, lk_update, 0, 1};
+                              lk_reinit_joint, lk_follow_reference, lk_restart, lk_update, 0, 1};
 
 int PA_FN(lk_init)(PA_FN(lk) *c, const PA_FN(lk_config) *cfg)
 {

@@ -8,7 +8,9 @@
  *  2. Measurement gate, per joint i: y_i is accepted when it is finite, inside [y_min_i, y_max_i]
  *     (when y_min_i < y_max_i), within y_jump_i of the controller's predicted position
  *     (when y_jump_i > 0) and not stuck (when y_stuck_i > 0: a reading that has not changed by
- *     a single bit while the reference moved by more than y_stuck_i since it last changed);
+ *     a single bit while the reference moved by more than y_stuck_i since it last changed;
+ *     found stuck after accepted samples, the joint is re-anchored where the reference took it:
+ *     position := the frozen reading + the reference's motion since then, velocity := qd_d);
  *     the EKF adds a chi-square gate on the accepted rows. A rejected
  *     joint's measurement is replaced by the prediction (zero innovation: the observer runs on
  *     its model), and the adaptation is frozen for the sample: the estimate is not updated by
@@ -112,6 +114,9 @@ typedef struct {
     void (*predict)(const void *ctx, const pa_inputs *in, const pa_real z[], pa_real yhat[]);
     /* set joint i's position estimate to y (velocity kept) */
     void (*reinit_joint)(const void *ctx, const pa_inputs *in, pa_real z[], int i, pa_real y);
+    /* joint i's position estimate := pos, its velocity := the reference's (a stuck reading) */
+    void (*follow_reference)(const void *ctx, const pa_inputs *in, pa_real z[], int i,
+                             pa_real pos);
     /* re-initialise the whole state: positions ypos, velocities from the reference, theta */
     void (*restart)(const void *ctx, const pa_inputs *in, pa_real z[], const pa_real ypos[],
                     const pa_real theta[]);
@@ -318,6 +323,12 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
             g->ref_at_change[i] = q_d[i];
         }
         g->y_raw[i] = y[i];
+        if (stuck && g->reject_run[i] == 0) {
+            /* found stuck while it was being accepted: since the reading froze the observer has
+             * fitted a stopped joint; re-anchor the joint where the reference took it */
+            yhat[i] = y[i] + (q_d[i] - g->ref_at_change[i]);
+            ops->follow_reference(ctx, &in, z, i, yhat[i]);
+        }
         accept[i] = isfinite(y[i]) && in_range(cm, i, y[i]) && !stuck
             && !(cm->y_jump[i] > 0 && !(y[i] - yhat[i] <= cm->y_jump[i]
                                         && yhat[i] - y[i] <= cm->y_jump[i]));

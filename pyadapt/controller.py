@@ -23,7 +23,9 @@ Fault rules of the output-feedback controllers (``guarded_step``; status codes i
    (saturated; zero if not finite), the state untouched.
 2. Measurement gate per joint: finite, inside [y_min, y_max] (when y_min < y_max), within y_jump
    of the predicted position (when y_jump > 0), not stuck (when y_stuck > 0: unchanged to the
-   bit while the reference moved by more than y_stuck since the reading last changed); the EKF
+   bit while the reference moved by more than y_stuck since the reading last changed; found
+   stuck after accepted samples, the joint is re-anchored where the reference took it:
+   ``follow_reference``); the EKF
    adds a chi-square innovation gate. A
    rejected joint's y is replaced by the prediction and the adaptation is frozen for the sample
    (PA_WARN_OUTLIER). After more than ``reinit_after`` rejections in a row of a finite, in-range
@@ -245,6 +247,12 @@ class Controller:
         """Joint i's position estimate set to y, in place (velocity kept)."""
         z[i] = y
 
+    def follow_reference(self, z, i, pos, ref):
+        """Joint i's position estimate := pos and its velocity := the reference's, in place
+        (a reading found stuck: the joint is taken to have followed the reference)."""
+        z[i] = pos
+        z[self.n + i] = ref.qd[i]
+
     def restart(self, z, ypos, ref, theta) -> np.ndarray:
         """The state re-initialised: positions ypos, velocities of the reference, theta."""
         raise NotImplementedError
@@ -298,6 +306,12 @@ class Controller:
         self.ref_at_change = np.where(same, self.ref_at_change, ref.q)
         stuck = same & (self.y_stuck > 0) & (np.abs(ref.q - self.ref_at_change) > self.y_stuck)
         self.y_raw = y.copy()
+        # a reading found stuck while it was being accepted: since it froze the observer has
+        # fitted a stopped joint, so the joint is re-anchored where the reference took it
+        froze = stuck & (self.reject_run == 0)
+        for i in np.nonzero(froze)[0]:
+            yhat[i] = y[i] + (ref.q[i] - self.ref_at_change[i])
+            self.follow_reference(z, i, yhat[i], ref)
         accept = finite & in_range & ~stuck & ~((self.y_jump > 0)
                                                 & ~(np.abs(y - yhat) <= self.y_jump))
         if not self.gate(z, y, yhat, accept, Ts):

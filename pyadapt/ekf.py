@@ -128,6 +128,14 @@ class EKF(Controller):
         P[:, i] = 0.0
         P[i, i] = self.P0[i, i]
 
+    def follow_reference(self, z, i, pos, ref):
+        super().follow_reference(z, i, pos, ref)
+        P = z[self.nx:].reshape(self.nx, self.nx)   # rows and columns of q_i, qd_i := P0
+        for a in (i, self.n + i):
+            P[a, :] = 0.0
+            P[:, a] = 0.0
+            P[a, a] = self.P0[a, a]
+
     def restart(self, z, ypos, ref, theta):
         return np.concatenate([ypos, ref.qd, theta, self.P0.ravel()])
 

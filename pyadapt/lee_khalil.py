@@ -157,6 +157,10 @@ class LeeKhalil(Controller):
     def reinit_joint(self, z, i, y, ref):
         z[i] = y - ref.q[i]
 
+    def follow_reference(self, z, i, pos, ref):
+        z[i] = pos - ref.q[i]
+        z[self.n + i] = 0.0                                # edot_hat = 0: qd_hat = qd_d
+
     def restart(self, z, ypos, ref, theta):
         return np.concatenate([ypos - ref.q, np.zeros(self.n), theta])
 

@@ -272,3 +272,40 @@ def test_first_sample_after_a_dropout_resyncs_the_joint(controller):
     # one RK4 step from the re-synced estimate: within a velocity * Ts of the measurement
     after = ctrl.predict(ctrl.z.copy(), ref)[1]
     assert abs(after - 0.3) < 0.01
+
+
+@pytest.mark.parametrize("kind", ["lee-khalil", "craig", "ekf"])
+def test_a_stuck_reading_re_anchors_the_joint_where_the_reference_took_it(kind):
+    """Until the reference has moved y_stuck the frozen reading is accepted; at the sample it
+    is found stuck the joint's position estimate becomes the frozen value plus the reference's
+    motion since the reading last changed, its velocity the reference's -- once per stuck run
+    (Python here; C == Python under stuck faults is checked above)."""
+    model = load_robot("planar2")
+    ctrl = _controller(model, kind, **GATE)
+    calls = []
+    original = ctrl.follow_reference
+
+    def spy(z, i, pos, ref):
+        calls.append((i, pos, ref.q[i], ref.qd[i]))
+        original(z, i, pos, ref)
+        assert ctrl.predict(z, ref)[i] == pytest.approx(pos, abs=1e-12)
+
+    ctrl.follow_reference = spy
+    Ts, w = 2e-3, 2.0
+    frozen = None
+    for k in range(140):                   # found stuck near sample 100; reinit_after is 40
+        t = k * Ts
+        ref = Reference(np.array([0.1 * np.sin(w * t), 0.0]),
+                        np.array([0.1 * w * np.cos(w * t), 0.0]),
+                        np.array([-0.1 * w * w * np.sin(w * t), 0.0]))
+        y = ref.q.copy()
+        if k >= 50:                        # joint 0's sensor freezes at sample 50
+            frozen = y[0] if frozen is None else frozen
+            y[0] = frozen
+        ctrl.step(Measurement(y), ref, Ts)
+    assert len(calls) == 1                 # once, not at every stuck sample
+    q_change = 0.1 * np.sin(w * 50 * Ts)   # q_d at the last sample whose reading changed
+    i, pos, q_now, qd_now = calls[0]
+    assert i == 0 and pos == pytest.approx(frozen + q_now - q_change, abs=1e-12)
+    # found once the reference had moved y_stuck since the freeze, not later
+    assert GATE["y_stuck"] < abs(q_now - q_change) < GATE["y_stuck"] + 0.1 * w * Ts
