@@ -146,6 +146,24 @@ def _budget(text):
     return value
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """`--help` gives an option's default after its text, unless the text already names it or
+    there is none to give (None, a flag's False)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if (not action.option_strings or "default" in text or action.default is None
+                or action.default is False or action.default == argparse.SUPPRESS):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
+def with_defaults(parser, sub):
+    """Every (sub)command's --help shows the defaults (HelpFormatter)."""
+    for p in (parser, *sub.choices.values()):
+        p.formatter_class = HelpFormatter
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="modelgen", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"modelgen {__version__}")
@@ -170,6 +188,7 @@ def main(argv=None) -> int:
     c.add_argument("--budget", type=_budget, default=untrusted.DERIVATION_SECONDS,
                    help=budget_help)
     c.set_defaults(func=cmd_check)
+    with_defaults(parser, sub)
     args = parser.parse_args(argv)
     try:
         return args.func(args)

@@ -210,7 +210,7 @@ def main(argv=None) -> int:
     b.add_argument("--serial", action="store_true",
                    help="the serial robots instead: Panda build time, UR5/Panda step times "
                         "(experiment files), UR5 inverse dynamics vs Pinocchio rnea")
-    b.add_argument("--no-progress", action="store_true")
+    b.add_argument("--no-progress", action="store_true", help="no progress bars")
     b.set_defaults(func=cmd_bench)
     f = sub.add_parser("faults", help="sensor-fault campaign: every controller against its clean "
                        "twin (recovery within 0.5 s, error back within 2 s)")
@@ -242,6 +242,8 @@ def main(argv=None) -> int:
     ph.set_defaults(func=cmd_physical)
     from .studies_cli import add_parsers   # gains, tune, sweep
     add_parsers(sub)
+    from modelgen.cli import with_defaults
+    with_defaults(parser, sub)
     args = parser.parse_args(argv)
     try:
         return args.func(args)

@@ -118,7 +118,7 @@ def add_parsers(sub):
         p.add_argument("--scheduler", help="address of a running Dask scheduler "
                                            "(default: a LocalCluster on this machine)")
         p.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes")
-        p.add_argument("--no-progress", action="store_true")
+        p.add_argument("--no-progress", action="store_true", help="no progress bar")
         if name == "tune":
             p.add_argument("--trials", type=int, help="override [tune] trials")
             p.add_argument("--throughput", action="store_true",

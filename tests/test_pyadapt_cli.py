@@ -190,3 +190,35 @@ def test_bench_runs_a_spec_outside_the_checkout(tmp_path):
     assert result["ops"][str(spec)]
     proc = run("bench", "--robot", "no_such_robot", "--steps", "1000")
     assert proc.returncode == 2 and "--robot" in proc.stderr and proc.stdout == ""
+
+
+def test_every_option_has_help_and_shows_its_default():
+    """Every option of every pyadapt and modelgen command says what it does in --help, and a
+    default is shown where there is one."""
+    import argparse
+
+    import modelgen.cli
+    import pyadapt.cli
+
+    for module, prog in ((pyadapt.cli, "pyadapt"), (modelgen.cli, "modelgen")):
+        parsers = {}
+
+        def capture(self, *args, **kwargs):
+            parsers[prog] = self
+            raise SystemExit(0)
+
+        original = argparse.ArgumentParser.parse_args
+        argparse.ArgumentParser.parse_args = capture
+        try:
+            with pytest.raises(SystemExit):
+                module.main(["--help"])
+        finally:
+            argparse.ArgumentParser.parse_args = original
+        sub = next(a for a in parsers[prog]._actions
+                   if isinstance(a, argparse._SubParsersAction))
+        for name, parser in sub.choices.items():
+            for action in parser._actions:
+                if action.option_strings and action.dest != "help":
+                    assert action.help, f"{prog} {name} {action.option_strings}: no help"
+    out = run("bench", "--help").stdout
+    assert "(default: 1000000)" in out and "no progress bars" in out
