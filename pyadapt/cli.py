@@ -71,8 +71,10 @@ def cmd_reproduce(args) -> int:
                          owned=_holds("results.json", "report.md"), force=args.force,
                          what="not a pyadapt reproduce output")
     paper = [c for c in results["cases"] if c["group"] == "paper"]
-    print(f"{len(results['cases'])} cases ({len(paper)} paper cases) in "
-          f"{results['wall_seconds']:.0f} s -> {out / 'report.md'}")
+    twins = results["runs"] - len(results["cases"])
+    extra = f" ({twins} noise-free twins measure the torque noise)" if twins else ""
+    print(f"{len(results['cases'])} cases ({len(paper)} paper cases) from {results['runs']} runs"
+          f"{extra} in {results['wall_seconds']:.0f} s -> {out / 'report.md'}")
     return 0
 
 

@@ -408,7 +408,7 @@ def reproduce(out, quick=False, workers=None, progress=True, backend="python") -
     total = time.perf_counter() - t0
     noise_rms = torque_noise(runs)
     records = [case_record(c, m, s, noise_rms[c.id]) for c, _, m, s in runs if c.group != "twin"]
-    results = {"cases": records, "quick": quick, "backend": backend,
+    results = {"cases": records, "quick": quick, "backend": backend, "runs": len(runs),
                "wall_seconds": round(total, 1)}
     (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     write_figures(out / "figures", runs, noise_rms)

@@ -134,6 +134,9 @@ def test_reproduce_quick(tmp_path):
     results = json.loads((out / "results.json").read_text())
     cases = results["cases"]
     assert len(cases) == 8
+    # the summary line counts the cases and the runs the progress bar counted (twins included)
+    assert results["runs"] == len(cases)     # quick: every noisy case has its clean twin
+    assert "8 cases (8 paper cases) from 8 runs in" in proc.stdout
     keys = {"id", "controller", "gamma", "noise", "mode", "peak_error", "paper_peak_error",
             "paper_diverged", "diverged", "final_theta", "torque_noise_rms"}
     for c in cases:
