@@ -101,34 +101,33 @@ static int ekf_gate(const void *vc, const pa_real z[], const pa_real y[], const 
     return d2 <= cfg->gate_chi2;
 }
 
-/* Joint i's position estimate re-initialised: x_i = y, its covariance row and column P0_i. */
-static void ekf_reinit_joint(const void *vc, const pa_inputs *in, pa_real z[], int i, pa_real y)
+/* State r's covariance row and column re-initialised: zero, P0_r on the diagonal. */
+static void ekf_reset_covariance(const void *vc, pa_real z[], int r)
 {
     const PA_FN(ekf_config) *cfg = &((const PA_FN(ekf) *)vc)->cfg;
     pa_real *P = z + PA_NX;
     int a;
-    position_reinit_joint(vc, in, z, i, y);
     for (a = 0; a < PA_NX; ++a) {
-        P[i * PA_NX + a] = PA_R(0.0);
-        P[a * PA_NX + i] = PA_R(0.0);
+        P[r * PA_NX + a] = PA_R(0.0);
+        P[a * PA_NX + r] = PA_R(0.0);
     }
-    P[i * PA_NX + i] = cfg->P0[i];
+    P[r * PA_NX + r] = cfg->P0[r];
 }
 
+/* Joint i's position estimate re-initialised: x_i = y, its covariance row and column P0_i. */
+static void ekf_reinit_joint(const void *vc, const pa_inputs *in, pa_real z[], int i, pa_real y)
+{
+    position_reinit_joint(vc, in, z, i, y);
+    ekf_reset_covariance(vc, z, i);
+}
+
+/* Joint i on the reference (a stuck reading): q_i = pos, qd_i = qd_d_i, their rows P0. */
 static void ekf_follow_reference(const void *vc, const pa_inputs *in, pa_real z[], int i,
                                  pa_real pos)
 {
-    const PA_FN(ekf_config) *cfg = &((const PA_FN(ekf) *)vc)->cfg;
-    pa_real *P = z + PA_NX;
-    int a, r;
     position_follow_reference(vc, in, z, i, pos);
-    for (r = i; r < 2 * PA_N; r += PA_N) {            /* rows and columns of q_i, qd_i := P0 */
-        for (a = 0; a < PA_NX; ++a) {
-            P[r * PA_NX + a] = PA_R(0.0);
-            P[a * PA_NX + r] = PA_R(0.0);
-        }
-        P[r * PA_NX + r] = cfg->P0[r];
-    }
+    ekf_reset_covariance(vc, z, i);
+    ekf_reset_covariance(vc, z, PA_N + i);
 }
 
 static void ekf_restart(const void *vc, const pa_inputs *in, pa_real z[], const pa_real ypos[],

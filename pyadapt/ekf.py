@@ -121,20 +121,21 @@ class EKF(Controller):
 
     resync = False   # its covariance grew over the rejections: the gain already trusts y
 
+    def _reset_covariance(self, z, r):
+        """State r's row and column of P (a view into z) := zero, P0_r on the diagonal."""
+        P = z[self.nx:].reshape(self.nx, self.nx)
+        P[r, :] = 0.0
+        P[:, r] = 0.0
+        P[r, r] = self.P0[r, r]
+
     def reinit_joint(self, z, i, y, ref):
         z[i] = y
-        P = z[self.nx:].reshape(self.nx, self.nx)   # a view: rows and column i of P := P0
-        P[i, :] = 0.0
-        P[:, i] = 0.0
-        P[i, i] = self.P0[i, i]
+        self._reset_covariance(z, i)
 
     def follow_reference(self, z, i, pos, ref):
         super().follow_reference(z, i, pos, ref)
-        P = z[self.nx:].reshape(self.nx, self.nx)   # rows and columns of q_i, qd_i := P0
-        for a in (i, self.n + i):
-            P[a, :] = 0.0
-            P[:, a] = 0.0
-            P[a, a] = self.P0[a, a]
+        self._reset_covariance(z, i)
+        self._reset_covariance(z, self.n + i)
 
     def restart(self, z, ypos, ref, theta):
         return np.concatenate([ypos, ref.qd, theta, self.P0.ravel()])
