@@ -9,6 +9,7 @@ The machines are noisy: compare ratios measured in one run.
 """
 from __future__ import annotations
 
+import functools
 import json
 import time
 
@@ -107,8 +108,6 @@ def any_setup(robot: str, controller: str):
     paper's gains for planar2 and carleton, else the bundled experiments/<robot>_<ctrl>.toml
     where there is one, else the robot's model-based starting gains (`pyadapt gains`) on its
     default trajectory."""
-    from .experiment import Experiment, validate
-    from .gains import experiment_dict, resolve_robot, robot_gains
     from .model import REPO_ROOT
     from .trajectories import make_trajectory
 
@@ -116,12 +115,24 @@ def any_setup(robot: str, controller: str):
         return paper_setup(robot, controller)
     if (REPO_ROOT / "experiments" / f"{robot}_{controller.replace('-', '_')}.toml").is_file():
         return experiment_setup(robot, controller)
-    ref = resolve_robot(robot)
-    model, gs = robot_gains(ref)
+    from .experiment import Experiment, validate
+    from .gains import experiment_dict
+
+    ref, model, gs = _robot_gains(robot)
     data = experiment_dict(model, gs, controller, ref)
     exp = validate(Experiment(robot=ref, source=f"pyadapt gains {robot}",
                               **{k: v for k, v in data.items() if k != "robot"}))
     return model, exp.make_controller(model), make_trajectory(exp.trajectory, model.n), exp.Ts
+
+
+@functools.lru_cache(maxsize=None)
+def _robot_gains(robot: str):
+    """(spec reference, model, GainSet) of a robot's model-based gains, once per process: a
+    bench run sets each of its controllers up several times."""
+    from .gains import resolve_robot, robot_gains
+
+    ref = resolve_robot(robot, "--robot")
+    return (ref, *robot_gains(ref))
 
 
 def run_bench(steps=1_000_000, python_seconds=100.0, robots=ROBOTS, reals=("double", "float"),

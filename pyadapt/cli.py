@@ -98,10 +98,7 @@ def cmd_bench(args) -> int:
     if args.robot:
         from .gains import resolve_robot
         for robot in args.robot:       # a bundled name or an existing spec file (exit 2)
-            try:
-                resolve_robot(robot)
-            except ExperimentError as exc:
-                raise ExperimentError("--robot", None, str(exc).split(": ", 1)[-1]) from None
+            resolve_robot(robot, "--robot")
     if args.serial:
         if args.steps < 1000:
             raise ExperimentError("--steps", None, "need at least 1000 steps")

@@ -22,15 +22,16 @@ CONTROLLERS = ("lee-khalil", "craig", "ekf")
 DEFAULT_DURATION = 30.0
 
 
-def resolve_robot(spec_or_robot: str) -> str:
-    """A bundled robot name or an existing spec path (ExperimentError otherwise)."""
+def resolve_robot(spec_or_robot: str, arg: str = "SPEC_OR_ROBOT") -> str:
+    """A bundled robot name or an existing spec path (ExperimentError otherwise, naming the
+    missing file or the argument `arg`)."""
     if spec_or_robot.endswith(".toml"):
         path = Path(spec_or_robot)
         if not path.is_file():
             raise ExperimentError(spec_or_robot, None, "spec file not found")
         return str(path.resolve())
     if not (ROBOTS_DIR / f"{spec_or_robot}.toml").is_file():
-        raise ExperimentError("SPEC_OR_ROBOT", None, f"no bundled robot {spec_or_robot!r} in "
+        raise ExperimentError(arg, None, f"no bundled robot {spec_or_robot!r} in "
                               f"{ROBOTS_DIR} (give a spec path ending in .toml)")
     return spec_or_robot
 
