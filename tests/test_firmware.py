@@ -1,4 +1,5 @@
 """Linking into firmware: the generated build files, the example loop and csrc/pa_prefilter.h."""
+import platform
 import re
 import shutil
 import subprocess
@@ -82,6 +83,27 @@ def test_generated_cmake_builds_library(tmp_path):
     proc = subprocess.run(["cmake", "--build", str(build)], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert (build / "libcarleton_pyadapt.a").is_file()
+    assert listing(folder) == before
+
+
+@pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"), reason="x86-64 CPU names")
+def test_march_option_of_the_make_and_cmake_builds(tmp_path):
+    """MARCH= (make) and -DPYADAPT_MARCH= (CMake) add -march=<cpu> to every compile line."""
+    need("make", "cmake", "gcc")
+    folder = GENERATED / "planar2"
+    before = listing(folder)
+    proc = subprocess.run(["make", "-C", str(folder), f"BUILD={tmp_path / 'mk'}", "CC=gcc",
+                           "MARCH=x86-64-v3"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    compiles = [line for line in proc.stdout.splitlines() if " -c " in line]
+    assert len(compiles) == 3 and all("-march=x86-64-v3" in line for line in compiles)
+    build = tmp_path / "cm"
+    subprocess.run(["cmake", "-S", str(folder), "-B", str(build), "-DPYADAPT_MARCH=x86-64-v3"],
+                   capture_output=True, check=True)
+    proc = subprocess.run(["cmake", "--build", str(build), "--verbose"], capture_output=True,
+                          text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert proc.stdout.count("-march=x86-64-v3") >= 3
     assert listing(folder) == before
 
 

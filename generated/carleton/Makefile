@@ -6,6 +6,7 @@
 #
 #   make -C generated/carleton [BUILD=dir] [REAL=double|float] [CSRC=path/to/csrc]
 #        [CC=arm-none-eabi-gcc] [AR=arm-none-eabi-ar] [CFLAGS='-O2 -mcpu=...'] [WARN=]
+#        [MARCH=x86-64-v3]   (hosted builds: adds -march=$(MARCH))
 #   make -C generated/carleton clean [BUILD=dir]
 #
 # Outputs (objects, the archive and a record of the flags, so that changing REAL or CFLAGS
@@ -17,6 +18,7 @@ CSRC ?= $(HERE)/../../csrc
 BUILD ?= .
 REAL ?= double
 CFLAGS ?= -O2
+MARCH ?=
 WARN ?= -pedantic -Wall -Wextra -Werror -Wdouble-promotion -Wfloat-equal
 AR ?= ar
 
@@ -28,7 +30,7 @@ else
 $(error REAL must be double or float, not '$(REAL)')
 endif
 
-ALL_CFLAGS := -std=c99 $(WARN) $(CFLAGS) $(REAL_FLAG) -I$(HERE) -I$(CSRC)
+ALL_CFLAGS := -std=c99 $(WARN) $(CFLAGS) $(if $(MARCH),-march=$(MARCH)) $(REAL_FLAG) -I$(HERE) -I$(CSRC)
 OBJS := $(BUILD)/carleton_model.o $(BUILD)/carleton_control.o $(BUILD)/carleton_defaults.o
 LIB := $(BUILD)/libcarleton_pyadapt.a
 FLAGS_RECORD := $(BUILD)/carleton_pyadapt.flags

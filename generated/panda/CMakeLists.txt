@@ -12,13 +12,16 @@
 #
 # Options: -DPYADAPT_CSRC_DIR=<path to csrc/> (default ../../csrc from this folder),
 #          -DPANDA_REAL_FLOAT=ON (panda_real = float; the definition is PUBLIC, so every
-#          translation unit that includes the headers sees the same type).
+#          translation unit that includes the headers sees the same type),
+#          -DPYADAPT_MARCH=<cpu> (GCC/Clang: -march=<cpu>, e.g. x86-64-v3 for AVX2 + FMA
+#          on a hosted PC; the library then runs only on such CPUs).
 cmake_minimum_required(VERSION 3.13)
 project(panda_pyadapt LANGUAGES C)
 
 set(PYADAPT_CSRC_DIR "${CMAKE_CURRENT_LIST_DIR}/../../csrc" CACHE PATH
     "pyadapt csrc/ folder (pa_status.h, pa_linalg.h, pa_control_impl.h)")
 option(PANDA_REAL_FLOAT "Build panda_pyadapt with panda_real = float" OFF)
+set(PYADAPT_MARCH "" CACHE STRING "CPU for -march= (GCC/Clang; empty: none)")
 
 add_library(panda_pyadapt STATIC
     "${CMAKE_CURRENT_LIST_DIR}/panda_model.c"
@@ -32,6 +35,9 @@ if(NOT MSVC)
 endif()
 if(PANDA_REAL_FLOAT)
     target_compile_definitions(panda_pyadapt PUBLIC PANDA_REAL_FLOAT)
+endif()
+if(PYADAPT_MARCH AND CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
+    target_compile_options(panda_pyadapt PRIVATE "-march=${PYADAPT_MARCH}")
 endif()
 set_target_properties(panda_pyadapt PROPERTIES
     C_STANDARD 99
