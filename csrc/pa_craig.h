@@ -17,7 +17,7 @@ static void servo_acceleration(const pa_real kp[], const pa_real kv[], const pa_
         v[i] = in->qdd_d[i] + kv[i] * (in->qd_d[i] - qd[i]) + kp[i] * (in->q_d[i] - q[i]);
 }
 
-static void craig_torque(const void *vc, const pa_inputs *in, const pa_real z[], pa_real T[])
+static void craig_torque(const void *vc, pa_inputs *in, const pa_real z[], pa_real T[])
 {
     const PA_FN(craig_config) *cfg = &((const PA_FN(craig) *)vc)->cfg;
     const pa_real *q = craig_position(cfg, in, z), *qd = z + PA_N, *theta = z + 2 * PA_N;
@@ -26,25 +26,33 @@ static void craig_torque(const void *vc, const pa_inputs *in, const pa_real z[],
     computed_torque(q, qd, theta, v, T);                      /* Eq. (13) */
 }
 
-static int craig_deriv(const void *vc, const pa_inputs *in, const pa_real T[],
-                       const pa_real z[], pa_real dz[])
+/* The observer's input u of Eq. (17): v = qdd* of Eq. (14), or for a rejected joint the
+ * model's acceleration under the applied torque T (instead of assuming v is achieved: they
+ * differ under saturation). */
+static int craig_input(const PA_FN(craig_config) *cfg, const pa_inputs *in, const pa_real T[],
+                       const pa_real z[], pa_real u[])
 {
-    const PA_FN(craig_config) *cfg = &((const PA_FN(craig) *)vc)->cfg;
     const pa_real *q = craig_position(cfg, in, z), *qd = z + PA_N, *theta = z + 2 * PA_N;
-    pa_real v[PA_N], qdd[PA_N], E1[PA_N], M[PA_N * PA_N], Y[PA_N * PA_P], qdd_model[PA_N];
-    int i, j, blind = 0;
-    servo_acceleration(cfg->kp, cfg->kv, in, q, qd, v);
+    pa_real qdd_model[PA_N];
+    int i, blind = 0;
+    servo_acceleration(cfg->kp, cfg->kv, in, q, qd, u);
     for (i = 0; i < PA_N; ++i) blind |= !in->accept[i];
-    /* a rejected joint's observer predicts with the model under the applied torque T instead
-     * of assuming the servo acceleration v is achieved (they differ under saturation) */
     if (blind && forward_dynamics(q, qd, theta, T, qdd_model) != 0) return -1;
-    for (i = 0; i < PA_N; ++i) {
-        const pa_real innov = in->y[i] - z[i];
-        dz[i] = qd[i] + cfg->K1[i] * innov;                    /* Eq. (17) */
-        dz[PA_N + i] = in->accept[i] ? v[i] + cfg->K2[i] * innov : qdd_model[i];
-        qdd[i] = dz[PA_N + i];                                 /* acceleration estimate */
+    for (i = 0; i < PA_N; ++i)
+        if (!in->accept[i]) u[i] = qdd_model[i];
+    return 0;
+}
+
+/* theta' of Eq. (15) at the observer's estimates with the acceleration estimate qdd (zero when
+ * frozen). */
+static int craig_adaptation(const PA_FN(craig_config) *cfg, const pa_inputs *in,
+                            const pa_real z[], const pa_real qdd[], pa_real dtheta[])
+{
+    const pa_real *q = craig_position(cfg, in, z), *qd = z + PA_N, *theta = z + 2 * PA_N;
+    pa_real E1[PA_N], M[PA_N * PA_N], Y[PA_N * PA_P];
+    int i, j;
+    for (i = 0; i < PA_N; ++i)
         E1[i] = (in->qd_d[i] - qd[i]) + cfg->psi[i] * (in->q_d[i] - q[i]);
-    }
     PA_MASS_MATRIX(q, theta, M);
     if (pa_cholesky(PA_N, M) != 0) return -1;
     pa_cholesky_solve(PA_N, M, 1, E1);                          /* M^-1 E1 */
@@ -52,8 +60,51 @@ static int craig_deriv(const void *vc, const pa_inputs *in, const pa_real T[],
     for (j = 0; j < PA_P; ++j) {                               /* Eq. (15) */
         pa_real s = PA_R(0.0);
         for (i = 0; i < PA_N; ++i) s += Y[i * PA_P + j] * E1[i];
-        dz[2 * PA_N + j] = in->frozen ? PA_R(0.0) : cfg->gamma[j] * s;
+        dtheta[j] = in->frozen ? PA_R(0.0) : cfg->gamma[j] * s;
     }
+    return 0;
+}
+
+/* Eq. (17): q_hat' = qd_hat + K1 (y - q_hat), qd_hat' = u + K2 (y - q_hat) (a rejected joint:
+ * u alone); Eq. (15) with qdd = qd_hat', "a copy of the qdot_hat' term". */
+static int craig_deriv(const void *vc, const pa_inputs *in, const pa_real T[],
+                       const pa_real z[], pa_real dz[])
+{
+    const PA_FN(craig_config) *cfg = &((const PA_FN(craig) *)vc)->cfg;
+    pa_real u[PA_N];
+    int i;
+    if (craig_input(cfg, in, T, z, u) != 0) return -1;
+    for (i = 0; i < PA_N; ++i) {
+        const pa_real innov = in->y[i] - z[i];
+        dz[i] = z[PA_N + i] + cfg->K1[i] * innov;
+        dz[PA_N + i] = in->accept[i] ? u[i] + cfg->K2[i] * innov : u[i];
+    }
+    return craig_adaptation(cfg, in, z, dz + PA_N, dz + 2 * PA_N);
+}
+
+/* PA_INTEGRATOR_DISCRETE: Eq. (17) advanced exactly with y and u held (a rejected joint: on its
+ * model alone, observer_advance); theta by one step of
+ * Eq. (15) at the sample's midpoint observer state, (z_k + z_k+1) / 2, with the observer's mean
+ * acceleration over the sample, (qd_hat_k+1 - qd_hat_k) / Ts: the law at z_k alone would see
+ * the K2 innovation of a new sample at full size, where the observer absorbs most of it within
+ * the period (with 12-bit noise on a SCARA, that made the estimates drift until M lost
+ * definiteness). */
+static int craig_discrete(const void *vc, const pa_inputs *in, const pa_real T[],
+                          const pa_real z[], pa_real out[])
+{
+    const PA_FN(craig) *c = (const PA_FN(craig) *)vc;
+    pa_real u[PA_N], qdd[PA_N], dtheta[PA_P], mid[PA_CR_NZ];
+    int i;
+    if (craig_input(&c->cfg, in, T, z, u) != 0) return -1;
+    observer_advance(c->zoh, in->accept, c->cfg.Ts, z, z + PA_N, in->y, u, out, out + PA_N);
+    for (i = 0; i < PA_N; ++i) {
+        qdd[i] = (out[PA_N + i] - z[PA_N + i]) / c->cfg.Ts;
+        mid[i] = PA_R(0.5) * (z[i] + out[i]);
+        mid[PA_N + i] = PA_R(0.5) * (z[PA_N + i] + out[PA_N + i]);
+    }
+    memcpy(mid + 2 * PA_N, z + 2 * PA_N, sizeof(pa_real) * PA_P);
+    if (craig_adaptation(&c->cfg, in, mid, qdd, dtheta) != 0) return -1;
+    for (i = 0; i < PA_P; ++i) out[2 * PA_N + i] = z[2 * PA_N + i] + c->cfg.Ts * dtheta[i];
     return 0;
 }
 
@@ -100,7 +151,8 @@ static void craig_update(const void *vc, pa_real z[])
     PA_PROJECT_PHYSICAL(z + 2 * PA_N);
 }
 
-static const pa_ops craig_ops = {PA_CR_NZ, 2 * PA_N, craig_torque, craig_deriv, craig_predict,
+static const pa_ops craig_ops = {PA_CR_NZ, 2 * PA_N, craig_torque, craig_deriv, craig_discrete,
+                                 craig_predict,
                                  position_reinit_joint, position_follow_reference,
                                  craig_restart, craig_update, 0, 1};
 
@@ -117,6 +169,8 @@ int PA_FN(craig_init)(PA_FN(craig) *c, const PA_FN(craig_config) *cfg)
         || (cfg->position_measured != 0 && cfg->position_measured != 1))
         return PA_ERR_CONFIG;
     c->cfg = *cfg;
+    observer_zoh(cfg->K1, cfg->K2, cfg->Ts, c->zoh);
+    if (!all_finite(c->zoh, 8 * PA_N)) return PA_ERR_CONFIG;
     memset(&c->guard, 0, sizeof c->guard);
     c->steps = 0;
     c->errors = 0;

@@ -26,16 +26,25 @@ static void lk_law(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_re
     *lam_out = lam;
 }
 
-static int lk_deriv(const void *vc, const pa_inputs *in, const pa_real T[], const pa_real z[],
-                    pa_real dz[])
+/* theta' of Eq. (10) (projected; zero when frozen) into dtheta, and the observer's input
+ * u = qdd_hat - qdd_d of Eq. (12): the estimated forward dynamics under T^s of Eq. (9) at the
+ * observer's own state (not the held torque: in sampled mode they differ). */
+static int lk_rates(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_real z[],
+                    pa_real dtheta[], pa_real u[])
 {
-    const PA_FN(lk) *c = (const PA_FN(lk) *)vc;
-    const PA_FN(lk_config) *cfg = &c->cfg;
     const pa_real *e = z, *edot = z + PA_N, *theta = z + 2 * PA_N;
-    pa_real Tsat[PA_N], Y[PA_N * PA_P], lam, q_hat[PA_N], qdot_hat[PA_N], qdd_hat[PA_N];
+    pa_real lk[PA_LAW_SIZE], q_hat[PA_N], qdot_hat[PA_N], qdd_hat[PA_N];
+    const pa_real *Tsat = lk, *Y = lk + PA_N, *law = lk;
+    pa_real lam;
     int i, j;
-    (void)T;  /* Eq. (12) drives the observer with T^s at the observer's own state */
-    lk_law(cfg, in, z, Tsat, Y, &lam);
+    if (in->law_at == z) {                /* the torque's law at this state (lk_torque) */
+        law = in->law;
+        Tsat = law;
+        Y = law + PA_N;
+    } else {
+        lk_law(cfg, in, z, lk, lk + PA_N, lk + PA_N + PA_N * PA_P);
+    }
+    lam = law[PA_N + PA_N * PA_P];
     for (j = 0; j < PA_P; ++j) {                               /* Eq. (10) */
         pa_real phi = PA_R(0.0), rate;
         for (i = 0; i < PA_N; ++i) phi -= Y[i * PA_P + j] * (edot[i] + lam * e[i]);
@@ -44,25 +53,58 @@ static int lk_deriv(const void *vc, const pa_inputs *in, const pa_real T[], cons
             rate = cfg->gamma[j] * (PA_R(1.0) + (cfg->upper[j] - theta[j]) / cfg->delta) * phi;
         if (theta[j] <= cfg->lower[j] && phi < 0)
             rate = cfg->gamma[j] * (PA_R(1.0) + (theta[j] - cfg->lower[j]) / cfg->delta) * phi;
-        dz[2 * PA_N + j] = in->frozen ? PA_R(0.0) : rate;
+        dtheta[j] = in->frozen ? PA_R(0.0) : rate;
     }
     for (i = 0; i < PA_N; ++i) {
         q_hat[i] = in->q_d[i] + e[i];
         qdot_hat[i] = in->qd_d[i] + edot[i];
     }
     if (forward_dynamics(q_hat, qdot_hat, theta, Tsat, qdd_hat) != 0) return -1;
+    for (i = 0; i < PA_N; ++i) u[i] = qdd_hat[i] - in->qdd_d[i];
+    return 0;
+}
+
+/* Eqs. (10)-(12): x1_hat' = x2_hat + g1 (x1 - x1_hat), x2_hat' = g2 (x1 - x1_hat) + u. */
+static int lk_deriv(const void *vc, const pa_inputs *in, const pa_real T[], const pa_real z[],
+                    pa_real dz[])
+{
+    const PA_FN(lk) *c = (const PA_FN(lk) *)vc;
+    pa_real u[PA_N];
+    int i;
+    (void)T;  /* Eq. (12) drives the observer with T^s at the observer's own state */
+    if (lk_rates(&c->cfg, in, z, dz + 2 * PA_N, u) != 0) return -1;
     for (i = 0; i < PA_N; ++i) {                               /* Eqs. (11)-(12) */
-        const pa_real innov = (in->y[i] - in->q_d[i]) - e[i];
-        dz[i] = edot[i] + c->gain1[i] * innov;
-        dz[PA_N + i] = c->gain2[i] * innov - in->qdd_d[i] + qdd_hat[i];
+        const pa_real innov = (in->y[i] - in->q_d[i]) - z[i];
+        dz[i] = z[PA_N + i] + c->gain1[i] * innov;
+        dz[PA_N + i] = c->gain2[i] * innov + u[i];
     }
     return 0;
 }
 
-static void lk_torque(const void *vc, const pa_inputs *in, const pa_real z[], pa_real T[])
+/* PA_INTEGRATOR_DISCRETE: the observer of Eqs. (11)-(12) advanced exactly with x1 and u held (a
+ * rejected joint's x1 is its prediction: it keeps following the reference with its error),
+ * theta by one Euler step of Eq. (10). */
+static int lk_discrete(const void *vc, const pa_inputs *in, const pa_real T[],
+                       const pa_real z[], pa_real out[])
 {
-    pa_real Y[PA_N * PA_P], lam;
-    lk_law(&((const PA_FN(lk) *)vc)->cfg, in, z, T, Y, &lam);
+    const PA_FN(lk) *c = (const PA_FN(lk) *)vc;
+    pa_real u[PA_N], x1[PA_N], dtheta[PA_P];
+    int i;
+    (void)T;
+    if (lk_rates(&c->cfg, in, z, dtheta, u) != 0) return -1;
+    for (i = 0; i < PA_N; ++i) x1[i] = in->y[i] - in->q_d[i];
+    observer_advance(c->zoh, 0, c->cfg.Ts, z, z + PA_N, x1, u, out, out + PA_N);
+    for (i = 0; i < PA_P; ++i) out[2 * PA_N + i] = z[2 * PA_N + i] + c->cfg.Ts * dtheta[i];
+    return 0;
+}
+
+/* Eq. (9); T^s, Y and lambda are left in in->law for the step's first evaluation at z. */
+static void lk_torque(const void *vc, pa_inputs *in, const pa_real z[], pa_real T[])
+{
+    pa_real *law = in->law;
+    lk_law(&((const PA_FN(lk) *)vc)->cfg, in, z, law, law + PA_N, law + PA_N + PA_N * PA_P);
+    memcpy(T, law, sizeof(pa_real) * PA_N);
+    in->law_at = z;
 }
 
 static void lk_predict(const void *vc, const pa_inputs *in, const pa_real z[], pa_real yhat[])
@@ -110,7 +152,7 @@ static void lk_update(const void *vc, pa_real z[])
     PA_PROJECT_PHYSICAL(z + 2 * PA_N);
 }
 
-static const pa_ops lk_ops = {PA_LK_NZ, 2 * PA_N, lk_torque, lk_deriv, lk_predict,
+static const pa_ops lk_ops = {PA_LK_NZ, 2 * PA_N, lk_torque, lk_deriv, lk_discrete, lk_predict,
                               lk_reinit_joint, lk_follow_reference, lk_restart, lk_update, 0, 1};
 
 int PA_FN(lk_init)(PA_FN(lk) *c, const PA_FN(lk_config) *cfg)
@@ -132,6 +174,8 @@ int PA_FN(lk_init)(PA_FN(lk) *c, const PA_FN(lk_config) *cfg)
         c->gain2[i] = cfg->L2[i] / (cfg->epsilon * cfg->epsilon);
     }
     if (!all_finite(c->gain1, PA_N) || !all_finite(c->gain2, PA_N)) return PA_ERR_CONFIG;
+    observer_zoh(c->gain1, c->gain2, cfg->Ts, c->zoh);
+    if (!all_finite(c->zoh, 8 * PA_N)) return PA_ERR_CONFIG;
     memset(&c->guard, 0, sizeof c->guard);
     c->steps = 0;
     c->errors = 0;

@@ -24,7 +24,8 @@
  *  3. Torque. T_k = saturate(law(z_k, y_k, r_k)) at the actuator limits, held over the sample.
  *     If it is not finite, the gravity hold is returned instead.
  *  4. State. z_{k+1} = discrete_update(RK4 step of length Ts of dz/dt = derivative(z, y_k, r_k,
- *     T_k)), y_k, r_k and T_k held. If a stage fails (estimated M not positive definite, a
+ *     T_k)), y_k, r_k and T_k held; with integrator = PA_INTEGRATOR_DISCRETE the controller's
+ *     discrete step (one model evaluation) replaces the RK4 step. If a stage fails (estimated M not positive definite, a
  *     non-finite value), or the new position estimate of an accepted joint lies more than
  *     2 y_jump from its measurement (the step blew up: e.g. an EKF gain grown during a dropout
  *     beyond RK4's stability region), the step is retried with the adaptation frozen (theta kept); if that
@@ -79,11 +80,17 @@ static pa_real clamp(pa_real x, pa_real lo, pa_real hi)
     return x < lo ? lo : (x > hi ? hi : x);
 }
 
+/* What the control law leaves for the state update at the same state (Lee-Khalil: T^s, its
+ * regressor and lambda), so the torque and the first evaluation of the step share one law. */
+#define PA_LAW_SIZE (PA_N * PA_P + PA_N + 1)
+
 /* Reference and (gated) measurement held over one sample. */
 typedef struct {
     const pa_real *y, *q_d, *qd_d, *qdd_d;
     const int *accept;     /* per joint: 1 the sample was accepted, 0 replaced by the prediction */
     int frozen;            /* 1: adaptation frozen for this sample (theta' = 0) */
+    const pa_real *law_at; /* the state the torque's law was evaluated at (0: none) */
+    pa_real *law;          /* that law's results, PA_LAW_SIZE values */
 } pa_inputs;
 
 /* The configuration every controller shares (pointers into its own config struct). */
@@ -91,18 +98,20 @@ typedef struct {
     const pa_real *torque_limit, *y_min, *y_max, *y_jump, *y_stuck, *theta0;
     pa_real Ts;
     long reinit_after;
+    int integrator;
 } pa_common;
 
 /* The shared fields of any controller config struct (each has them under these names). */
 #define PA_COMMON(cfg)                                                                 \
     ((pa_common){(cfg)->torque_limit, (cfg)->y_min, (cfg)->y_max, (cfg)->y_jump,    \
-                 (cfg)->y_stuck, (cfg)->theta0, (cfg)->Ts, (cfg)->reinit_after})
+                 (cfg)->y_stuck, (cfg)->theta0, (cfg)->Ts, (cfg)->reinit_after,     \
+                 (cfg)->integrator})
 
 /* ctx: the controller (its config and precomputed gains). */
 typedef int (*pa_deriv_fn)(const void *ctx, const pa_inputs *in, const pa_real T[],
                            const pa_real z[], pa_real dz[]);
-typedef void (*pa_torque_fn)(const void *ctx, const pa_inputs *in, const pa_real z[],
-                             pa_real T[]);
+/* the law may leave its results in in->law and set in->law_at = z */
+typedef void (*pa_torque_fn)(const void *ctx, pa_inputs *in, const pa_real z[], pa_real T[]);
 
 /* What a controller plugs into guarded_step. */
 typedef struct {
@@ -110,6 +119,7 @@ typedef struct {
     int theta_at;                 /* offset of theta in z */
     pa_torque_fn torque;          /* the control law */
     pa_deriv_fn derivative;       /* dz/dt */
+    pa_deriv_fn discrete;         /* PA_INTEGRATOR_DISCRETE: the state after one sample */
     /* predicted position of every joint at this sample */
     void (*predict)(const void *ctx, const pa_inputs *in, const pa_real z[], pa_real yhat[]);
     /* set joint i's position estimate to y (velocity kept) */
@@ -190,6 +200,99 @@ static int rk4(pa_deriv_fn f, const void *ctx, const pa_inputs *in, const pa_rea
     return all_finite(out, n) ? 0 : -1;
 }
 
+/* One sample of the state: RK4 of the derivative, or the controller's discrete step. */
+static int advance(const pa_ops *ops, const void *ctx, const pa_common *cm, const pa_inputs *in,
+                   const pa_real T[], const pa_real z[], pa_real out[])
+{
+    if (cm->integrator == PA_INTEGRATOR_DISCRETE)
+        return ops->discrete(ctx, in, T, z, out) == 0 && all_finite(out, ops->nz) ? 0 : -1;
+    return rk4(ops->derivative, ctx, in, T, z, ops->nz, ops->theta_at, cm->Ts, out);
+}
+
+/* e^X of a 4 x 4 matrix (row-major, overwritten by the result) by scaling and squaring of a
+ * Taylor series in Horner form, as pyadapt.integrate.expm_small: X / 2^s with inf-norm <= 1/2,
+ * PA_EXPM_TERMS terms (truncation < 1e-19), then s squarings. Used at init only. */
+#define PA_EXPM_TERMS 16
+static void expm4(pa_real X[16])
+{
+    pa_real Y[16], E[16], T[16], norm = PA_R(0.0), scale = PA_R(1.0);
+    int i, j, k, t, s = 0;
+    for (i = 0; i < 4; ++i) {
+        pa_real r = PA_R(0.0);
+        for (j = 0; j < 4; ++j) r += X[i * 4 + j] < 0 ? -X[i * 4 + j] : X[i * 4 + j];
+        if (r > norm) norm = r;
+    }
+    while (norm > PA_R(0.5) && s < 60) {
+        norm *= PA_R(0.5);
+        scale *= PA_R(0.5);
+        s++;
+    }
+    for (i = 0; i < 16; ++i) {
+        Y[i] = X[i] * scale;
+        E[i] = (i % 5 == 0) ? PA_R(1.0) : PA_R(0.0);
+    }
+    for (t = PA_EXPM_TERMS; t >= 1; --t) {                      /* E = I + Y E / t */
+        for (i = 0; i < 4; ++i)
+            for (j = 0; j < 4; ++j) {
+                pa_real acc = PA_R(0.0);
+                for (k = 0; k < 4; ++k) acc += Y[i * 4 + k] * E[k * 4 + j];
+                T[i * 4 + j] = (i == j ? PA_R(1.0) : PA_R(0.0)) + acc / (pa_real)t;
+            }
+        memcpy(E, T, sizeof E);
+    }
+    for (t = 0; t < s; ++t) {                                  /* E = E E */
+        for (i = 0; i < 4; ++i)
+            for (j = 0; j < 4; ++j) {
+                pa_real acc = PA_R(0.0);
+                for (k = 0; k < 4; ++k) acc += E[i * 4 + k] * E[k * 4 + j];
+                T[i * 4 + j] = acc;
+            }
+        memcpy(E, T, sizeof E);
+    }
+    memcpy(X, E, sizeof E);
+}
+
+/* Per joint, zoh[8 i ..] = (Phi, Gamma) row-major of the observer a' = b + g1 (m - a),
+ * b' = g2 (m - a) + u with m and u held over h: [a, b]+ = Phi [a, b] + Gamma [m, u] exactly
+ * (as pyadapt.integrate.observer_zoh: the exponential in t / h and h b, where it is O(1)). */
+static void observer_zoh(const pa_real g1[], const pa_real g2[], pa_real h, pa_real zoh[])
+{
+    int i;
+    for (i = 0; i < PA_N; ++i) {
+        const pa_real al = g1[i] * h, be = g2[i] * h * h;
+        pa_real X[16];
+        pa_real *o = zoh + 8 * i;
+        zero(X, 16);
+        X[0] = -al; X[1] = PA_R(1.0); X[2] = al;               /* [[A, B], [0, 0]] */
+        X[4] = -be; X[6] = be; X[7] = PA_R(1.0);
+        expm4(X);
+        o[0] = X[0]; o[1] = X[1] * h; o[2] = X[4] / h; o[3] = X[5];            /* Phi */
+        o[4] = X[2]; o[5] = X[3] * h * h; o[6] = X[6] / h; o[7] = X[7] * h;    /* Gamma */
+    }
+}
+
+/* One sample of the discretised observers: (a, b) <- Phi (a, b) + Gamma (m, u), per joint. With
+ * accept given (Craig), a joint whose sample was rejected has no innovation and runs on its
+ * model, a' = b, b' = u (the double integrator's exact step), instead of being pulled toward its
+ * frozen prediction (Lee-Khalil passes 0: its state is the tracking error, and the pull toward
+ * the frozen error is the blind joint following the reference). */
+static void observer_advance(const pa_real zoh[], const int *accept, pa_real h,
+                             const pa_real a[], const pa_real b[], const pa_real m[],
+                             const pa_real u[], pa_real a_new[], pa_real b_new[])
+{
+    int i;
+    for (i = 0; i < PA_N; ++i) {
+        const pa_real *o = zoh + 8 * i;
+        if (accept == 0 || accept[i]) {
+            a_new[i] = o[0] * a[i] + o[1] * b[i] + o[4] * m[i] + o[5] * u[i];
+            b_new[i] = o[2] * a[i] + o[3] * b[i] + o[6] * m[i] + o[7] * u[i];
+        } else {
+            a_new[i] = a[i] + h * b[i] + (PA_R(0.5) * h * h) * u[i];
+            b_new[i] = b[i] + h * u[i];
+        }
+    }
+}
+
 /* qdd = M^-1 (T - C qd - G - friction) at (q, qd, theta) through the generated ekf_f kernel. */
 static int forward_dynamics(const pa_real q[], const pa_real qd[], const pa_real theta[],
                             const pa_real T[], pa_real qdd[])
@@ -249,6 +352,7 @@ static int common_invalid(const pa_common *cm, const pa_real lower[], const pa_r
 {
     int i;
     if (!(cm->Ts > 0) || !isfinite(cm->Ts) || cm->reinit_after < 1) return 1;
+    if (cm->integrator != PA_INTEGRATOR_RK4 && cm->integrator != PA_INTEGRATOR_DISCRETE) return 1;
     for (i = 0; i < PA_N; ++i)
         if (!isfinite(cm->torque_limit[i]) || !isfinite(cm->y_min[i]) || !isfinite(cm->y_max[i])
             || cm->y_min[i] > cm->y_max[i] || !isfinite(cm->y_jump[i])
@@ -300,11 +404,12 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
                         unsigned long *errors)
 {
     pa_inputs in;
-    pa_real yuse[PA_N], yhat[PA_N], znew[PA_EKF_NZ], theta_start[PA_P];
+    pa_real yuse[PA_N], yhat[PA_N], znew[PA_EKF_NZ], theta_start[PA_P], law[PA_LAW_SIZE];
     int accept[PA_N];
     int i, rejected = 0, ok;
     in.y = yuse; in.q_d = q_d; in.qd_d = qd_d; in.qdd_d = qdd_d;
     in.accept = accept; in.frozen = 0;
+    in.law_at = 0; in.law = law;
     if (!all_finite(q_d, PA_N) || !all_finite(qd_d, PA_N) || !all_finite(qdd_d, PA_N)) {
         hold_torque(cm, g, tau);
         (*errors)++;
@@ -368,7 +473,7 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
     ok = all_finite(tau, PA_N);
     if (!ok) hold_torque(cm, g, tau);
     memcpy(theta_start, z + ops->theta_at, sizeof theta_start);
-    if (ok && rk4(ops->derivative, ctx, &in, tau, z, ops->nz, ops->theta_at, cm->Ts, znew) == 0
+    if (ok && advance(ops, ctx, cm, &in, tau, z, znew) == 0
         && consistent(ctx, ops, cm, &in, znew, y)) {
         ops->update(ctx, znew);                                  /* 4. normal step */
         memcpy(z, znew, sizeof(pa_real) * (size_t)ops->nz);
@@ -379,7 +484,7 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
     (*errors)++;
     g->fail_run++;
     in.frozen = 1;                                               /* retry, adaptation frozen */
-    if (ok && rk4(ops->derivative, ctx, &in, tau, z, ops->nz, ops->theta_at, cm->Ts, znew) == 0
+    if (ok && advance(ops, ctx, cm, &in, tau, z, znew) == 0
         && consistent(ctx, ops, cm, &in, znew, y)) {
         ops->update(ctx, znew);
         memcpy(z, znew, sizeof(pa_real) * (size_t)ops->nz);

@@ -39,6 +39,9 @@ _MODEL = (
 )
 _REINIT = Field("reinit_after", "long", "samples", "", "500; 2.5 s / Ts in the fault campaign",
                 ">= 1: rejections in a row (or failed steps) before re-init")
+_INTEGRATOR = Field("integrator", "int", "-", "", "PA_INTEGRATOR_RK4 (0, the paper's laws)",
+                    "PA_INTEGRATOR_RK4: one RK4 step per sample; PA_INTEGRATOR_DISCRETE: the "
+                    "discrete-time form, one model evaluation per sample")
 
 SCHEMAS = {
     "lk": (
@@ -64,6 +67,7 @@ SCHEMAS = {
         Field("delta", "", "theta", "> 0", "0.05", "projection margin delta"),
         Field("Ts", "", "s", "> 0", "0.001 (planar2), 0.002 (Carleton)", "sample time"),
         _REINIT,
+        _INTEGRATOR,
     ),
     "craig": (
         Field("gamma", "P", "theta^2 s/rad^2", ">= 0", f"paper: 1 (planar2), 0.1 (Carleton); {DEFAULTS}",
@@ -84,6 +88,7 @@ SCHEMAS = {
         Field("delta", "", "theta", "> 0", "0.1", "reset margin delta"),
         Field("Ts", "", "s", "> 0", "0.001 (planar2), 0.002 (Carleton)", "sample time"),
         _REINIT,
+        _INTEGRATOR,
         Field("position_measured", "int", "-", "", "0", "1: measured y instead of q_hat in M, "
               "C, G, Y"),
     ),
@@ -107,6 +112,7 @@ SCHEMAS = {
               "innovation gate nu^T S^-1 nu <= gate_chi2 (<= 0: off)"),
         Field("Ts", "", "s", "> 0", "0.001 (planar2), 0.002 (Carleton)", "sample time"),
         _REINIT,
+        _INTEGRATOR,
     ),
 }
 

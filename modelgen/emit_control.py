@@ -58,6 +58,13 @@ def control_header(spec: Spec) -> str:
 #include "{nm}_model.h"
 #include "pa_status.h"
 
+#ifndef PA_INTEGRATOR_RK4
+#define PA_INTEGRATOR_RK4 0       /* config.integrator: one classical RK4 step per sample */
+#define PA_INTEGRATOR_DISCRETE 1  /* the discrete-time form: observers by their exact
+                                     zero-order-hold discretisation and Euler adaptation
+                                     (Lee-Khalil, Craig), one update and one prediction (EKF) */
+#endif
+
 /* cffi:begin */
 /* Measurement gate and fault recovery state, the same in every controller (csrc/pa_step.h). */
 typedef struct {{
@@ -80,6 +87,8 @@ typedef struct {{
     {r} z[{2 * n + p}];
     {r} gain1[{n}];             /* L1 / eps, set by init (Eq. 11) */
     {r} gain2[{n}];             /* L2 / eps^2, set by init (Eq. 12) */
+    {r} zoh[{8 * n}];            /* per joint Phi (2x2), Gamma (2x2) of the exact discretisation
+                                   of Eqs. (11)-(12), set by init (PA_INTEGRATOR_DISCRETE) */
     {nm}_guard guard;
     unsigned long steps;
     unsigned long errors;
@@ -92,6 +101,8 @@ typedef struct {{
 typedef struct {{
     {nm}_craig_config cfg;
     {r} z[{2 * n + p}];
+    {r} zoh[{8 * n}];            /* per joint Phi (2x2), Gamma (2x2) of the exact discretisation
+                                   of Eq. (17), set by init (PA_INTEGRATOR_DISCRETE) */
     {nm}_guard guard;
     unsigned long steps;
     unsigned long errors;

@@ -46,30 +46,48 @@ def paper_setup(robot: str, controller: str):
     return model, make[controller](), traj, Ts
 
 
+INTEGRATORS = ("rk4", "discrete")
+
+
+def with_integrator(setup, integrator: str):
+    """`setup` (paper_setup, any_setup, ...) whose controller steps with `integrator`."""
+    import dataclasses
+
+    def make(robot, controller):
+        model, ctrl, traj, Ts = setup(robot, controller)
+        if integrator != ctrl.cfg.integrator:
+            ctrl = type(ctrl)(model, dataclasses.replace(ctrl.cfg, integrator=integrator),
+                              theta0=ctrl.theta0)
+        return model, ctrl, traj, Ts
+    return make
+
+
 def _stats(ns):
     return {"median_ns": float(np.median(ns)), "p99_ns": float(np.percentile(ns, 99)),
             "max_ns": float(ns.max()), "samples": int(ns.size)}
 
 
-def step_times(robot, controller, real="double", steps=1_000_000, setup=None, bits=12):
+def step_times(robot, controller, real="double", steps=1_000_000, setup=None, bits=12,
+               integrator="rk4", extra_cflags=()):
     """Per-step C times, replaying the controller's own closed loop (`setup`: paper_setup or
     experiment_setup; positions quantised to `bits`)."""
     from .controller import Reference
-    from .native import NativeController
+    from .native import NativeController, build_label
 
-    model, ctrl, traj, Ts = (setup or paper_setup)(robot, controller)
+    model, ctrl, traj, Ts = with_integrator(setup or paper_setup, integrator)(robot, controller)
     t = np.arange(steps + 1) * Ts
     rq, rqd, rqdd = traj.evaluate(t)
     ref = np.concatenate([rq, rqd, rqdd], axis=1)
     lsb = PositionSensor("quantize", bits=bits).lsb
-    native = NativeController(model, ctrl, Ts, real)
+    native = NativeController(model, ctrl, Ts, real, extra_cflags)
     native.reset(rq[0], Reference(rq[0], rqd[0], rqdd[0]))
     done, q, _, _, _, _ = native.simulate(model.theta_true, ref, None, lsb, rq[0], steps, 1,
                                           10.0, log_state=False)
     y = lsb * np.round(q / lsb)
     native.reset(rq[0], Reference(rq[0], rqd[0], rqdd[0]))
     ns = native.bench(y, ref[:done])
-    out = {"robot": robot, "controller": controller, "real": real, **_stats(ns),
+    out = {"robot": robot, "controller": controller, "real": real, "integrator": integrator,
+           "build": build_label(extra_cflags), **_stats(ns),
            "timer_overhead_median_ns": float(np.median(native.timer_overhead()))}
     return out
 
@@ -136,14 +154,22 @@ def _robot_gains(robot: str):
 
 
 def run_bench(steps=1_000_000, python_seconds=100.0, robots=ROBOTS, reals=("double", "float"),
-              progress=True):
-    from .native import generated_for
+              progress=True, march=None):
+    """Step times (both integrators, both real types; with `march` also the -march=<march>
+    build, in the same run), closed loop C vs Python, discrete vs RK4 accuracy, op counts."""
+    from .native import generated_for, march_flags
 
+    builds = [()] + ([march_flags(march, "--march")] if march else [])
     models = {r: any_setup(r, CONTROLLERS[0])[0] for r in robots}   # bad input fails first
-    jobs = [(r, c, real) for r in robots for c in CONTROLLERS for real in reals]
-    result = {"steps": [], "closed_loop": [], "ops": {}}
-    for robot, ctrl, real in _progress(jobs, progress, "step times"):
-        result["steps"].append(step_times(robot, ctrl, real, steps, setup=any_setup))
+    jobs = [(r, c, real, i, b) for r in robots for c in CONTROLLERS for i in INTEGRATORS
+            for real in reals for b in builds]
+    result = {"steps": [], "closed_loop": [], "integrator_accuracy": [], "ops": {}}
+    for robot, ctrl, real, integ, build in _progress(jobs, progress, "step times"):
+        result["steps"].append(step_times(robot, ctrl, real, steps, setup=any_setup,
+                                          integrator=integ, extra_cflags=build))
+    for robot, ctrl in _progress([(r, c) for r in robots for c in CONTROLLERS], progress,
+                                 "discrete vs rk4"):
+        result["integrator_accuracy"].append(integrator_accuracy(robot, ctrl, setup=any_setup))
     for robot, ctrl in _progress([(r, c) for r in robots for c in CONTROLLERS], progress,
                                  "closed loop"):
         result["closed_loop"].append(closed_loop_times(robot, ctrl, 100.0, python_seconds,
@@ -154,6 +180,35 @@ def run_bench(steps=1_000_000, python_seconds=100.0, robots=ROBOTS, reals=("doub
     return result
 
 
+def integrator_accuracy(robot, controller, seconds=None, setup=None):
+    """The discrete form against the default RK4 on the same noise-free C closed loop (so the
+    differences are the discretisation's alone): each one's peak tracking error, the RMS torque
+    difference relative to the RK4 run's RMS torque, and the final parameter estimates' largest
+    relative difference (base parameters a run does not excite may wander apart in either).
+    `seconds`: the paper's run length for planar2 (100 s), else 30 s."""
+    from .simulate import SimConfig, simulate
+
+    seconds = seconds or (100.0 if robot == "planar2" else 30.0)
+    runs = {}
+    for integ in INTEGRATORS:
+        model, ctrl, traj, Ts = with_integrator(setup or paper_setup, integ)(robot, controller)
+        runs[integ] = simulate(model, ctrl, traj, PositionSensor("none"),
+                               SimConfig(Ts=Ts, duration=seconds), backend="c")
+    a, b = runs["rk4"], runs["discrete"]
+    out = {"robot": robot, "controller": controller, "seconds": seconds,
+           "diverged": {"rk4": a.diverged, "discrete": b.diverged}}
+    if a.diverged or b.diverged:
+        return out
+    th = np.abs(a.theta_hat[-1])
+    out.update(peak_error_rk4=np.abs(a.error).max(axis=0).tolist(),
+               peak_error_discrete=np.abs(b.error).max(axis=0).tolist(),
+               torque_diff_rms_rel=float(np.sqrt(np.mean((b.torque - a.torque) ** 2))
+                                         / np.sqrt(np.mean(a.torque ** 2))),
+               theta_diff_rel=float((np.abs(b.theta_hat[-1] - a.theta_hat[-1])
+                                     / np.maximum(th, 1e-12)).max()))
+    return out
+
+
 def _progress(items, enabled, desc):
     if not enabled:
         return items
@@ -162,11 +217,13 @@ def _progress(items, enabled, desc):
 
 
 def format_table(result) -> str:
-    lines = ["| robot | controller | real | median ns | p99 ns | max ns | max/median |",
-             "|---|---|---|---:|---:|---:|---:|"]
+    lines = ["| robot | controller | integrator | real | build | median ns | p99 ns | max ns | "
+             "max/median |", "|---|---|---|---|---|---:|---:|---:|---:|"]
     for s in result["steps"]:
-        lines.append(f"| {s['robot']} | {s['controller']} | {s['real']} | {s['median_ns']:.0f} | "
-                     f"{s['p99_ns']:.0f} | {s['max_ns']:.0f} | {s['max_ns'] / s['median_ns']:.1f} |")
+        lines.append(f"| {s['robot']} | {s['controller']} | {s.get('integrator', 'rk4')} | "
+                     f"{s['real']} | {s.get('build', '')} | {s['median_ns']:.0f} | "
+                     f"{s['p99_ns']:.0f} | {s['max_ns']:.0f} | "
+                     f"{s['max_ns'] / s['median_ns']:.1f} |")
     overhead = np.median([s["timer_overhead_median_ns"] for s in result["steps"]])
     lines += ["", f"(timer overhead, included above: median {overhead:.0f} ns per step)", "",
               "| robot | controller | 100 s in C (s) | in Python (s) | ratio |",
@@ -176,6 +233,20 @@ def format_table(result) -> str:
             f" (from {c['python_simulated_s']:g} s)"
         lines.append(f"| {c['robot']} | {c['controller']} | {c['seconds_c']:.4f} | "
                      f"{c['seconds_python']:.1f}{note} | {c['ratio']:.0f}x |")
+    if result.get("integrator_accuracy"):
+        lines += ["", "discrete vs rk4 (same noise-free C closed loop):", "",
+                  "| robot | controller | s | peak error rk4 | peak error discrete | "
+                  "RMS torque diff / RMS torque | final theta diff (rel) |",
+                  "|---|---|---:|---|---|---:|---:|"]
+        for a in result["integrator_accuracy"]:
+            if "torque_diff_rms_rel" not in a:
+                lines.append(f"| {a['robot']} | {a['controller']} | {a['seconds']:g} | "
+                             f"diverged: {a['diverged']} | | | |")
+                continue
+            fmt = lambda v: ", ".join(f"{x:.3g}" for x in v)  # noqa: E731
+            lines.append(f"| {a['robot']} | {a['controller']} | {a['seconds']:g} | "
+                         f"{fmt(a['peak_error_rk4'])} | {fmt(a['peak_error_discrete'])} | "
+                         f"{a['torque_diff_rms_rel']:.2g} | {a['theta_diff_rel']:.2g} |")
     return "\n".join(lines)
 
 
@@ -304,12 +375,16 @@ def inverse_dynamics_comparison(robot="ur5", calls=200_000, repeats=7):
             "generated_in_c_loop_ns": in_c, "max_abs_difference": agree}
 
 
-def run_serial_bench(steps=20_000, build_repeats=3, progress=True):
+def run_serial_bench(steps=20_000, build_repeats=3, progress=True, march=None):
+    from .native import march_flags
+
+    builds = [()] + ([march_flags(march, "--march")] if march else [])
     out = {"build": build_times("panda", build_repeats), "steps": []}
-    jobs = [(r, c) for r in SERIAL_ROBOTS for c in CONTROLLERS]
-    for robot, ctrl in _progress(jobs, progress, "serial step times"):
+    jobs = [(r, c, i, b) for r in SERIAL_ROBOTS for c in CONTROLLERS for i in INTEGRATORS
+            for b in builds]
+    for robot, ctrl, integ, build in _progress(jobs, progress, "serial step times"):
         out["steps"].append(step_times(robot, ctrl, "double", steps, setup=experiment_setup,
-                                       bits=18))
+                                       bits=18, integrator=integ, extra_cflags=build))
     out["inverse_dynamics"] = inverse_dynamics_comparison("ur5")
     out["targets"] = dict(SERIAL_TARGETS)
     return out
@@ -321,9 +396,11 @@ def format_serial_table(result) -> str:
     lines = [f"modelgen build panda (base parameters, model + 3 controllers): median "
              f"{b['median_s']:.2f} s (min {b['min_s']:.2f}, max {b['max_s']:.2f}, "
              f"{b['repeats']} runs; target <= {t['panda_build_s']:g} s)", "",
-             "| robot | controller | median us | p99 us | max us |", "|---|---|---:|---:|---:|"]
+             "| robot | controller | integrator | build | median us | p99 us | max us |",
+             "|---|---|---|---|---:|---:|---:|"]
     for s in result["steps"]:
-        lines.append(f"| {s['robot']} | {s['controller']} | {s['median_ns'] / 1e3:.1f} | "
+        lines.append(f"| {s['robot']} | {s['controller']} | {s.get('integrator', 'rk4')} | "
+                     f"{s.get('build', '')} | {s['median_ns'] / 1e3:.1f} | "
                      f"{s['p99_ns'] / 1e3:.1f} | {s['max_ns'] / 1e3:.1f} |")
     lines.append(f"(target: panda ekf median <= {t['panda_ekf_step_us']:g} us)")
     d = result["inverse_dynamics"]

@@ -99,11 +99,17 @@ def cmd_bench(args) -> int:
         from .gains import resolve_robot
         for robot in args.robot:       # a bundled name or an existing spec file (exit 2)
             resolve_robot(robot, "--robot")
+    if args.march:
+        from .native import march_flags
+        try:
+            march_flags(args.march, "--march")
+        except ValueError as exc:
+            raise ExperimentError("--march", None, str(exc).split(": ", 1)[1]) from None
     if args.serial:
         if args.steps < 1000:
             raise ExperimentError("--steps", None, "need at least 1000 steps")
         result = run_serial_bench(steps=min(args.steps, 20_000),
-                                  progress=not (args.no_progress or args.json))
+                                  progress=not (args.no_progress or args.json), march=args.march)
         print(dumps(result) if args.json else format_serial_table(result))
         return 0
 
@@ -112,7 +118,7 @@ def cmd_bench(args) -> int:
                               "need at least 1000 steps and a positive Python duration")
     result = run_bench(steps=args.steps, python_seconds=args.python_seconds,
                        robots=tuple(args.robot or ("planar2", "carleton")),
-                       progress=not (args.no_progress or args.json))
+                       progress=not (args.no_progress or args.json), march=args.march)
     print(dumps(result) if args.json else format_table(result))
     return 0
 
@@ -135,7 +141,8 @@ def cmd_faults(args) -> int:
                                  controllers=tuple(args.controller or CONTROLLERS),
                                  kinds=tuple(args.fault or KINDS),
                                  durations=tuple(args.samples or DURATIONS),
-                                 joints=tuple(args.joints or ("0", "all")))
+                                 joints=tuple(args.joints or ("0", "all")),
+                                 integrator=args.integrator)
     rows = run_campaign(episodes, workers=args.workers,
                         progress=not (args.no_progress or args.json))
     print(json.dumps(rows, indent=1) if args.json else format_table(rows))
@@ -209,6 +216,8 @@ def main(argv=None) -> int:
     b.add_argument("--serial", action="store_true",
                    help="the serial robots instead: Panda build time, UR5/Panda step times "
                         "(experiment files), UR5 inverse dynamics vs Pinocchio rnea")
+    b.add_argument("--march", metavar="CPU", help="also time the steps built with -march=CPU "
+                   "(e.g. x86-64-v3: AVX2 + FMA), side by side with the default build")
     b.add_argument("--no-progress", action="store_true", help="no progress bars")
     b.set_defaults(func=cmd_bench)
     f = sub.add_parser("faults", help="sensor-fault campaign: every controller against its clean "
@@ -222,6 +231,9 @@ def main(argv=None) -> int:
                    help="fault duration(s) in samples (default: 1, 10, 100, 1000)")
     f.add_argument("--joints", action="append", choices=["0", "all"],
                    help="the faulty sensors: the first joint's or all (default: both)")
+    f.add_argument("--integrator", choices=["rk4", "discrete"], default="rk4",
+                   help="how the controllers advance over a sample (experiment files' "
+                   "`integrator`)")
     f.add_argument("--workers", type=int, default=2, help="parallel processes (default: 2)")
     f.add_argument("--json", action="store_true", help="one JSON row per episode")
     f.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -16,6 +16,12 @@ the step; then z_{k+1} = discrete_update(z). (Forward Euler would put the Lee-Kh
 eps = Ts on its stability boundary; RK4's region contains those eigenvalues, see
 tests/test_controllers.py.)
 
+With ``integrator = "discrete"`` the RK4 step is replaced by the controller's ``discrete_step``:
+one evaluation of the model per sample. Lee-Khalil and Craig advance their linear observers by
+the exact zero-order-hold discretisation (`pyadapt.integrate.observer_zoh`: the stiff high-gain
+part is exact for any eps / Ts) with the model acceleration held, and theta by one Euler step;
+the EKF makes one measurement update and one prediction (`pyadapt.ekf`).
+
 Fault rules of the output-feedback controllers (``guarded_step``; status codes in
 `pyadapt.status`), identical to the C core:
 
@@ -52,7 +58,7 @@ import numpy as np
 
 from modelgen.physical import body_ok, project
 
-from .integrate import rk4_step
+from .integrate import observer_advance, observer_zoh, rk4_step
 from .status import PA_ERR_INPUT, PA_ERR_STATE, PA_OK, PA_WARN_OUTLIER
 
 
@@ -96,6 +102,19 @@ def renamed_keys(cls):
 
     cls.__init__ = __init__
     return cls
+
+
+# the configs' `integrator`; the position in the tuple is the C code (PA_INTEGRATOR_RK4 = 0,
+# PA_INTEGRATOR_DISCRETE = 1 in the generated <name>_control.h)
+INTEGRATORS = ("rk4", "discrete")
+
+
+def check_integrator(value) -> int:
+    """The C code of a config's integrator; ValueError naming the choices otherwise."""
+    if value not in INTEGRATORS:
+        raise ValueError(f"integrator must be one of {', '.join(map(repr, INTEGRATORS))}, "
+                         f"got {value!r}")
+    return INTEGRATORS.index(value)
 
 
 def per_item(value, k):
@@ -186,6 +205,12 @@ class Controller:
         self.z = self.initial_state()
         self.last_status = PA_OK
         self.steps = self.errors = self.outliers = self.recoveries = 0
+        self.integrator = check_integrator(getattr(getattr(self, "cfg", None), "integrator",
+                                                   "rk4"))
+        if self.integrator and not self.guarded:
+            raise ValueError("integrator = 'discrete' is for the output-feedback controllers "
+                             "(the full_state baselines step with RK4)")
+        self._zoh = None
         if self.guarded:
             (self.y_min, self.y_max, self.y_jump, self.y_stuck,
              self.reinit_after) = gate_fields(self.cfg, self.n)
@@ -204,6 +229,18 @@ class Controller:
 
     def discrete_update(self, z) -> np.ndarray:
         return z
+
+    def discrete_step(self, z, meas: Measurement, ref: Reference, T, Ts) -> np.ndarray:
+        """integrator = "discrete": the state after one sample (before discrete_update)."""
+        raise NotImplementedError
+
+    def observer_step(self, g1, g2, Ts, a, b, m, u, accept):
+        """The linear observer a' = b + g1 (m - a), b' = g2 (m - a) + u over one sample with m
+        and u held, exactly (integrate.observer_zoh, computed once per Ts as the C init does);
+        with `accept`, a rejected joint on its model alone (integrate.observer_advance)."""
+        if self._zoh is None or self._zoh[0] != Ts:
+            self._zoh = (Ts, *observer_zoh(g1, g2, Ts))
+        return observer_advance(self._zoh[1], self._zoh[2], a, b, m, u, accept, Ts)
 
     def _stage(self, zz):
         """An RK4 stage's state: for the physical set, theta projected (a copy), so that every
@@ -270,12 +307,16 @@ class Controller:
         T = saturate(self.model.gravity(self.y_last, self.theta_good), self.torque_limit)
         return T if np.all(np.isfinite(T)) else np.zeros(self.n)
 
-    def _try_rk4(self, z, meas, ref, T, Ts, y):
-        """One RK4 step of the state, or None where a stage fails or the result no longer
-        explains the accepted measurements y within 2 y_jump (as the C rk4 and consistent)."""
+    def _try_advance(self, z, meas, ref, T, Ts, y):
+        """The state over one sample (one RK4 step, or discrete_step), or None where a stage
+        fails or the result no longer explains the accepted measurements y within 2 y_jump (as
+        the C advance and consistent)."""
         try:
-            out = rk4_step(lambda _t, zz: self.derivative(self._stage(zz), meas, ref, T), 0.0,
-                           z, Ts)
+            if self.integrator:
+                out = self.discrete_step(z, meas, ref, T, Ts)
+            else:
+                out = rk4_step(lambda _t, zz: self.derivative(self._stage(zz), meas, ref, T),
+                               0.0, z, Ts)
         except (np.linalg.LinAlgError, FloatingPointError):
             return None
         if not np.all(np.isfinite(out)):
@@ -345,7 +386,7 @@ class Controller:
         if not ok:
             T = self.hold_torque()
         theta_start = z[self.theta_at:self.theta_at + self.p].copy()
-        znew = self._try_rk4(z, meas, ref, T, Ts, y) if ok else None
+        znew = self._try_advance(z, meas, ref, T, Ts, y) if ok else None
         if znew is not None:
             self.z = self.discrete_update(znew)
             if not rejected:
@@ -355,7 +396,7 @@ class Controller:
         self.errors += 1
         self.fail_run += 1
         meas.frozen = True
-        znew = self._try_rk4(z, meas, ref, T, Ts, y) if ok else None
+        znew = self._try_advance(z, meas, ref, T, Ts, y) if ok else None
         if znew is not None:
             self.z = self.discrete_update(znew)
             return T, PA_ERR_STATE

@@ -51,6 +51,7 @@ class CraigConfig:
     y_jump: float | list = 0.0       # largest accepted |y - predicted position| (0: no check)
     y_stuck: float | list = 0.0      # stuck: y unchanged while q_d moved more than this
     reinit_after: int = 500          # rejections (or failed steps) in a row before re-init
+    integrator: str = "rk4"          # "rk4" (the paper's laws) or "discrete" (controller.py)
 
 
 def parameter_reset(theta, lower, upper, delta):
@@ -103,35 +104,59 @@ class Craig(Controller):
         v = self._qdd_star(q, qd, ref)
         return self.model.computed_torque(q, qd, theta, v)                  # Eq. (13)
 
-    def derivative(self, z, meas, ref, T):
-        """The linear observer of Eq. (17) driven by v = qdd* of Eq. (14), and the adaptation
-        law of Eq. (15) at the observer's estimates."""
-        n = self.n
+    def _input(self, z, meas, ref, T):
+        """The observer's input u of Eq. (17): v = qdd* of Eq. (14), or for a rejected joint
+        the model's acceleration under the applied torque (instead of assuming v is achieved:
+        they differ under saturation)."""
         q, qd = self._state(z, meas)
-        theta = z[2 * n:]
-        v = self._qdd_star(q, qd, ref)
-        if self.cfg.full_state:
-            dq = dqd = np.zeros(n)
-            qdd = meas.qdd
-        else:
-            innov = meas.q - z[:n]
-            dq = qd + self.K1 * innov                                   # Eq. (17)
-            dqd = v + self.K2 * innov
-            if meas.accept is not None and not np.all(meas.accept):
-                # a rejected joint's observer predicts with the model under the applied torque
-                # instead of assuming v is achieved (they differ under saturation)
-                qdd_model = self.model.forward_dynamics(q, qd, T, theta)
-                if not np.all(np.isfinite(qdd_model)):
-                    raise FloatingPointError("non-finite predicted acceleration")
-                dqd = np.where(meas.accept, dqd, qdd_model)
-            qdd = dqd
+        u = self._qdd_star(q, qd, ref)
+        accept = meas.accept
+        if not self.cfg.full_state and accept is not None and not np.all(accept):
+            qdd_model = self.model.forward_dynamics(q, qd, T, z[2 * self.n:])
+            if not np.all(np.isfinite(qdd_model)):
+                raise FloatingPointError("non-finite predicted acceleration")
+            u = np.where(accept, u, qdd_model)
+        return u
+
+    def _adaptation(self, z, meas, ref, qdd):
+        """theta' of Eq. (15) at the observer's estimates with the acceleration estimate qdd."""
+        q, qd = self._state(z, meas)
+        theta = z[2 * self.n:]
         E, Edot = ref.q - q, ref.qd - qd
         E1 = Edot + self.psi * E
         Y = self.model.regressor(q, qd, qd, qdd)
         dtheta = self.gamma * (Y.T @ self.model.solve_mass(q, theta, E1))  # Eq. (15)
-        if meas.frozen:
-            dtheta = np.zeros(self.p)
-        return np.concatenate([dq, dqd, dtheta])
+        return np.zeros(self.p) if meas.frozen else dtheta
+
+    def derivative(self, z, meas, ref, T):
+        """The linear observer of Eq. (17), q_hat' = qdot_hat + K1 (y - q_hat),
+        qdot_hat' = u + K2 (y - q_hat) (a rejected joint: u alone), and the adaptation law of
+        Eq. (15) with qdd = qdot_hat', "a copy of the qdot_hat' term"."""
+        n = self.n
+        u = self._input(z, meas, ref, T)
+        if self.cfg.full_state:
+            return np.concatenate([np.zeros(2 * n), self._adaptation(z, meas, ref, meas.qdd)])
+        innov = meas.q - z[:n]
+        accept = np.ones(n, bool) if meas.accept is None else meas.accept
+        qdd = np.where(accept, u + self.K2 * innov, u)
+        return np.concatenate([z[n:2 * n] + self.K1 * innov, qdd,
+                               self._adaptation(z, meas, ref, qdd)])
+
+    def discrete_step(self, z, meas, ref, T, Ts):
+        """Eq. (17) advanced exactly with y and u held (a rejected joint: on its model alone,
+        integrate.observer_advance); theta by one step of Eq. (15) at the
+        sample's midpoint observer state (z_k + z_k+1) / 2 with the observer's mean acceleration
+        over the sample, (qdot_hat_k+1 - qdot_hat_k) / Ts: the law at z_k alone would see the K2
+        innovation of a new sample at full size, where the observer absorbs most of it within
+        the period (with 12-bit noise on a SCARA the estimates then drifted until M lost
+        definiteness)."""
+        n = self.n
+        u = self._input(z, meas, ref, T)
+        q, qd = self.observer_step(self.K1, self.K2, Ts, z[:n], z[n:2 * n], meas.q, u,
+                                  meas.accept)
+        qdd = (qd - z[n:2 * n]) / Ts
+        zm = np.concatenate([0.5 * (z[:n] + q), 0.5 * (z[n:2 * n] + qd), z[2 * n:]])
+        return np.concatenate([q, qd, z[2 * n:] + Ts * self._adaptation(zm, meas, ref, qdd)])
 
     def discrete_update(self, z):
         n = self.n

@@ -19,6 +19,14 @@ innovation gate accepts the rows when nu^T S^-1 nu <= gate_chi2 with nu = y - q_
 S = P_qq + R / Ts (R / Ts: the per-sample variance of the intensity R). After every step P is
 checked for positive definiteness (PA_WARN_COVARIANCE, counted in cov_events); after more than
 reinit_after such steps in a row P is re-initialised from P0.
+
+integrator = "discrete": the discrete-time EKF with the same tuning, one model evaluation per
+sample. The state holds the prediction x_k|k-1, P_k|k-1 (the torque of sample k is computed
+from it, before the update, as the RK4 form computes it from z_k). With the accepted rows A,
+the per-sample variance R_d = R / Ts and nu = y_A - q_hat_A:
+    update   S = P_AA + R_d,  K = P_:A S^-1,  x+ = x + K nu,  P+ = P - K P_A:
+    predict  x_k+1 = x+ + Ts f(x+, T_k),  P_k+1 = Phi P+ Phi^T + Ts Gw Q Gw^T,  Phi = I + Ts F
+(f, F, Gw at (x+, T_k); frozen adaptation: theta+ = theta).
 """
 from __future__ import annotations
 
@@ -50,6 +58,7 @@ class EKFConfig:
     y_stuck: float | list = 0.0     # stuck: y unchanged while q_d moved more than this
     reinit_after: int = 500         # rejections (or failed steps) in a row before re-init
     gate_chi2: float = 0.0          # innovation gate on nu^T S^-1 nu (0: off)
+    integrator: str = "rk4"         # "rk4" (Eqs. 25-26) or "discrete" (discrete_step)
 
 
 class EKF(Controller):
@@ -112,6 +121,27 @@ class EKF(Controller):
             dx[2 * n:] = 0.0
         dP = F @ P + P @ F.T + Gw @ self.Q @ Gw.T - K @ PHt.T                   # Eq. (26)
         return np.concatenate([dx, dP.ravel()])
+
+    def discrete_step(self, z, meas, ref, T, Ts):
+        """One measurement update and one prediction (module docstring)."""
+        n, nx = self.n, self.nx
+        x, P = self._split(z)
+        x, P = x.copy(), P.copy()
+        idx = np.arange(n) if meas.accept is None else np.nonzero(meas.accept)[0]
+        if idx.size:
+            S = P[np.ix_(idx, idx)] + np.diag(self.R[idx] / Ts)
+            W = chol_solve(cholesky(S), P[idx, :])          # S^-1 P_A: = K^T
+            dx = W.T @ (meas.q[idx] - x[idx])
+            if meas.frozen:
+                dx[2 * n:] = 0.0
+            x = x + dx
+            P = P - P[:, idx] @ W
+        f, F, Gw = self.model.ekf_model(x, T)
+        if not np.all(np.isfinite(f)):
+            raise FloatingPointError("non-finite EKF model")
+        Phi = np.eye(nx) + Ts * F
+        P = Phi @ P @ Phi.T + Ts * (Gw @ self.Q @ Gw.T)
+        return np.concatenate([x + Ts * f, P.ravel()])
 
     def discrete_update(self, z):
         x, P = self._split(z)

@@ -4,6 +4,7 @@
 robot = "planar2"             # bundled robot name or a spec path (relative to this file)
 controller = "lee-khalil"     # lee-khalil | craig | ekf | computed-torque
 mode = "sampled"              # sampled | continuous
+integrator = "rk4"            # rk4 | discrete: how the controller advances over a sample
 duration = 60.0               # s
 Ts = 0.001                    # sample time, s
 plant_substeps = 1            # plant RK4 steps per sample
@@ -35,7 +36,7 @@ from modelgen import config_schema, untrusted
 
 from .baselines import ComputedTorque, ComputedTorqueConfig
 from .budget import check_run
-from .controller import RENAMED
+from .controller import INTEGRATORS, RENAMED
 from .craig import Craig, CraigConfig
 from .ekf import EKF, EKFConfig
 from .lee_khalil import LeeKhalil, LeeKhalilConfig
@@ -50,7 +51,7 @@ CONTROLLERS = {
     "ekf": (EKF, EKFConfig),
     "computed-torque": (ComputedTorque, ComputedTorqueConfig),
 }
-TOP_KEYS = {"robot", "controller", "mode", "duration", "Ts", "plant_substeps", "seed",
+TOP_KEYS = {"robot", "controller", "mode", "integrator", "duration", "Ts", "plant_substeps", "seed",
             "trajectory", "noise", "params", "payload", "description", "divergence_error",
             "tune", "sweep"}   # [tune] / [sweep]: read by pyadapt tune / sweep, ignored here
 PAYLOAD_KEYS = ("link", "mass", "offset", "time")
@@ -68,6 +69,7 @@ class Experiment:
     robot: str
     controller: str
     mode: str = "sampled"
+    integrator: str = "rk4"          # the controller's (controller.INTEGRATORS)
     duration: float = 60.0
     Ts: float = 1e-3
     plant_substeps: int = 1
@@ -86,6 +88,8 @@ class Experiment:
     def make_controller(self, model):
         cls, cfg_cls = CONTROLLERS[self.controller]
         params = dict(self.params)
+        if self.integrator != "rk4":          # the baselines have no integrator field
+            params["integrator"] = self.integrator
         if cfg_cls is EKFConfig:
             params.setdefault("Ts", self.Ts)
             if "P0" in params and not isinstance(params["P0"], list):
@@ -121,7 +125,9 @@ class Experiment:
         return switch_step(spec.time, self.Ts), model.theta_true + delta
 
     def label(self):
-        return f"{self.robot} {self.controller} {self.mode} noise={self.noise.get('kind')}"
+        integ = "" if self.integrator == "rk4" else f" {self.integrator}"
+        return (f"{self.robot} {self.controller} {self.mode}{integ} "
+                f"noise={self.noise.get('kind')}")
 
 
 def _number(path, key, value, positive=True):
@@ -204,6 +210,16 @@ def validate(exp: Experiment) -> Experiment:
                               f"(expected one of {', '.join(CONTROLLERS)})")
     if exp.mode not in ("sampled", "continuous"):
         raise ExperimentError(path, "mode", f"expected 'sampled' or 'continuous', got {exp.mode!r}")
+    if exp.integrator not in INTEGRATORS:
+        raise ExperimentError(path, "integrator", f"expected one of "
+                              f"{', '.join(map(repr, INTEGRATORS))}, got {exp.integrator!r}")
+    if exp.integrator != "rk4" and (exp.mode != "sampled" or exp.controller == "computed-torque"
+                                    or exp.params.get("full_state")):
+        raise ExperimentError(path, "integrator", f"{exp.integrator!r} applies to the sampled "
+                              "mode of the output-feedback controllers (lee-khalil, craig, ekf)")
+    if "integrator" in exp.params:
+        raise ExperimentError(path, "params.integrator", "set it at the top level of the file "
+                              "(integrator = \"rk4\" or \"discrete\")")
     for key in ("duration", "Ts", "divergence_error"):
         _number(path, key, getattr(exp, key))
     if not isinstance(exp.plant_substeps, int) or exp.plant_substeps < 1:

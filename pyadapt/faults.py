@@ -72,10 +72,12 @@ class Episode:
     fault: str           # a key of KINDS, or "clean"
     samples: int         # duration in samples (0 for the clean twin)
     joints: str = "0"    # "0": the first joint; "all": every joint at once
+    integrator: str = "rk4"   # the controller's (experiment files' `integrator`)
 
     @property
     def id(self):
-        return f"{self.robot}/{self.controller}/{self.fault}/{self.samples}/{self.joints}"
+        tail = "" if self.integrator == "rk4" else f"/{self.integrator}"
+        return f"{self.robot}/{self.controller}/{self.fault}/{self.samples}/{self.joints}{tail}"
 
 
 def fault_arrays(kind, start_step, samples, steps, n, joints="0"):
@@ -111,7 +113,8 @@ def episode_experiment(ep: Episode, longest: int):
     model = exp.model()
     params = {**exp.params, **guard_params(exp, model)}
     duration = START + longest * exp.Ts + SETTLE + WINDOW + 0.01
-    return dataclasses.replace(exp, params=params, duration=duration), model
+    return dataclasses.replace(exp, params=params, duration=duration,
+                               integrator=ep.integrator), model
 
 
 def run_episode(ep: Episode, longest: int = max(DURATIONS), backend="c"):
@@ -186,7 +189,8 @@ def evaluate(ep: Episode, result, clean, exp, model) -> dict:
                           else [int(ep.joints)])
     amplification = math.exp(min(rate * ep.samples * Ts, 700.0))
     return {"robot": ep.robot, "controller": ep.controller, "fault": ep.fault,
-            "samples": ep.samples, "joints": ep.joints, "recovered": recovered,
+            "samples": ep.samples, "joints": ep.joints, "integrator": ep.integrator,
+            "recovered": recovered,
             "recovery_time": recovery_time, "error": err, "clean_error": ref_err,
             "error_limit": limit, "theta_in_bounds": in_bounds, "finite": finite,
             "diverged": bool(result.diverged), "open_loop_rate": rate,
@@ -196,15 +200,16 @@ def evaluate(ep: Episode, result, clean, exp, model) -> dict:
 
 
 def campaign_episodes(robots=ROBOTS, controllers=CONTROLLERS, kinds=tuple(KINDS),
-                      durations=DURATIONS, joints=("0", "all")):
-    return [Episode(r, c, k, d, j) for r in robots for c in controllers for k in kinds
-            for d in durations for j in joints]
+                      durations=DURATIONS, joints=("0", "all"), integrator="rk4"):
+    return [Episode(r, c, k, d, j, integrator) for r in robots for c in controllers
+            for k in kinds for d in durations for j in joints]
 
 
 def _job(item):
     """One robot/controller: the clean twin, then its episodes (one process: shared build)."""
-    (robot, controller), episodes, longest = item
-    clean, exp, model = run_episode(Episode(robot, controller, "clean", 0), longest)
+    (robot, controller, integrator), episodes, longest = item
+    clean, exp, model = run_episode(Episode(robot, controller, "clean", 0,
+                                            integrator=integrator), longest)
     rows = []
     for ep in episodes:
         result, _, _ = run_episode(ep, longest)
@@ -219,7 +224,7 @@ def run_campaign(episodes, workers=None, progress=True):
     longest = max(ep.samples for ep in episodes)
     groups: dict = {}
     for ep in episodes:
-        groups.setdefault((ep.robot, ep.controller), []).append(ep)
+        groups.setdefault((ep.robot, ep.controller, ep.integrator), []).append(ep)
     items = [(key, eps, longest) for key, eps in groups.items()]
     workers = workers or 2
     bar = None
@@ -236,7 +241,8 @@ def run_campaign(episodes, workers=None, progress=True):
         bar.close()
     order = {ep.id: i for i, ep in enumerate(episodes)}
     return sorted(rows, key=lambda r: order[Episode(r["robot"], r["controller"], r["fault"],
-                                                      r["samples"], r["joints"]).id])
+                                                      r["samples"], r["joints"],
+                                                      r["integrator"]).id])
 
 
 def format_table(rows) -> str:

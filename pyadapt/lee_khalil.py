@@ -60,6 +60,7 @@ class LeeKhalilConfig:
     y_jump: float | list = 0.0       # largest accepted |y - predicted position| (0: no check)
     y_stuck: float | list = 0.0      # stuck: y unchanged while q_d moved more than this
     reinit_after: int = 500          # rejections (or failed steps) in a row before re-init
+    integrator: str = "rk4"          # "rk4" (the paper's laws) or "discrete" (controller.py)
 
 
 def projection(theta, phi, gamma, lower, upper, delta):
@@ -83,6 +84,8 @@ class LeeKhalil(Controller):
                                                                  config.scale_by_initial)
         self.kp, self.kv = per_item(config.kp, n), per_item(config.kv, n)
         self.L1, self.L2 = per_item(config.L1, n), per_item(config.L2, n)
+        self.g1 = self.L1 / config.epsilon                 # observer gains of Eqs. (11)-(12)
+        self.g2 = self.L2 / (config.epsilon * config.epsilon)
         self.sat = per_item(config.saturation, n)
         self.lower, self.upper = model.bounds[:, 0], model.bounds[:, 1]
         check_theta0(self.theta0, self.lower, self.upper, model.physical)
@@ -117,9 +120,10 @@ class LeeKhalil(Controller):
     def torque(self, z, meas, ref):
         return self._law(z, meas, ref)[0]
 
-    def derivative(self, z, meas, ref, T):
-        """Eq. (10) (projected adaptation) and the high-gain observer of Eqs. (11)-(12), driven by
-        T^s of Eq. (9) at the observer's own state (not the held torque T)."""
+    def _rates(self, z, meas, ref):
+        """theta' of Eq. (10) (projected) and the observer's input u = qdd_hat - qdd_d of
+        Eq. (12), where qdd_hat is the estimated forward dynamics under T^s of Eq. (9) at the
+        observer's own state (not the held torque T: in sampled mode they differ)."""
         n = self.n
         T_s, Yr, e, edot, lam, q_hat = self._law(z, meas, ref)
         theta = z[2 * n:]
@@ -129,19 +133,32 @@ class LeeKhalil(Controller):
         if meas.frozen:
             dtheta = np.zeros(self.p)
         if self.cfg.full_state:
-            return np.concatenate([np.zeros(2 * n), dtheta])
-        # Eqs. (11)-(12)
-        eps = self.cfg.epsilon
-        innov = (meas.q - ref.q) - e
-        qdot_hat = ref.qd + edot
-        # Eq. (12) drives the observer with T^s(x_hat, theta_hat), the control law at the
-        # observer's own state (in sampled mode this differs from the held torque T)
-        qdd_hat = self.model.forward_dynamics(q_hat, qdot_hat, T_s, theta)
+            return dtheta, None
+        qdd_hat = self.model.forward_dynamics(q_hat, ref.qd + edot, T_s, theta)
         if not np.all(np.isfinite(qdd_hat)):
             raise FloatingPointError("non-finite estimated acceleration")
-        dx1 = edot + (self.L1 / eps) * innov
-        dx2 = (self.L2 / eps ** 2) * innov - ref.qdd + qdd_hat
-        return np.concatenate([dx1, dx2, dtheta])
+        return dtheta, qdd_hat - ref.qdd
+
+    def derivative(self, z, meas, ref, T):
+        """Eq. (10) (projected adaptation) and the high-gain observer of Eqs. (11)-(12):
+        x1_hat' = x2_hat + g1 (x1 - x1_hat), x2_hat' = g2 (x1 - x1_hat) + u."""
+        n = self.n
+        dtheta, u = self._rates(z, meas, ref)
+        if self.cfg.full_state:
+            return np.concatenate([np.zeros(2 * n), dtheta])
+        e, edot = z[:n], z[n:2 * n]
+        innov = (meas.q - ref.q) - e
+        return np.concatenate([edot + self.g1 * innov, self.g2 * innov + u, dtheta])
+
+    def discrete_step(self, z, meas, ref, T, Ts):
+        """The observer of Eqs. (11)-(12) advanced exactly with x1 and u held (a rejected
+        joint's x1 is its prediction: it keeps following the reference with its error), theta
+        by one Euler step of Eq. (10)."""
+        n = self.n
+        dtheta, u = self._rates(z, meas, ref)
+        e, edot = self.observer_step(self.g1, self.g2, Ts, z[:n], z[n:2 * n],
+                                     meas.q - ref.q, u, None)
+        return np.concatenate([e, edot, z[2 * n:] + Ts * dtheta])
 
     def discrete_update(self, z):
         """Eq. (10) keeps theta_hat in [a - delta, b + delta] in continuous time; the clip keeps

@@ -22,8 +22,28 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 GENERATED = REPO_ROOT / "generated"
 CSRC = REPO_ROOT / "csrc"
 # -O3 vectorises the EKF covariance loops; PYADAPT_CFLAGS overrides the optimisation flags (the
-# strict-warning build of the generated C is tested separately)
+# strict-warning build of the generated C is tested separately); PYADAPT_MARCH=<cpu> adds
+# -march=<cpu> (e.g. x86-64-v3 for AVX2 + FMA, native): the extension then runs only on such CPUs
 CFLAGS = ["-std=c99", *os.environ.get("PYADAPT_CFLAGS", "-O3").split()]
+
+
+def march_flags(march: str | None, what: str = "march") -> tuple:
+    """The extra compiler flags of a build flavour: () or ("-march=<cpu>",); `what` names the
+    setting in the error."""
+    if not march:
+        return ()
+    if not re.fullmatch(r"[A-Za-z0-9_.+-]+", march):
+        raise ValueError(f"{what}: expected a CPU name such as x86-64-v3 or native, "
+                         f"got {march!r}")
+    return (f"-march={march}",)
+
+
+MARCH = march_flags(os.environ.get("PYADAPT_MARCH"), "PYADAPT_MARCH")
+
+
+def build_label(extra_cflags: tuple = ()) -> str:
+    """The optimisation flags of a cffi build, as `pyadapt bench` prints them."""
+    return " ".join([*CFLAGS[1:], *MARCH, *extra_cflags])
 
 _PROTOTYPE = re.compile(r"^(?:void|int) [a-z0-9_]+\(.*\);$")
 _DEFINE = re.compile(r"^#define ([A-Z0-9_]+) (\d+)\b")
@@ -73,7 +93,8 @@ def load_model_lib(name: str, real: str = "double", generated: Path | None = Non
     digest = hashlib.sha256()
     for f in sources + headers + csrc_files:
         digest.update(f.name.encode() + b"\0" + f.read_bytes())
-    digest.update(f"{real} {CFLAGS} {extra_cflags} {cffi.__version__} {sys.version}".encode())
+    digest.update(f"{real} {CFLAGS} {MARCH} {extra_cflags} {cffi.__version__} "
+                  f"{sys.version}".encode())
     modname = f"_pyadapt_{name}_{real}_{digest.hexdigest()[:16]}"
     N = name.upper()
     out = cache_dir()
@@ -101,7 +122,8 @@ typedef {r} pa_real;
 """
         ffi.set_source(modname, includes, sources=[str(s) for s in sources],
                        include_dirs=[str(gen), str(CSRC)], define_macros=macros,
-                       extra_compile_args=CFLAGS + list(extra_cflags), libraries=["m"])
+                       extra_compile_args=CFLAGS + list(MARCH) + list(extra_cflags),
+                       libraries=["m"])
         # a private build folder and an atomic rename: several processes may build at once
         tmp = Path(tempfile.mkdtemp(prefix=f"tmp_{modname}_", dir=out))
         try:
@@ -205,7 +227,7 @@ def _c_config(ffi, name, controller, Ts, torque_limit):
     fields = {"torque_limit": limit, "theta0": controller.theta0, "Ts": Ts,
               "y_min": controller.y_min, "y_max": controller.y_max, "y_jump": controller.y_jump,
               "y_stuck": controller.y_stuck,
-              "reinit_after": controller.reinit_after,
+              "reinit_after": controller.reinit_after, "integrator": controller.integrator,
               "lower": controller.lower, "upper": controller.upper}
     if kind == "lk":
         fields.update(gamma=controller.gamma, kp=controller.kp, kv=controller.kv,
@@ -222,7 +244,7 @@ def _c_config(ffi, name, controller, Ts, torque_limit):
         fields.update(kp=controller.kp, kv=controller.kv, R=controller.R, Q1=q[:n],
                       Q2=q[n:], P0=np.diag(controller.P0), gate_chi2=controller.cfg.gate_chi2)
     for key, value in fields.items():
-        if key in ("position_measured", "reinit_after"):
+        if key in ("position_measured", "reinit_after", "integrator"):
             setattr(cfg, key, int(value))
         elif np.ndim(value) == 0:
             setattr(cfg, key, float(value))
@@ -257,11 +279,12 @@ class NativeController:
     """A reference controller's C twin: same config, same `reset`/`step` interface, the state
     `z` (same layout as the reference) read from the C struct."""
 
-    def __init__(self, model, controller, Ts, real="double"):
+    def __init__(self, model, controller, Ts, real="double", extra_cflags: tuple = ()):
         self.model, self.ref_ctrl, self.Ts, self.real = model, controller, Ts, real
         self.name = controller.name
         self.n = model.n
-        self.ffi, self.lib = load_model_lib(model.name, real, generated=generated_for(model))
+        self.ffi, self.lib = load_model_lib(model.name, real, generated=generated_for(model),
+                                            extra_cflags=tuple(extra_cflags))
         self.kind, self.cfg = _c_config(self.ffi, model.name, controller, Ts, model.torque_limit)
         self.c = self.ffi.new(f"{model.name}_{self.kind} *")
         self.dtype = np.float64 if real == "double" else np.float32

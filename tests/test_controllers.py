@@ -155,3 +155,70 @@ def test_non_positive_definite_estimate_recovers_instead_of_diverging(planar2):
         statuses.append(c.last_status)
     assert statuses == [PA_ERR_STATE] + [PA_OK] * 4
     np.testing.assert_array_equal(c.z[4:], c.theta0)        # the last good parameters
+
+
+@pytest.mark.parametrize("g1,g2,h", [(1e3, 1e6, 1e-3), (100.0, 2500.0, 2e-3), (20.0, 300.0, 1e-3),
+                                     (0.0, 0.0, 2e-3)])
+def test_observer_zoh_is_the_exact_discretisation(g1, g2, h):
+    """integrate.observer_zoh against scipy's expm of [[A, B], [0, 0]] h (an independent
+    algorithm); the zero-gain case is the double integrator's closed form."""
+    from scipy.linalg import expm
+
+    from pyadapt.integrate import observer_zoh
+
+    Phi, Gam = observer_zoh([g1], [g2], h)
+    X = np.zeros((4, 4))
+    X[:2, :2] = [[-g1, 1.0], [-g2, 0.0]]
+    X[:2, 2:] = [[g1, 0.0], [g2, 1.0]]
+    E = expm(X * h)
+    np.testing.assert_allclose(Phi[0], E[:2, :2], rtol=1e-13, atol=1e-13 * np.abs(E).max())
+    np.testing.assert_allclose(Gam[0], E[:2, 2:], rtol=1e-13, atol=1e-13 * np.abs(E[:2, 2:]).max())
+    if g1 == 0:
+        np.testing.assert_allclose(Phi[0], [[1, h], [0, 1]])
+        np.testing.assert_allclose(Gam[0], [[0, h * h / 2], [0, h]], atol=1e-18)
+
+
+def test_discrete_ekf_step_is_the_information_form_update_then_the_prediction(planar2):
+    """One discrete EKF step against the information form of the update,
+    P+ = (P^-1 + H^T R_d^-1 H)^-1, x+ = x + P+ H^T R_d^-1 nu, followed by the prediction."""
+    from pyadapt.controller import Measurement, Reference
+
+    ekf = EKF(planar2, EKFConfig(integrator="discrete"))
+    n, nx, Ts = ekf.n, ekf.nx, 1e-3
+    rng = np.random.default_rng(3)
+    B = rng.normal(size=(nx, nx)) * 1e-2
+    P = B @ B.T + np.diag(ekf.P0.diagonal())
+    x = np.concatenate([[0.3, -0.2], [0.1, 0.4], planar2.theta_initial])
+    y, T = np.array([0.31, -0.21]), np.array([1.0, -0.5])
+    z = np.concatenate([x, P.ravel()])
+    meas = Measurement(y, accept=np.ones(n, bool))
+    ref = Reference(np.zeros(n), np.zeros(n), np.zeros(n))
+    out = ekf.discrete_step(z, meas, ref, T, Ts)
+    H = np.hstack([np.eye(n), np.zeros((n, nx - n))])
+    Rd_inv = np.diag(Ts / ekf.R)
+    P_up = np.linalg.inv(np.linalg.inv(P) + H.T @ Rd_inv @ H)
+    x_up = x + P_up @ H.T @ Rd_inv @ (y - x[:n])
+    f, F, Gw = planar2.ekf_model(x_up, T)
+    Phi = np.eye(nx) + Ts * F
+    P_next = Phi @ P_up @ Phi.T + Ts * Gw @ ekf.Q @ Gw.T
+    np.testing.assert_allclose(out[:nx], x_up + Ts * f, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(out[nx:].reshape(nx, nx), P_next, rtol=1e-8, atol=1e-14)
+
+
+@pytest.mark.parametrize("make", [
+    lambda m: LeeKhalil(m, LeeKhalilConfig(integrator="discrete"), theta0=m.theta_true),
+    lambda m: Craig(m, CraigConfig(integrator="discrete"), theta0=m.theta_true),
+    lambda m: EKF(m, EKFConfig(P0=[1e-2] * 4 + [1e-6] * 2, integrator="discrete"),
+                  theta0=m.theta_true),
+], ids=["lee-khalil", "craig", "ekf"])
+def test_discrete_integrator_tracking_error_decays(planar2, make):
+    """The discrete forms regulate like the RK4 ones (Lee-Khalil at eps = Ts, where forward
+    Euler would sit on its stability boundary: the observer's discretisation is exact)."""
+    _decays(planar2, make(planar2))
+
+
+def test_integrator_must_be_named_and_is_for_output_feedback(planar2):
+    with pytest.raises(ValueError, match="integrator must be one of 'rk4', 'discrete'"):
+        Craig(planar2, CraigConfig(integrator="euler"))
+    with pytest.raises(ValueError, match="output-feedback"):
+        Craig(planar2, CraigConfig(integrator="discrete", full_state=True))

@@ -192,11 +192,12 @@ BAD_CONFIG = {
     "lee-khalil": [("Ts", INF), ("gamma", [INF]), ("L1", [INF]), ("L2", [INF]),
                    ("lambda0", INF), ("epsilon", INF), ("kp", [float("nan")]), ("delta", 0.0),
                    ("theta0", [100.0]), ("y_jump", [INF]), ("reinit_after", 0),
-                   ("y_min", [1.0]), ("saturation", [INF])],
+                   ("y_min", [1.0]), ("saturation", [INF]), ("integrator", 2)],
     "craig": [("Ts", INF), ("gamma", [INF]), ("K1", [INF]), ("psi", [-1.0]),
-              ("theta0", [-100.0]), ("y_stuck", [float("nan")]), ("position_measured", 2)],
+              ("theta0", [-100.0]), ("y_stuck", [float("nan")]), ("position_measured", 2),
+              ("integrator", -1)],
     "ekf": [("Ts", INF), ("Q1", [INF]), ("Q2", [INF]), ("P0", [INF]), ("R", [0.0]),
-            ("theta0", [100.0]), ("gate_chi2", INF), ("lower", [5.0])],
+            ("theta0", [100.0]), ("gate_chi2", INF), ("lower", [5.0]), ("integrator", 7)],
 }
 
 
@@ -309,3 +310,25 @@ def test_a_stuck_reading_re_anchors_the_joint_where_the_reference_took_it(kind):
     assert i == 0 and pos == pytest.approx(frozen + q_now - q_change, abs=1e-12)
     # found once the reference had moved y_stuck since the freeze, not later
     assert GATE["y_stuck"] < abs(q_now - q_change) < GATE["y_stuck"] + 0.1 * w * Ts
+
+
+@pytest.mark.parametrize("controller", ["lee-khalil", "craig", "ekf"])
+@pytest.mark.parametrize("fault", [None, ("nan", 30, "all"), ("jump+1", 30, "0"),
+                                   ("stuck", 100, "all")])
+def test_discrete_integrator_python_equals_c(tmp_path, controller, fault):
+    """integrator = "discrete" (one model evaluation per sample) is the same in both backends
+    on the SCARA with friction, rotor inertia and a prismatic joint, nominal and under faults."""
+    model = _variant(tmp_path, "scara_d", '"base"')
+    steps = 250
+    faults = None if fault is None else fault_arrays(fault[0], 50, fault[1], steps, model.n,
+                                                     fault[2])
+    extra = dict(GATE, integrator="discrete",
+                 **({"gate_chi2": 100.0} if controller == "ekf" else {}))
+    py, c = _pair(model, controller, duration=steps * 2e-3, faults=faults, **extra)
+    _assert_same(py, c)
+    assert not py.diverged and np.all(np.isfinite(py.torque))
+    assert py.status[-1] == st.PA_OK
+    # it is the discrete form: not the RK4 run's numbers
+    rk4, _ = _pair(model, controller, duration=steps * 2e-3, faults=faults, **dict(extra,
+                                                                                 integrator="rk4"))
+    assert np.abs(rk4.torque - py.torque).max() > 1e-6

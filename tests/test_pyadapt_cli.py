@@ -50,6 +50,24 @@ def test_simulate_writes_metrics_series_and_figures(tmp_path):
         assert (out / f"{fig}.png").stat().st_size > 5000
 
 
+def test_simulate_discrete_integrator_on_the_c_backend(tmp_path):
+    """integrator = "discrete" runs in the C core and tracks like the RK4 form."""
+    peaks = {}
+    for integ in ("rk4", "discrete"):
+        text = (REPO / "experiments" / "planar2_craig.toml").read_text().replace(
+            "duration = 60.0", "duration = 12.0").replace(
+            'mode = "sampled"', f'mode = "sampled"\nintegrator = "{integ}"')
+        exp = tmp_path / f"{integ}.toml"
+        exp.write_text(text)
+        out = tmp_path / integ
+        proc = run("simulate", str(exp), "--backend", "c", "--out", str(out), "--no-progress")
+        assert proc.returncode == 0, proc.stderr
+        metrics = json.loads((out / "metrics.json").read_text())
+        assert metrics["experiment"]["integrator"] == integ and not metrics["diverged"]
+        peaks[integ] = np.array(metrics["peak_error"])
+    assert np.all(np.abs(peaks["discrete"] - peaks["rk4"]) <= 0.1 * peaks["rk4"]), peaks
+
+
 @pytest.mark.parametrize("edit,fragment", [
     (("controller = \"craig\"", "controller = \"pid\""), "controller"),
     (("gamma = 1.0", "gama = 1.0"), "params.gama"),
@@ -67,6 +85,11 @@ def test_simulate_writes_metrics_series_and_figures(tmp_path):
     (("duration = 60.0", "duration = 0.0001"), "duration"),
     (("seed = 1", "seed = -1"), "seed"),
     (("kv = 4.0", "kd = 4.0"), "params.kd: renamed to kv"),
+    (("mode = \"sampled\"", "mode = \"sampled\"\nintegrator = \"euler\""),
+     "integrator: expected one of 'rk4', 'discrete'"),
+    (("mode = \"sampled\"", "mode = \"continuous\"\nintegrator = \"discrete\""),
+     "integrator: 'discrete' applies to the sampled mode"),
+    (("gamma = 1.0", "gamma = 1.0\nintegrator = \"discrete\""), "params.integrator"),
 ])
 def test_bad_experiment_exit_2_and_nothing_written(tmp_path, edit, fragment):
     text = (REPO / "experiments" / "planar2_craig.toml").read_text()
@@ -185,11 +208,17 @@ def test_bench_runs_a_spec_outside_the_checkout(tmp_path):
     assert proc.returncode == 0, proc.stderr
     result = json.loads(proc.stdout)
     steps = result["steps"]
-    assert sorted((s["controller"], s["real"]) for s in steps) == sorted(
-        (c, r) for c in ("lee-khalil", "craig", "ekf") for r in ("double", "float"))
+    assert sorted((s["controller"], s["real"], s["integrator"]) for s in steps) == sorted(
+        (c, r, i) for c in ("lee-khalil", "craig", "ekf") for r in ("double", "float")
+        for i in ("rk4", "discrete"))
     assert all(s["samples"] == 1000 and 0 < s["median_ns"] <= s["max_ns"] for s in steps)
     loops = result["closed_loop"]
     assert len(loops) == 3 and all(c["seconds_c"] > 0 and c["seconds_python"] > 0 for c in loops)
+    acc = result["integrator_accuracy"]
+    assert [a["controller"] for a in acc] == ["lee-khalil", "craig", "ekf"]
+    assert all(a["diverged"] == {"rk4": False, "discrete": False} for a in acc), acc
+    assert all(0 < a["torque_diff_rms_rel"] < 0.5 and len(a["peak_error_discrete"]) == 4
+               for a in acc), acc
     assert result["ops"][str(spec)]
     proc = run("bench", "--robot", "no_such_robot", "--steps", "1000")
     assert proc.returncode == 2 and "--robot" in proc.stderr and proc.stdout == ""

@@ -16,6 +16,13 @@
 #include "carleton_model.h"
 #include "pa_status.h"
 
+#ifndef PA_INTEGRATOR_RK4
+#define PA_INTEGRATOR_RK4 0       /* config.integrator: one classical RK4 step per sample */
+#define PA_INTEGRATOR_DISCRETE 1  /* the discrete-time form: observers by their exact
+                                     zero-order-hold discretisation and Euler adaptation
+                                     (Lee-Khalil, Craig), one update and one prediction (EKF) */
+#endif
+
 /* cffi:begin */
 /* Measurement gate and fault recovery state, the same in every controller (csrc/pa_step.h). */
 typedef struct {
@@ -49,6 +56,7 @@ typedef struct {
     carleton_real delta;        /* projection margin delta; valid > 0; unit theta; typical 0.05 */
     carleton_real Ts;           /* sample time; valid > 0; unit s; typical 0.001 (planar2), 0.002 (Carleton) */
     long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init; unit samples; typical 500; 2.5 s / Ts in the fault campaign */
+    int integrator;             /* PA_INTEGRATOR_RK4: one RK4 step per sample; PA_INTEGRATOR_DISCRETE: the discrete-time form, one model evaluation per sample; typical PA_INTEGRATOR_RK4 (0, the paper's laws) */
 } carleton_lk_config;
 
 typedef struct {
@@ -56,6 +64,8 @@ typedef struct {
     carleton_real z[7];
     carleton_real gain1[2];             /* L1 / eps, set by init (Eq. 11) */
     carleton_real gain2[2];             /* L2 / eps^2, set by init (Eq. 12) */
+    carleton_real zoh[16];            /* per joint Phi (2x2), Gamma (2x2) of the exact discretisation
+                                   of Eqs. (11)-(12), set by init (PA_INTEGRATOR_DISCRETE) */
     carleton_guard guard;
     unsigned long steps;
     unsigned long errors;
@@ -79,12 +89,15 @@ typedef struct {
     carleton_real delta;        /* reset margin delta; valid > 0; unit theta; typical 0.1 */
     carleton_real Ts;           /* sample time; valid > 0; unit s; typical 0.001 (planar2), 0.002 (Carleton) */
     long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init; unit samples; typical 500; 2.5 s / Ts in the fault campaign */
+    int integrator;             /* PA_INTEGRATOR_RK4: one RK4 step per sample; PA_INTEGRATOR_DISCRETE: the discrete-time form, one model evaluation per sample; typical PA_INTEGRATOR_RK4 (0, the paper's laws) */
     int position_measured;      /* 1: measured y instead of q_hat in M, C, G, Y; typical 0 */
 } carleton_craig_config;
 
 typedef struct {
     carleton_craig_config cfg;
     carleton_real z[7];
+    carleton_real zoh[16];            /* per joint Phi (2x2), Gamma (2x2) of the exact discretisation
+                                   of Eq. (17), set by init (PA_INTEGRATOR_DISCRETE) */
     carleton_guard guard;
     unsigned long steps;
     unsigned long errors;
@@ -108,6 +121,7 @@ typedef struct {
     carleton_real gate_chi2;    /* innovation gate nu^T S^-1 nu <= gate_chi2 (<= 0: off); typical 100 (fault campaign); 0: off */
     carleton_real Ts;           /* sample time; valid > 0; unit s; typical 0.001 (planar2), 0.002 (Carleton) */
     long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init; unit samples; typical 500; 2.5 s / Ts in the fault campaign */
+    int integrator;             /* PA_INTEGRATOR_RK4: one RK4 step per sample; PA_INTEGRATOR_DISCRETE: the discrete-time form, one model evaluation per sample; typical PA_INTEGRATOR_RK4 (0, the paper's laws) */
 } carleton_ekf_config;
 
 typedef struct {
