@@ -160,19 +160,24 @@ def test_non_positive_definite_estimate_recovers_instead_of_diverging(planar2):
 @pytest.mark.parametrize("g1,g2,h", [(1e3, 1e6, 1e-3), (100.0, 2500.0, 2e-3), (20.0, 300.0, 1e-3),
                                      (0.0, 0.0, 2e-3)])
 def test_observer_zoh_is_the_exact_discretisation(g1, g2, h):
-    """integrate.observer_zoh against scipy's expm of [[A, B], [0, 0]] h (an independent
-    algorithm); the zero-gain case is the double integrator's closed form."""
-    from scipy.linalg import expm
-
-    from pyadapt.integrate import observer_zoh
+    """integrate.observer_zoh against a fine RK4 integration of the observer over one sample
+    (an independent algorithm: 4000 substeps) from the unit states and unit inputs; the
+    zero-gain case is the double integrator's closed form."""
+    from pyadapt.integrate import observer_zoh, rk4_step
 
     Phi, Gam = observer_zoh([g1], [g2], h)
-    X = np.zeros((4, 4))
-    X[:2, :2] = [[-g1, 1.0], [-g2, 0.0]]
-    X[:2, 2:] = [[g1, 0.0], [g2, 1.0]]
-    E = expm(X * h)
-    np.testing.assert_allclose(Phi[0], E[:2, :2], rtol=1e-13, atol=1e-13 * np.abs(E).max())
-    np.testing.assert_allclose(Gam[0], E[:2, 2:], rtol=1e-13, atol=1e-13 * np.abs(E[:2, 2:]).max())
+
+    def flow(x0, m, u, steps=4000):
+        f = lambda _t, x: np.array([x[1] + g1 * (m - x[0]), g2 * (m - x[0]) + u])  # noqa: E731
+        x = np.array(x0, float)
+        for _ in range(steps):
+            x = rk4_step(f, 0.0, x, h / steps)
+        return x
+
+    ref_phi = np.column_stack([flow([1, 0], 0, 0), flow([0, 1], 0, 0)])
+    ref_gam = np.column_stack([flow([0, 0], 1, 0), flow([0, 0], 0, 1)])
+    np.testing.assert_allclose(Phi[0], ref_phi, rtol=1e-11, atol=1e-11 * np.abs(ref_phi).max())
+    np.testing.assert_allclose(Gam[0], ref_gam, rtol=1e-11, atol=1e-11 * np.abs(ref_gam).max())
     if g1 == 0:
         np.testing.assert_allclose(Phi[0], [[1, h], [0, 1]])
         np.testing.assert_allclose(Gam[0], [[0, h * h / 2], [0, h]], atol=1e-18)
