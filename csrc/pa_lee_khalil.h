@@ -1,12 +1,18 @@
 /* pa_lee_khalil.h — Lee-Khalil adaptive output feedback, Eqs. (9)-(12) (included by
  * pa_control_impl.h after pa_step.h). z = [e_hat, edot_hat, theta_hat], e = q - q_d. */
 
-/* Eq. (9) with the observer's estimates; also returns the regressor and lambda for Eq. (10). */
+/* The law's results in one buffer of PA_LAW_SIZE: T^s, then Y (N x P), then lambda. */
+#define LK_Y(law) ((law) + PA_N)
+#define LK_LAMBDA(law) ((law)[PA_N + PA_N * PA_P])
+
+/* Eq. (9) with the observer's estimates into law: T^s, and the regressor and lambda that
+ * Eq. (10) reuses. */
 static void lk_law(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_real z[],
-                   pa_real T[], pa_real Y[], pa_real *lam_out)
+                   pa_real law[])
 {
     const pa_real *e = z, *edot = z + PA_N, *theta = z + 2 * PA_N;
     pa_real q_hat[PA_N], qdot_r[PA_N], known[PA_N], norm2 = PA_R(0.0), lam;
+    pa_real *T = law, *Y = LK_Y(law);
     int i, j;
     for (i = 0; i < PA_N; ++i) norm2 += e[i] * e[i];
     lam = cfg->lambda0 / (PA_R(1.0) + PA_SQRT(norm2));        /* lambda = lambda0/(1 + |e|) */
@@ -23,7 +29,7 @@ static void lk_law(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_re
         if (T[i] > cfg->saturation[i]) T[i] = cfg->saturation[i];          /* T^s */
         if (T[i] < -cfg->saturation[i]) T[i] = -cfg->saturation[i];
     }
-    *lam_out = lam;
+    LK_LAMBDA(law) = lam;
 }
 
 /* theta' of Eq. (10) (projected; zero when frozen) into dtheta, and the observer's input
@@ -33,18 +39,13 @@ static int lk_rates(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_r
                     pa_real dtheta[], pa_real u[])
 {
     const pa_real *e = z, *edot = z + PA_N, *theta = z + 2 * PA_N;
-    pa_real lk[PA_LAW_SIZE], q_hat[PA_N], qdot_hat[PA_N], qdd_hat[PA_N];
-    const pa_real *Tsat = lk, *Y = lk + PA_N, *law = lk;
+    pa_real own[PA_LAW_SIZE], q_hat[PA_N], qdot_hat[PA_N], qdd_hat[PA_N];
+    const pa_real *law = in->law_at == z ? in->law : own;   /* lk_torque's law at this state */
+    const pa_real *Tsat = law, *Y = LK_Y(law);
     pa_real lam;
     int i, j;
-    if (in->law_at == z) {                /* the torque's law at this state (lk_torque) */
-        law = in->law;
-        Tsat = law;
-        Y = law + PA_N;
-    } else {
-        lk_law(cfg, in, z, lk, lk + PA_N, lk + PA_N + PA_N * PA_P);
-    }
-    lam = law[PA_N + PA_N * PA_P];
+    if (law == own) lk_law(cfg, in, z, own);
+    lam = LK_LAMBDA(law);
     for (j = 0; j < PA_P; ++j) {                               /* Eq. (10) */
         pa_real phi = PA_R(0.0), rate;
         for (i = 0; i < PA_N; ++i) phi -= Y[i * PA_P + j] * (edot[i] + lam * e[i]);
@@ -101,9 +102,8 @@ static int lk_discrete(const void *vc, const pa_inputs *in, const pa_real T[],
 /* Eq. (9); T^s, Y and lambda are left in in->law for the step's first evaluation at z. */
 static void lk_torque(const void *vc, pa_inputs *in, const pa_real z[], pa_real T[])
 {
-    pa_real *law = in->law;
-    lk_law(&((const PA_FN(lk) *)vc)->cfg, in, z, law, law + PA_N, law + PA_N + PA_N * PA_P);
-    memcpy(T, law, sizeof(pa_real) * PA_N);
+    lk_law(&((const PA_FN(lk) *)vc)->cfg, in, z, in->law);
+    memcpy(T, in->law, sizeof(pa_real) * PA_N);
     in->law_at = z;
 }
 

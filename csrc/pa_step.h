@@ -25,8 +25,8 @@
  *     If it is not finite, the gravity hold is returned instead.
  *  4. State. z_{k+1} = discrete_update(RK4 step of length Ts of dz/dt = derivative(z, y_k, r_k,
  *     T_k)), y_k, r_k and T_k held; with integrator = PA_INTEGRATOR_DISCRETE the controller's
- *     discrete step (one model evaluation) replaces the RK4 step. If a stage fails (estimated M not positive definite, a
- *     non-finite value), or the new position estimate of an accepted joint lies more than
+ *     discrete step (one model evaluation) replaces the RK4 step. If a stage fails (estimated
+ *     M not positive definite, a non-finite value), or the new position estimate of an accepted joint lies more than
  *     2 y_jump from its measurement (the step blew up: e.g. an EKF gain grown during a dropout
  *     beyond RK4's stability region), the step is retried with the adaptation frozen (theta kept); if that
  *     fails too, the observer is re-initialised from the measurement: positions from the

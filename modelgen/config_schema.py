@@ -122,5 +122,10 @@ def positive() -> set:
     return {f.name for fs in SCHEMAS.values() for f in fs if f.valid == "> 0"}
 
 
+def integer_fields() -> set:
+    """Field names of C type int or long (every other field is real)."""
+    return {f.name for fs in SCHEMAS.values() for f in fs if f.size in ("int", "long")}
+
+
 def non_negative() -> set:
     return {f.name for fs in SCHEMAS.values() for f in fs if f.valid == ">= 0"}

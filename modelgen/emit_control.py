@@ -57,13 +57,7 @@ def control_header(spec: Spec) -> str:
 
 #include "{nm}_model.h"
 #include "pa_status.h"
-
-#ifndef PA_INTEGRATOR_RK4
-#define PA_INTEGRATOR_RK4 0       /* config.integrator: one classical RK4 step per sample */
-#define PA_INTEGRATOR_DISCRETE 1  /* the discrete-time form: observers by their exact
-                                     zero-order-hold discretisation and Euler adaptation
-                                     (Lee-Khalil, Craig), one update and one prediction (EKF) */
-#endif
+#include "pa_integrator.h"
 
 /* cffi:begin */
 /* Measurement gate and fault recovery state, the same in every controller (csrc/pa_step.h). */

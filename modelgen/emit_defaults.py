@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from .config_schema import integer_fields
 from .gains import GainSet, joint_ranges
 
 KINDS = ("lk", "craig", "ekf")
-INT_FIELDS = {"position_measured", "reinit_after"}
+INT_FIELDS = integer_fields()
 
 
 def _literal(N, value):

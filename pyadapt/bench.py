@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 
+from .controller import INTEGRATORS
 from .craig import Craig, CraigConfig
 from .ekf import EKF, EKFConfig
 from .lee_khalil import LeeKhalil, LeeKhalilConfig
@@ -44,9 +45,6 @@ def paper_setup(robot: str, controller: str):
                 "craig": lambda: Craig(model, CraigConfig()),
                 "ekf": lambda: EKF(model, EKFConfig())}
     return model, make[controller](), traj, Ts
-
-
-INTEGRATORS = ("rk4", "discrete")
 
 
 def with_integrator(setup, integrator: str):
@@ -159,7 +157,7 @@ def run_bench(steps=1_000_000, python_seconds=100.0, robots=ROBOTS, reals=("doub
     build, in the same run), closed loop C vs Python, discrete vs RK4 accuracy, op counts."""
     from .native import generated_for, march_flags
 
-    builds = [()] + ([march_flags(march, "--march")] if march else [])
+    builds = [()] + ([march_flags(march)] if march else [])
     models = {r: any_setup(r, CONTROLLERS[0])[0] for r in robots}   # bad input fails first
     jobs = [(r, c, real, i, b) for r in robots for c in CONTROLLERS for i in INTEGRATORS
             for real in reals for b in builds]
@@ -378,7 +376,7 @@ def inverse_dynamics_comparison(robot="ur5", calls=200_000, repeats=7):
 def run_serial_bench(steps=20_000, build_repeats=3, progress=True, march=None):
     from .native import march_flags
 
-    builds = [()] + ([march_flags(march, "--march")] if march else [])
+    builds = [()] + ([march_flags(march)] if march else [])
     out = {"build": build_times("panda", build_repeats), "steps": []}
     jobs = [(r, c, i, b) for r in SERIAL_ROBOTS for c in CONTROLLERS for i in INTEGRATORS
             for b in builds]

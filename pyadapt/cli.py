@@ -12,6 +12,7 @@ from pathlib import Path
 from modelgen.atomic import OutputError, atomic_dir
 from modelgen.errors import SpecError
 
+from .controller import INTEGRATORS
 from .experiment import ExperimentError
 
 
@@ -102,9 +103,9 @@ def cmd_bench(args) -> int:
     if args.march:
         from .native import march_flags
         try:
-            march_flags(args.march, "--march")
+            march_flags(args.march)
         except ValueError as exc:
-            raise ExperimentError("--march", None, str(exc).split(": ", 1)[1]) from None
+            raise ExperimentError("--march", None, str(exc)) from None
     if args.serial:
         if args.steps < 1000:
             raise ExperimentError("--steps", None, "need at least 1000 steps")
@@ -231,7 +232,7 @@ def main(argv=None) -> int:
                    help="fault duration(s) in samples (default: 1, 10, 100, 1000)")
     f.add_argument("--joints", action="append", choices=["0", "all"],
                    help="the faulty sensors: the first joint's or all (default: both)")
-    f.add_argument("--integrator", choices=["rk4", "discrete"], default="rk4",
+    f.add_argument("--integrator", choices=INTEGRATORS, default=INTEGRATORS[0],
                    help="how the controllers advance over a sample (experiment files' "
                    "`integrator`)")
     f.add_argument("--workers", type=int, default=2, help="parallel processes (default: 2)")

@@ -52,6 +52,7 @@ same RK4, with the torque recomputed at every stage (no gate: the paper's ideali
 from __future__ import annotations
 
 import functools
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,7 +60,7 @@ import numpy as np
 from modelgen.physical import body_ok, project
 
 from .integrate import observer_advance, observer_zoh, rk4_step
-from .status import PA_ERR_INPUT, PA_ERR_STATE, PA_OK, PA_WARN_OUTLIER
+from .status import HEADER, PA_ERR_INPUT, PA_ERR_STATE, PA_OK, PA_WARN_OUTLIER
 
 
 @dataclass
@@ -104,9 +105,12 @@ def renamed_keys(cls):
     return cls
 
 
-# the configs' `integrator`; the position in the tuple is the C code (PA_INTEGRATOR_RK4 = 0,
-# PA_INTEGRATOR_DISCRETE = 1 in the generated <name>_control.h)
-INTEGRATORS = ("rk4", "discrete")
+# the configs' `integrator` values, read from csrc/pa_integrator.h (one source): the position
+# in the tuple is the C code (PA_INTEGRATOR_RK4 = 0 -> "rk4", PA_INTEGRATOR_DISCRETE = 1)
+_CODES = dict((int(code), name.lower()) for name, code in re.findall(
+    r"^#define PA_INTEGRATOR_([A-Z0-9]+) (\d+)\b", (HEADER.parent / "pa_integrator.h").read_text(),
+    re.M))
+INTEGRATORS = tuple(_CODES[k] for k in range(len(_CODES)))
 
 
 def check_integrator(value) -> int:

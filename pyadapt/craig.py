@@ -111,7 +111,7 @@ class Craig(Controller):
         q, qd = self._state(z, meas)
         u = self._qdd_star(q, qd, ref)
         accept = meas.accept
-        if not self.cfg.full_state and accept is not None and not np.all(accept):
+        if accept is not None and not np.all(accept):
             qdd_model = self.model.forward_dynamics(q, qd, T, z[2 * self.n:])
             if not np.all(np.isfinite(qdd_model)):
                 raise FloatingPointError("non-finite predicted acceleration")
@@ -133,9 +133,9 @@ class Craig(Controller):
         qdot_hat' = u + K2 (y - q_hat) (a rejected joint: u alone), and the adaptation law of
         Eq. (15) with qdd = qdot_hat', "a copy of the qdot_hat' term"."""
         n = self.n
-        u = self._input(z, meas, ref, T)
         if self.cfg.full_state:
             return np.concatenate([np.zeros(2 * n), self._adaptation(z, meas, ref, meas.qdd)])
+        u = self._input(z, meas, ref, T)
         innov = meas.q - z[:n]
         accept = np.ones(n, bool) if meas.accept is None else meas.accept
         qdd = np.where(accept, u + self.K2 * innov, u)

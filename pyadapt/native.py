@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from modelgen.config_schema import integer_fields
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 GENERATED = REPO_ROOT / "generated"
 CSRC = REPO_ROOT / "csrc"
@@ -25,20 +27,22 @@ CSRC = REPO_ROOT / "csrc"
 # strict-warning build of the generated C is tested separately); PYADAPT_MARCH=<cpu> adds
 # -march=<cpu> (e.g. x86-64-v3 for AVX2 + FMA, native): the extension then runs only on such CPUs
 CFLAGS = ["-std=c99", *os.environ.get("PYADAPT_CFLAGS", "-O3").split()]
+INTEGER_FIELDS = integer_fields()   # config fields of C type int or long
 
 
-def march_flags(march: str | None, what: str = "march") -> tuple:
-    """The extra compiler flags of a build flavour: () or ("-march=<cpu>",); `what` names the
-    setting in the error."""
+def march_flags(march: str | None) -> tuple:
+    """The extra compiler flags of a build flavour: () or ("-march=<cpu>",)."""
     if not march:
         return ()
     if not re.fullmatch(r"[A-Za-z0-9_.+-]+", march):
-        raise ValueError(f"{what}: expected a CPU name such as x86-64-v3 or native, "
-                         f"got {march!r}")
+        raise ValueError(f"expected a CPU name such as x86-64-v3 or native, got {march!r}")
     return (f"-march={march}",)
 
 
-MARCH = march_flags(os.environ.get("PYADAPT_MARCH"), "PYADAPT_MARCH")
+try:
+    MARCH = march_flags(os.environ.get("PYADAPT_MARCH"))
+except ValueError as exc:
+    raise ValueError(f"PYADAPT_MARCH: {exc}") from None
 
 
 def build_label(extra_cflags: tuple = ()) -> str:
@@ -244,7 +248,7 @@ def _c_config(ffi, name, controller, Ts, torque_limit):
         fields.update(kp=controller.kp, kv=controller.kv, R=controller.R, Q1=q[:n],
                       Q2=q[n:], P0=np.diag(controller.P0), gate_chi2=controller.cfg.gate_chi2)
     for key, value in fields.items():
-        if key in ("position_measured", "reinit_after", "integrator"):
+        if key in INTEGER_FIELDS:
             setattr(cfg, key, int(value))
         elif np.ndim(value) == 0:
             setattr(cfg, key, float(value))
