@@ -252,20 +252,15 @@ class ModelEmitter:
         early = self._matrix_assignments("L", d.M, triangle="lower")
         early += [(f"qdd[{i}]", d.tau[i] - h[i]) for i in range(n)]
         b = self._block(pr, early)
-        body = [f"    {r} L[{N}_N * {N}_N];", f"    {r} qdd[{N}_N];", "    int i;"]
+        body = [f"    {r} L[{N}_N * {N}_N];", f"    {r} qdd[{N}_N];"]
         body += b.early_lines
         body += [
-            "    /* Eq. (19): qdd = M^-1 (tau - C qd - G), M factorised numerically */",
-            f"    if (pa_cholesky({N}_N, L) != 0) {{",
-            f"        for (i = 0; i < {N}_NX; ++i) f[i] = (({r})NAN);",
+            "    /* Eq. (19): qdd = M^-1 (tau - C qd - G); csrc/pa_model.h */",
+            f"    if (pa_model_solve({N}_N, L, qdd) != 0) {{",
+            f"        pa_model_nan(f, {N}_NX);",
             "        return;",
             "    }",
-            f"    pa_cholesky_solve({N}_N, L, 1, qdd);",
-            f"    for (i = 0; i < {N}_N; ++i) {{",
-            f"        f[i] = x[{N}_N + i];            /* Eq. (18) */",
-            f"        f[{N}_N + i] = qdd[i];",
-            "    }",
-            f"    for (i = 2 * {N}_N; i < {N}_NX; ++i) f[i] = {N}_R(0.0);",
+            f"    pa_model_f({N}_N, {N}_NX, x, qdd, f);",
         ]
         return self._function("ekf_f", body,
                               ops=pr.ops, extra_ops=cholesky_ops(n) + cholesky_solve_ops(n, 1))
@@ -305,22 +300,14 @@ class ModelEmitter:
         n, nx = d.n, 2 * d.n + d.p
         pr, b = self._ekf_blocks("J", "qdd")
         body = [f"    {r} L[{N}_N * {N}_N];", f"    {r} qdd[{N}_N];",
-                f"    {r} J[{N}_N * {N}_NX];", "    int i, j;"]
+                f"    {r} J[{N}_N * {N}_NX];"]
         body += b.early_lines
-        body += [f"    if (pa_cholesky({N}_N, L) != 0) {{",
-                 f"        for (i = 0; i < {N}_NX * {N}_NX; ++i) F[i] = (({r})NAN);",
+        body += [f"    if (pa_model_solve({N}_N, L, qdd) != 0) {{",
+                 f"        pa_model_nan(F, {N}_NX * {N}_NX);",
                  "        return;", "    }",
-                 f"    pa_cholesky_solve({N}_N, L, 1, qdd);",
                  "    /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */"]
         body += b.late_lines
-        body += [
-            f"    pa_cholesky_solve({N}_N, L, {N}_NX, J);",
-            f"    for (i = 0; i < {N}_NX * {N}_NX; ++i) F[i] = {N}_R(0.0);",
-            f"    for (i = 0; i < {N}_N; ++i) {{",
-            f"        F[i * {N}_NX + {N}_N + i] = {N}_R(1.0);   /* d qdot / d qd = I */",
-            f"        for (j = 0; j < {N}_NX; ++j) F[({N}_N + i) * {N}_NX + j] = J[i * {N}_NX + j];",
-            "    }",
-        ]
+        body += [f"    pa_model_jacobian({N}_N, {N}_NX, L, J, F);"]
         extra = cholesky_ops(n) + cholesky_solve_ops(n, 1 + nx)
         return self._function("ekf_jacobian", body, ops=pr.ops, extra_ops=extra)
 
@@ -332,23 +319,16 @@ class ModelEmitter:
         d, r, N = self.d, self.real, self.NAME
         n, nx = d.n, 2 * d.n + d.p
         pr, b = self._ekf_blocks("Fa", "acc")
-        body = [f"    {r} L[{N}_N * {N}_N];", f"    {r} acc[{N}_N];", "    int i;"]
+        body = [f"    {r} L[{N}_N * {N}_N];", f"    {r} acc[{N}_N];"]
         body += b.early_lines
-        body += [f"    if (pa_cholesky({N}_N, L) != 0) {{",
-                 f"        for (i = 0; i < {N}_N; ++i) qdd[i] = (({r})NAN);",
-                 f"        for (i = 0; i < {N}_N * {N}_NX; ++i) Fa[i] = (({r})NAN);",
-                 f"        for (i = 0; i < {N}_N * {N}_N; ++i) Minv[i] = (({r})NAN);",
+        body += [f"    if (pa_model_solve({N}_N, L, acc) != 0) {{   /* Eq. (19) */",
+                 f"        pa_model_nan(qdd, {N}_N);",
+                 f"        pa_model_nan(Fa, {N}_N * {N}_NX);",
+                 f"        pa_model_nan(Minv, {N}_N * {N}_N);",
                  "        return;", "    }",
-                 f"    pa_cholesky_solve({N}_N, L, 1, acc);   /* Eq. (19) */",
                  "    /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */"]
         body += b.late_lines
-        body += [
-            f"    pa_cholesky_solve({N}_N, L, {N}_NX, Fa);   /* Fa = d qdd / dx */",
-            f"    for (i = 0; i < {N}_N; ++i) qdd[i] = acc[i];",
-            f"    for (i = 0; i < {N}_N * {N}_N; ++i) Minv[i] = {N}_R(0.0);",
-            f"    for (i = 0; i < {N}_N; ++i) Minv[i * {N}_N + i] = {N}_R(1.0);",
-            f"    pa_cholesky_solve({N}_N, L, {N}_N, Minv);   /* block of Gw, Eq. (21) */",
-        ]
+        body += [f"    pa_model_blocks({N}_N, {N}_NX, L, acc, qdd, Fa, Minv);"]
         extra = cholesky_ops(n) + cholesky_solve_ops(n, 1 + nx) + cholesky_solve_ops(n, n)
         return self._function("ekf_model", body, ops=pr.ops, extra_ops=extra)
 
@@ -357,21 +337,15 @@ class ModelEmitter:
         n = d.n
         pr = self._x_printer()
         b = self._block(pr, self._matrix_assignments("L", d.M, triangle="lower"))
-        body = [f"    {r} L[{N}_N * {N}_N];", f"    {r} Minv[{N}_N * {N}_N];", "    int i, j;"]
+        body = [f"    {r} L[{N}_N * {N}_N];", f"    {r} Minv[{N}_N * {N}_N];"]
         body += b.early_lines
         body += [
             f"    if (pa_cholesky({N}_N, L) != 0) {{",
-            f"        for (i = 0; i < {N}_NX * {N}_NW; ++i) Gw[i] = (({r})NAN);",
+            f"        pa_model_nan(Gw, {N}_NX * {N}_NW);",
             "        return;",
             "    }",
-            f"    for (i = 0; i < {N}_N * {N}_N; ++i) Minv[i] = {N}_R(0.0);",
-            f"    for (i = 0; i < {N}_N; ++i) Minv[i * {N}_N + i] = {N}_R(1.0);",
-            f"    pa_cholesky_solve({N}_N, L, {N}_N, Minv);",
             "    /* Eq. (21): Gw = [[0, 0], [M^-1, 0], [0, I]] */",
-            f"    for (i = 0; i < {N}_NX * {N}_NW; ++i) Gw[i] = {N}_R(0.0);",
-            f"    for (i = 0; i < {N}_N; ++i)",
-            f"        for (j = 0; j < {N}_N; ++j) Gw[({N}_N + i) * {N}_NW + j] = Minv[i * {N}_N + j];",
-            f"    for (i = 0; i < {N}_P; ++i) Gw[(2 * {N}_N + i) * {N}_NW + {N}_N + i] = {N}_R(1.0);",
+            f"    pa_model_noise_input({N}_N, {N}_NX, {N}_NW, L, Minv, Gw);",
         ]
         return self._function("ekf_noise_input", body,
                               ops=pr.ops,
@@ -393,7 +367,7 @@ class ModelEmitter:
             "#else",
             "#define PA_REAL_HUGE DBL_MAX",
             "#endif",
-            '#include "pa_linalg.h"',
+            '#include "pa_model.h"   /* factorising, solving, assembly, NaN policy */',
             "",
         ]
         return "\n".join(pre) + "\n" + "\n\n".join(funcs) + "\n"

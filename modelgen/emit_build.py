@@ -47,7 +47,7 @@ def cmake_lists(spec: Spec) -> str:
         f"project({lib} LANGUAGES C)",
         "",
         'set(PYADAPT_CSRC_DIR "${CMAKE_CURRENT_LIST_DIR}/../../csrc" CACHE PATH',
-        '    "pyadapt csrc/ folder (pa_status.h, pa_linalg.h, pa_control_impl.h)")',
+        '    "pyadapt csrc/ folder (pa_status.h, pa_model.h, pa_control_impl.h)")',
         f'option({NAME}_REAL_FLOAT "Build {lib} with {name}_real = float" OFF)',
         'set(PYADAPT_MARCH "" CACHE STRING "CPU for -march= (GCC/Clang; empty: none)")',
         "",

@@ -19,7 +19,7 @@ cmake_minimum_required(VERSION 3.13)
 project(arm3_pyadapt LANGUAGES C)
 
 set(PYADAPT_CSRC_DIR "${CMAKE_CURRENT_LIST_DIR}/../../csrc" CACHE PATH
-    "pyadapt csrc/ folder (pa_status.h, pa_linalg.h, pa_control_impl.h)")
+    "pyadapt csrc/ folder (pa_status.h, pa_model.h, pa_control_impl.h)")
 option(ARM3_REAL_FLOAT "Build arm3_pyadapt with arm3_real = float" OFF)
 set(PYADAPT_MARCH "" CACHE STRING "CPU for -march= (GCC/Clang; empty: none)")
 

@@ -14,7 +14,7 @@ typedef arm3_real pa_real;
 #else
 #define PA_REAL_HUGE DBL_MAX
 #endif
-#include "pa_linalg.h"
+#include "pa_model.h"   /* factorising, solving, assembly, NaN policy */
 
 void arm3_mass_matrix(const arm3_real q[], const arm3_real theta[], arm3_real M[])
 {
@@ -916,7 +916,6 @@ void arm3_ekf_f(const arm3_real x[], const arm3_real tau[], arm3_real f[])
 {
     arm3_real L[ARM3_N * ARM3_N];
     arm3_real qdd[ARM3_N];
-    int i;
     {
         arm3_real w[20];
         w[0] = ARM3_R(0.8);
@@ -1086,17 +1085,12 @@ void arm3_ekf_f(const arm3_real x[], const arm3_real tau[], arm3_real f[])
         w[11] = w[11] - w[7];
         qdd[2] = w[11];
     }
-    /* Eq. (19): qdd = M^-1 (tau - C qd - G), M factorised numerically */
-    if (pa_cholesky(ARM3_N, L) != 0) {
-        for (i = 0; i < ARM3_NX; ++i) f[i] = ((arm3_real)NAN);
+    /* Eq. (19): qdd = M^-1 (tau - C qd - G); csrc/pa_model.h */
+    if (pa_model_solve(ARM3_N, L, qdd) != 0) {
+        pa_model_nan(f, ARM3_NX);
         return;
     }
-    pa_cholesky_solve(ARM3_N, L, 1, qdd);
-    for (i = 0; i < ARM3_N; ++i) {
-        f[i] = x[ARM3_N + i];            /* Eq. (18) */
-        f[ARM3_N + i] = qdd[i];
-    }
-    for (i = 2 * ARM3_N; i < ARM3_NX; ++i) f[i] = ARM3_R(0.0);
+    pa_model_f(ARM3_N, ARM3_NX, x, qdd, f);
 }
 
 void arm3_ekf_jacobian(const arm3_real x[], const arm3_real tau[], arm3_real F[])
@@ -1104,7 +1098,6 @@ void arm3_ekf_jacobian(const arm3_real x[], const arm3_real tau[], arm3_real F[]
     arm3_real L[ARM3_N * ARM3_N];
     arm3_real qdd[ARM3_N];
     arm3_real J[ARM3_N * ARM3_NX];
-    int i, j;
     {
         arm3_real w[20];
         w[0] = ARM3_R(0.8);
@@ -1274,11 +1267,10 @@ void arm3_ekf_jacobian(const arm3_real x[], const arm3_real tau[], arm3_real F[]
         w[11] = w[11] - w[7];
         qdd[2] = w[11];
     }
-    if (pa_cholesky(ARM3_N, L) != 0) {
-        for (i = 0; i < ARM3_NX * ARM3_NX; ++i) F[i] = ((arm3_real)NAN);
+    if (pa_model_solve(ARM3_N, L, qdd) != 0) {
+        pa_model_nan(F, ARM3_NX * ARM3_NX);
         return;
     }
-    pa_cholesky_solve(ARM3_N, L, 1, qdd);
     /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */
     {
         arm3_real u[42];
@@ -1622,19 +1614,13 @@ void arm3_ekf_jacobian(const arm3_real x[], const arm3_real tau[], arm3_real F[]
         u[28] = -u[28];
         J[59] = u[28];
     }
-    pa_cholesky_solve(ARM3_N, L, ARM3_NX, J);
-    for (i = 0; i < ARM3_NX * ARM3_NX; ++i) F[i] = ARM3_R(0.0);
-    for (i = 0; i < ARM3_N; ++i) {
-        F[i * ARM3_NX + ARM3_N + i] = ARM3_R(1.0);   /* d qdot / d qd = I */
-        for (j = 0; j < ARM3_NX; ++j) F[(ARM3_N + i) * ARM3_NX + j] = J[i * ARM3_NX + j];
-    }
+    pa_model_jacobian(ARM3_N, ARM3_NX, L, J, F);
 }
 
 void arm3_ekf_noise_input(const arm3_real x[], arm3_real Gw[])
 {
     arm3_real L[ARM3_N * ARM3_N];
     arm3_real Minv[ARM3_N * ARM3_N];
-    int i, j;
     {
         arm3_real w[17];
         w[0] = ARM3_R(0.8);
@@ -1723,24 +1709,17 @@ void arm3_ekf_noise_input(const arm3_real x[], arm3_real Gw[])
         L[8] = w[10];
     }
     if (pa_cholesky(ARM3_N, L) != 0) {
-        for (i = 0; i < ARM3_NX * ARM3_NW; ++i) Gw[i] = ((arm3_real)NAN);
+        pa_model_nan(Gw, ARM3_NX * ARM3_NW);
         return;
     }
-    for (i = 0; i < ARM3_N * ARM3_N; ++i) Minv[i] = ARM3_R(0.0);
-    for (i = 0; i < ARM3_N; ++i) Minv[i * ARM3_N + i] = ARM3_R(1.0);
-    pa_cholesky_solve(ARM3_N, L, ARM3_N, Minv);
     /* Eq. (21): Gw = [[0, 0], [M^-1, 0], [0, I]] */
-    for (i = 0; i < ARM3_NX * ARM3_NW; ++i) Gw[i] = ARM3_R(0.0);
-    for (i = 0; i < ARM3_N; ++i)
-        for (j = 0; j < ARM3_N; ++j) Gw[(ARM3_N + i) * ARM3_NW + j] = Minv[i * ARM3_N + j];
-    for (i = 0; i < ARM3_P; ++i) Gw[(2 * ARM3_N + i) * ARM3_NW + ARM3_N + i] = ARM3_R(1.0);
+    pa_model_noise_input(ARM3_N, ARM3_NX, ARM3_NW, L, Minv, Gw);
 }
 
 void arm3_ekf_model(const arm3_real x[], const arm3_real tau[], arm3_real qdd[], arm3_real Fa[], arm3_real Minv[])
 {
     arm3_real L[ARM3_N * ARM3_N];
     arm3_real acc[ARM3_N];
-    int i;
     {
         arm3_real w[20];
         w[0] = ARM3_R(0.8);
@@ -1910,13 +1889,12 @@ void arm3_ekf_model(const arm3_real x[], const arm3_real tau[], arm3_real qdd[],
         w[11] = w[11] - w[7];
         acc[2] = w[11];
     }
-    if (pa_cholesky(ARM3_N, L) != 0) {
-        for (i = 0; i < ARM3_N; ++i) qdd[i] = ((arm3_real)NAN);
-        for (i = 0; i < ARM3_N * ARM3_NX; ++i) Fa[i] = ((arm3_real)NAN);
-        for (i = 0; i < ARM3_N * ARM3_N; ++i) Minv[i] = ((arm3_real)NAN);
+    if (pa_model_solve(ARM3_N, L, acc) != 0) {   /* Eq. (19) */
+        pa_model_nan(qdd, ARM3_N);
+        pa_model_nan(Fa, ARM3_N * ARM3_NX);
+        pa_model_nan(Minv, ARM3_N * ARM3_N);
         return;
     }
-    pa_cholesky_solve(ARM3_N, L, 1, acc);   /* Eq. (19) */
     /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */
     {
         arm3_real u[42];
@@ -2260,9 +2238,5 @@ void arm3_ekf_model(const arm3_real x[], const arm3_real tau[], arm3_real qdd[],
         u[28] = -u[28];
         Fa[59] = u[28];
     }
-    pa_cholesky_solve(ARM3_N, L, ARM3_NX, Fa);   /* Fa = d qdd / dx */
-    for (i = 0; i < ARM3_N; ++i) qdd[i] = acc[i];
-    for (i = 0; i < ARM3_N * ARM3_N; ++i) Minv[i] = ARM3_R(0.0);
-    for (i = 0; i < ARM3_N; ++i) Minv[i * ARM3_N + i] = ARM3_R(1.0);
-    pa_cholesky_solve(ARM3_N, L, ARM3_N, Minv);   /* block of Gw, Eq. (21) */
+    pa_model_blocks(ARM3_N, ARM3_NX, L, acc, qdd, Fa, Minv);
 }

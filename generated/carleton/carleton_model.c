@@ -14,7 +14,7 @@ typedef carleton_real pa_real;
 #else
 #define PA_REAL_HUGE DBL_MAX
 #endif
-#include "pa_linalg.h"
+#include "pa_model.h"   /* factorising, solving, assembly, NaN policy */
 
 void carleton_mass_matrix(const carleton_real q[], const carleton_real theta[], carleton_real M[])
 {
@@ -84,7 +84,6 @@ void carleton_ekf_f(const carleton_real x[], const carleton_real tau[], carleton
 {
     carleton_real L[CARLETON_N * CARLETON_N];
     carleton_real qdd[CARLETON_N];
-    int i;
     const carleton_real t0 = (x[0] - x[1]);
     const carleton_real t1 = (x[6]*CARLETON_SIN(t0));
     L[0] = x[4];
@@ -92,17 +91,12 @@ void carleton_ekf_f(const carleton_real x[], const carleton_real tau[], carleton
     L[3] = x[5];
     qdd[0] = (tau[0] - ((x[3]*x[3])*t1));
     qdd[1] = (tau[1] + ((x[2]*x[2])*t1));
-    /* Eq. (19): qdd = M^-1 (tau - C qd - G), M factorised numerically */
-    if (pa_cholesky(CARLETON_N, L) != 0) {
-        for (i = 0; i < CARLETON_NX; ++i) f[i] = ((carleton_real)NAN);
+    /* Eq. (19): qdd = M^-1 (tau - C qd - G); csrc/pa_model.h */
+    if (pa_model_solve(CARLETON_N, L, qdd) != 0) {
+        pa_model_nan(f, CARLETON_NX);
         return;
     }
-    pa_cholesky_solve(CARLETON_N, L, 1, qdd);
-    for (i = 0; i < CARLETON_N; ++i) {
-        f[i] = x[CARLETON_N + i];            /* Eq. (18) */
-        f[CARLETON_N + i] = qdd[i];
-    }
-    for (i = 2 * CARLETON_N; i < CARLETON_NX; ++i) f[i] = CARLETON_R(0.0);
+    pa_model_f(CARLETON_N, CARLETON_NX, x, qdd, f);
 }
 
 void carleton_ekf_jacobian(const carleton_real x[], const carleton_real tau[], carleton_real F[])
@@ -110,7 +104,6 @@ void carleton_ekf_jacobian(const carleton_real x[], const carleton_real tau[], c
     carleton_real L[CARLETON_N * CARLETON_N];
     carleton_real qdd[CARLETON_N];
     carleton_real J[CARLETON_N * CARLETON_NX];
-    int i, j;
     const carleton_real t0 = (x[0] - x[1]);
     const carleton_real t1 = CARLETON_COS(t0);
     const carleton_real t2 = (t1*x[6]);
@@ -125,11 +118,10 @@ void carleton_ekf_jacobian(const carleton_real x[], const carleton_real tau[], c
     L[3] = x[5];
     qdd[0] = (tau[0] - (t5*x[6]));
     qdd[1] = (tau[1] + (t4*t6*x[6]));
-    if (pa_cholesky(CARLETON_N, L) != 0) {
-        for (i = 0; i < CARLETON_NX * CARLETON_NX; ++i) F[i] = ((carleton_real)NAN);
+    if (pa_model_solve(CARLETON_N, L, qdd) != 0) {
+        pa_model_nan(F, CARLETON_NX * CARLETON_NX);
         return;
     }
-    pa_cholesky_solve(CARLETON_N, L, 1, qdd);
     /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */
     const carleton_real t8 = ((qdd[1]*t7) - (t2*t3));
     const carleton_real t10 = ((qdd[0]*t7) + (t2*t6));
@@ -147,41 +139,28 @@ void carleton_ekf_jacobian(const carleton_real x[], const carleton_real tau[], c
     J[11] = CARLETON_R(0.0);
     J[12] = (-qdd[1]);
     J[13] = (-(qdd[0]*t1) + (t4*t6));
-    pa_cholesky_solve(CARLETON_N, L, CARLETON_NX, J);
-    for (i = 0; i < CARLETON_NX * CARLETON_NX; ++i) F[i] = CARLETON_R(0.0);
-    for (i = 0; i < CARLETON_N; ++i) {
-        F[i * CARLETON_NX + CARLETON_N + i] = CARLETON_R(1.0);   /* d qdot / d qd = I */
-        for (j = 0; j < CARLETON_NX; ++j) F[(CARLETON_N + i) * CARLETON_NX + j] = J[i * CARLETON_NX + j];
-    }
+    pa_model_jacobian(CARLETON_N, CARLETON_NX, L, J, F);
 }
 
 void carleton_ekf_noise_input(const carleton_real x[], carleton_real Gw[])
 {
     carleton_real L[CARLETON_N * CARLETON_N];
     carleton_real Minv[CARLETON_N * CARLETON_N];
-    int i, j;
     L[0] = x[4];
     L[2] = (x[6]*CARLETON_COS((x[0] - x[1])));
     L[3] = x[5];
     if (pa_cholesky(CARLETON_N, L) != 0) {
-        for (i = 0; i < CARLETON_NX * CARLETON_NW; ++i) Gw[i] = ((carleton_real)NAN);
+        pa_model_nan(Gw, CARLETON_NX * CARLETON_NW);
         return;
     }
-    for (i = 0; i < CARLETON_N * CARLETON_N; ++i) Minv[i] = CARLETON_R(0.0);
-    for (i = 0; i < CARLETON_N; ++i) Minv[i * CARLETON_N + i] = CARLETON_R(1.0);
-    pa_cholesky_solve(CARLETON_N, L, CARLETON_N, Minv);
     /* Eq. (21): Gw = [[0, 0], [M^-1, 0], [0, I]] */
-    for (i = 0; i < CARLETON_NX * CARLETON_NW; ++i) Gw[i] = CARLETON_R(0.0);
-    for (i = 0; i < CARLETON_N; ++i)
-        for (j = 0; j < CARLETON_N; ++j) Gw[(CARLETON_N + i) * CARLETON_NW + j] = Minv[i * CARLETON_N + j];
-    for (i = 0; i < CARLETON_P; ++i) Gw[(2 * CARLETON_N + i) * CARLETON_NW + CARLETON_N + i] = CARLETON_R(1.0);
+    pa_model_noise_input(CARLETON_N, CARLETON_NX, CARLETON_NW, L, Minv, Gw);
 }
 
 void carleton_ekf_model(const carleton_real x[], const carleton_real tau[], carleton_real qdd[], carleton_real Fa[], carleton_real Minv[])
 {
     carleton_real L[CARLETON_N * CARLETON_N];
     carleton_real acc[CARLETON_N];
-    int i;
     const carleton_real t0 = (x[0] - x[1]);
     const carleton_real t1 = CARLETON_COS(t0);
     const carleton_real t2 = (t1*x[6]);
@@ -196,13 +175,12 @@ void carleton_ekf_model(const carleton_real x[], const carleton_real tau[], carl
     L[3] = x[5];
     acc[0] = (tau[0] - (t5*x[6]));
     acc[1] = (tau[1] + (t4*t6*x[6]));
-    if (pa_cholesky(CARLETON_N, L) != 0) {
-        for (i = 0; i < CARLETON_N; ++i) qdd[i] = ((carleton_real)NAN);
-        for (i = 0; i < CARLETON_N * CARLETON_NX; ++i) Fa[i] = ((carleton_real)NAN);
-        for (i = 0; i < CARLETON_N * CARLETON_N; ++i) Minv[i] = ((carleton_real)NAN);
+    if (pa_model_solve(CARLETON_N, L, acc) != 0) {   /* Eq. (19) */
+        pa_model_nan(qdd, CARLETON_N);
+        pa_model_nan(Fa, CARLETON_N * CARLETON_NX);
+        pa_model_nan(Minv, CARLETON_N * CARLETON_N);
         return;
     }
-    pa_cholesky_solve(CARLETON_N, L, 1, acc);   /* Eq. (19) */
     /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */
     const carleton_real t8 = ((acc[1]*t7) - (t2*t3));
     const carleton_real t10 = ((acc[0]*t7) + (t2*t6));
@@ -220,9 +198,5 @@ void carleton_ekf_model(const carleton_real x[], const carleton_real tau[], carl
     Fa[11] = CARLETON_R(0.0);
     Fa[12] = (-acc[1]);
     Fa[13] = (-(acc[0]*t1) + (t4*t6));
-    pa_cholesky_solve(CARLETON_N, L, CARLETON_NX, Fa);   /* Fa = d qdd / dx */
-    for (i = 0; i < CARLETON_N; ++i) qdd[i] = acc[i];
-    for (i = 0; i < CARLETON_N * CARLETON_N; ++i) Minv[i] = CARLETON_R(0.0);
-    for (i = 0; i < CARLETON_N; ++i) Minv[i * CARLETON_N + i] = CARLETON_R(1.0);
-    pa_cholesky_solve(CARLETON_N, L, CARLETON_N, Minv);   /* block of Gw, Eq. (21) */
+    pa_model_blocks(CARLETON_N, CARLETON_NX, L, acc, qdd, Fa, Minv);
 }

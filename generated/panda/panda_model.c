@@ -14,7 +14,7 @@ typedef panda_real pa_real;
 #else
 #define PA_REAL_HUGE DBL_MAX
 #endif
-#include "pa_linalg.h"
+#include "pa_model.h"   /* factorising, solving, assembly, NaN policy */
 
 void panda_mass_matrix(const panda_real q[], const panda_real theta[], panda_real M[])
 {
@@ -14538,7 +14538,6 @@ void panda_ekf_f(const panda_real x[], const panda_real tau[], panda_real f[])
 {
     panda_real L[PANDA_N * PANDA_N];
     panda_real qdd[PANDA_N];
-    int i;
     {
         panda_real w[122];
         w[0] = x[14];
@@ -16620,17 +16619,12 @@ void panda_ekf_f(const panda_real x[], const panda_real tau[], panda_real f[])
         w[54] = w[54] - w[58];
         qdd[6] = w[54];
     }
-    /* Eq. (19): qdd = M^-1 (tau - C qd - G), M factorised numerically */
-    if (pa_cholesky(PANDA_N, L) != 0) {
-        for (i = 0; i < PANDA_NX; ++i) f[i] = ((panda_real)NAN);
+    /* Eq. (19): qdd = M^-1 (tau - C qd - G); csrc/pa_model.h */
+    if (pa_model_solve(PANDA_N, L, qdd) != 0) {
+        pa_model_nan(f, PANDA_NX);
         return;
     }
-    pa_cholesky_solve(PANDA_N, L, 1, qdd);
-    for (i = 0; i < PANDA_N; ++i) {
-        f[i] = x[PANDA_N + i];            /* Eq. (18) */
-        f[PANDA_N + i] = qdd[i];
-    }
-    for (i = 2 * PANDA_N; i < PANDA_NX; ++i) f[i] = PANDA_R(0.0);
+    pa_model_f(PANDA_N, PANDA_NX, x, qdd, f);
 }
 
 void panda_ekf_jacobian(const panda_real x[], const panda_real tau[], panda_real F[])
@@ -16638,7 +16632,6 @@ void panda_ekf_jacobian(const panda_real x[], const panda_real tau[], panda_real
     panda_real L[PANDA_N * PANDA_N];
     panda_real qdd[PANDA_N];
     panda_real J[PANDA_N * PANDA_NX];
-    int i, j;
     {
         panda_real w[122];
         w[0] = x[14];
@@ -18720,11 +18713,10 @@ void panda_ekf_jacobian(const panda_real x[], const panda_real tau[], panda_real
         w[54] = w[54] - w[58];
         qdd[6] = w[54];
     }
-    if (pa_cholesky(PANDA_N, L) != 0) {
-        for (i = 0; i < PANDA_NX * PANDA_NX; ++i) F[i] = ((panda_real)NAN);
+    if (pa_model_solve(PANDA_N, L, qdd) != 0) {
+        pa_model_nan(F, PANDA_NX * PANDA_NX);
         return;
     }
-    pa_cholesky_solve(PANDA_N, L, 1, qdd);
     /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */
     {
         panda_real u[324];
@@ -27657,19 +27649,13 @@ void panda_ekf_jacobian(const panda_real x[], const panda_real tau[], panda_real
         u[136] = -u[136];
         J[398] = u[136];
     }
-    pa_cholesky_solve(PANDA_N, L, PANDA_NX, J);
-    for (i = 0; i < PANDA_NX * PANDA_NX; ++i) F[i] = PANDA_R(0.0);
-    for (i = 0; i < PANDA_N; ++i) {
-        F[i * PANDA_NX + PANDA_N + i] = PANDA_R(1.0);   /* d qdot / d qd = I */
-        for (j = 0; j < PANDA_NX; ++j) F[(PANDA_N + i) * PANDA_NX + j] = J[i * PANDA_NX + j];
-    }
+    pa_model_jacobian(PANDA_N, PANDA_NX, L, J, F);
 }
 
 void panda_ekf_noise_input(const panda_real x[], panda_real Gw[])
 {
     panda_real L[PANDA_N * PANDA_N];
     panda_real Minv[PANDA_N * PANDA_N];
-    int i, j;
     {
         panda_real w[82];
         w[0] = x[14];
@@ -29062,24 +29048,17 @@ void panda_ekf_noise_input(const panda_real x[], panda_real Gw[])
         L[48] = w[69];
     }
     if (pa_cholesky(PANDA_N, L) != 0) {
-        for (i = 0; i < PANDA_NX * PANDA_NW; ++i) Gw[i] = ((panda_real)NAN);
+        pa_model_nan(Gw, PANDA_NX * PANDA_NW);
         return;
     }
-    for (i = 0; i < PANDA_N * PANDA_N; ++i) Minv[i] = PANDA_R(0.0);
-    for (i = 0; i < PANDA_N; ++i) Minv[i * PANDA_N + i] = PANDA_R(1.0);
-    pa_cholesky_solve(PANDA_N, L, PANDA_N, Minv);
     /* Eq. (21): Gw = [[0, 0], [M^-1, 0], [0, I]] */
-    for (i = 0; i < PANDA_NX * PANDA_NW; ++i) Gw[i] = PANDA_R(0.0);
-    for (i = 0; i < PANDA_N; ++i)
-        for (j = 0; j < PANDA_N; ++j) Gw[(PANDA_N + i) * PANDA_NW + j] = Minv[i * PANDA_N + j];
-    for (i = 0; i < PANDA_P; ++i) Gw[(2 * PANDA_N + i) * PANDA_NW + PANDA_N + i] = PANDA_R(1.0);
+    pa_model_noise_input(PANDA_N, PANDA_NX, PANDA_NW, L, Minv, Gw);
 }
 
 void panda_ekf_model(const panda_real x[], const panda_real tau[], panda_real qdd[], panda_real Fa[], panda_real Minv[])
 {
     panda_real L[PANDA_N * PANDA_N];
     panda_real acc[PANDA_N];
-    int i;
     {
         panda_real w[122];
         w[0] = x[14];
@@ -31161,13 +31140,12 @@ void panda_ekf_model(const panda_real x[], const panda_real tau[], panda_real qd
         w[54] = w[54] - w[58];
         acc[6] = w[54];
     }
-    if (pa_cholesky(PANDA_N, L) != 0) {
-        for (i = 0; i < PANDA_N; ++i) qdd[i] = ((panda_real)NAN);
-        for (i = 0; i < PANDA_N * PANDA_NX; ++i) Fa[i] = ((panda_real)NAN);
-        for (i = 0; i < PANDA_N * PANDA_N; ++i) Minv[i] = ((panda_real)NAN);
+    if (pa_model_solve(PANDA_N, L, acc) != 0) {   /* Eq. (19) */
+        pa_model_nan(qdd, PANDA_N);
+        pa_model_nan(Fa, PANDA_N * PANDA_NX);
+        pa_model_nan(Minv, PANDA_N * PANDA_N);
         return;
     }
-    pa_cholesky_solve(PANDA_N, L, 1, acc);   /* Eq. (19) */
     /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */
     {
         panda_real u[324];
@@ -40100,9 +40078,5 @@ void panda_ekf_model(const panda_real x[], const panda_real tau[], panda_real qd
         u[136] = -u[136];
         Fa[398] = u[136];
     }
-    pa_cholesky_solve(PANDA_N, L, PANDA_NX, Fa);   /* Fa = d qdd / dx */
-    for (i = 0; i < PANDA_N; ++i) qdd[i] = acc[i];
-    for (i = 0; i < PANDA_N * PANDA_N; ++i) Minv[i] = PANDA_R(0.0);
-    for (i = 0; i < PANDA_N; ++i) Minv[i * PANDA_N + i] = PANDA_R(1.0);
-    pa_cholesky_solve(PANDA_N, L, PANDA_N, Minv);   /* block of Gw, Eq. (21) */
+    pa_model_blocks(PANDA_N, PANDA_NX, L, acc, qdd, Fa, Minv);
 }

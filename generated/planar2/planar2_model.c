@@ -14,7 +14,7 @@ typedef planar2_real pa_real;
 #else
 #define PA_REAL_HUGE DBL_MAX
 #endif
-#include "pa_linalg.h"
+#include "pa_model.h"   /* factorising, solving, assembly, NaN policy */
 
 void planar2_mass_matrix(const planar2_real q[], const planar2_real theta[], planar2_real M[])
 {
@@ -90,7 +90,6 @@ void planar2_ekf_f(const planar2_real x[], const planar2_real tau[], planar2_rea
 {
     planar2_real L[PLANAR2_N * PLANAR2_N];
     planar2_real qdd[PLANAR2_N];
-    int i;
     const planar2_real t0 = (PLANAR2_R(2.0)*x[5]);
     const planar2_real t1 = PLANAR2_COS(x[1]);
     const planar2_real t2 = PLANAR2_SIN(x[1]);
@@ -100,17 +99,12 @@ void planar2_ekf_f(const planar2_real x[], const planar2_real tau[], planar2_rea
     L[3] = x[5];
     qdd[0] = (tau[0] + ((x[3]*x[3])*t3) + (x[2]*x[3]*t0*t2));
     qdd[1] = (tau[1] - ((x[2]*x[2])*t3));
-    /* Eq. (19): qdd = M^-1 (tau - C qd - G), M factorised numerically */
-    if (pa_cholesky(PLANAR2_N, L) != 0) {
-        for (i = 0; i < PLANAR2_NX; ++i) f[i] = ((planar2_real)NAN);
+    /* Eq. (19): qdd = M^-1 (tau - C qd - G); csrc/pa_model.h */
+    if (pa_model_solve(PLANAR2_N, L, qdd) != 0) {
+        pa_model_nan(f, PLANAR2_NX);
         return;
     }
-    pa_cholesky_solve(PLANAR2_N, L, 1, qdd);
-    for (i = 0; i < PLANAR2_N; ++i) {
-        f[i] = x[PLANAR2_N + i];            /* Eq. (18) */
-        f[PLANAR2_N + i] = qdd[i];
-    }
-    for (i = 2 * PLANAR2_N; i < PLANAR2_NX; ++i) f[i] = PLANAR2_R(0.0);
+    pa_model_f(PLANAR2_N, PLANAR2_NX, x, qdd, f);
 }
 
 void planar2_ekf_jacobian(const planar2_real x[], const planar2_real tau[], planar2_real F[])
@@ -118,7 +112,6 @@ void planar2_ekf_jacobian(const planar2_real x[], const planar2_real tau[], plan
     planar2_real L[PLANAR2_N * PLANAR2_N];
     planar2_real qdd[PLANAR2_N];
     planar2_real J[PLANAR2_N * PLANAR2_NX];
-    int i, j;
     const planar2_real t0 = (PLANAR2_R(2.0)*x[5]);
     const planar2_real t1 = PLANAR2_COS(x[1]);
     const planar2_real t2 = (t0*t1);
@@ -136,11 +129,10 @@ void planar2_ekf_jacobian(const planar2_real x[], const planar2_real tau[], plan
     L[3] = x[5];
     qdd[0] = (tau[0] + (x[2]*t7) + (t4*t5*x[5]));
     qdd[1] = (tau[1] - (t9*x[5]));
-    if (pa_cholesky(PLANAR2_N, L) != 0) {
-        for (i = 0; i < PLANAR2_NX * PLANAR2_NX; ++i) F[i] = ((planar2_real)NAN);
+    if (pa_model_solve(PLANAR2_N, L, qdd) != 0) {
+        pa_model_nan(F, PLANAR2_NX * PLANAR2_NX);
         return;
     }
-    pa_cholesky_solve(PLANAR2_N, L, 1, qdd);
     /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */
     const planar2_real t12 = (PLANAR2_R(2.0)*qdd[0]);
     J[0] = PLANAR2_R(0.0);
@@ -155,43 +147,30 @@ void planar2_ekf_jacobian(const planar2_real x[], const planar2_real tau[], plan
     J[9] = PLANAR2_R(0.0);
     J[10] = PLANAR2_R(0.0);
     J[11] = (-qdd[0] - qdd[1] - t9 - (qdd[0]*t1));
-    pa_cholesky_solve(PLANAR2_N, L, PLANAR2_NX, J);
-    for (i = 0; i < PLANAR2_NX * PLANAR2_NX; ++i) F[i] = PLANAR2_R(0.0);
-    for (i = 0; i < PLANAR2_N; ++i) {
-        F[i * PLANAR2_NX + PLANAR2_N + i] = PLANAR2_R(1.0);   /* d qdot / d qd = I */
-        for (j = 0; j < PLANAR2_NX; ++j) F[(PLANAR2_N + i) * PLANAR2_NX + j] = J[i * PLANAR2_NX + j];
-    }
+    pa_model_jacobian(PLANAR2_N, PLANAR2_NX, L, J, F);
 }
 
 void planar2_ekf_noise_input(const planar2_real x[], planar2_real Gw[])
 {
     planar2_real L[PLANAR2_N * PLANAR2_N];
     planar2_real Minv[PLANAR2_N * PLANAR2_N];
-    int i, j;
     const planar2_real t0 = (PLANAR2_R(2.0)*x[5]);
     const planar2_real t1 = PLANAR2_COS(x[1]);
     L[0] = (t0 + x[4] + (t0*t1));
     L[2] = (x[5] + (t1*x[5]));
     L[3] = x[5];
     if (pa_cholesky(PLANAR2_N, L) != 0) {
-        for (i = 0; i < PLANAR2_NX * PLANAR2_NW; ++i) Gw[i] = ((planar2_real)NAN);
+        pa_model_nan(Gw, PLANAR2_NX * PLANAR2_NW);
         return;
     }
-    for (i = 0; i < PLANAR2_N * PLANAR2_N; ++i) Minv[i] = PLANAR2_R(0.0);
-    for (i = 0; i < PLANAR2_N; ++i) Minv[i * PLANAR2_N + i] = PLANAR2_R(1.0);
-    pa_cholesky_solve(PLANAR2_N, L, PLANAR2_N, Minv);
     /* Eq. (21): Gw = [[0, 0], [M^-1, 0], [0, I]] */
-    for (i = 0; i < PLANAR2_NX * PLANAR2_NW; ++i) Gw[i] = PLANAR2_R(0.0);
-    for (i = 0; i < PLANAR2_N; ++i)
-        for (j = 0; j < PLANAR2_N; ++j) Gw[(PLANAR2_N + i) * PLANAR2_NW + j] = Minv[i * PLANAR2_N + j];
-    for (i = 0; i < PLANAR2_P; ++i) Gw[(2 * PLANAR2_N + i) * PLANAR2_NW + PLANAR2_N + i] = PLANAR2_R(1.0);
+    pa_model_noise_input(PLANAR2_N, PLANAR2_NX, PLANAR2_NW, L, Minv, Gw);
 }
 
 void planar2_ekf_model(const planar2_real x[], const planar2_real tau[], planar2_real qdd[], planar2_real Fa[], planar2_real Minv[])
 {
     planar2_real L[PLANAR2_N * PLANAR2_N];
     planar2_real acc[PLANAR2_N];
-    int i;
     const planar2_real t0 = (PLANAR2_R(2.0)*x[5]);
     const planar2_real t1 = PLANAR2_COS(x[1]);
     const planar2_real t2 = (t0*t1);
@@ -209,13 +188,12 @@ void planar2_ekf_model(const planar2_real x[], const planar2_real tau[], planar2
     L[3] = x[5];
     acc[0] = (tau[0] + (x[2]*t7) + (t4*t5*x[5]));
     acc[1] = (tau[1] - (t9*x[5]));
-    if (pa_cholesky(PLANAR2_N, L) != 0) {
-        for (i = 0; i < PLANAR2_N; ++i) qdd[i] = ((planar2_real)NAN);
-        for (i = 0; i < PLANAR2_N * PLANAR2_NX; ++i) Fa[i] = ((planar2_real)NAN);
-        for (i = 0; i < PLANAR2_N * PLANAR2_N; ++i) Minv[i] = ((planar2_real)NAN);
+    if (pa_model_solve(PLANAR2_N, L, acc) != 0) {   /* Eq. (19) */
+        pa_model_nan(qdd, PLANAR2_N);
+        pa_model_nan(Fa, PLANAR2_N * PLANAR2_NX);
+        pa_model_nan(Minv, PLANAR2_N * PLANAR2_N);
         return;
     }
-    pa_cholesky_solve(PLANAR2_N, L, 1, acc);   /* Eq. (19) */
     /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */
     const planar2_real t12 = (PLANAR2_R(2.0)*acc[0]);
     Fa[0] = PLANAR2_R(0.0);
@@ -230,9 +208,5 @@ void planar2_ekf_model(const planar2_real x[], const planar2_real tau[], planar2
     Fa[9] = PLANAR2_R(0.0);
     Fa[10] = PLANAR2_R(0.0);
     Fa[11] = (-acc[0] - acc[1] - t9 - (acc[0]*t1));
-    pa_cholesky_solve(PLANAR2_N, L, PLANAR2_NX, Fa);   /* Fa = d qdd / dx */
-    for (i = 0; i < PLANAR2_N; ++i) qdd[i] = acc[i];
-    for (i = 0; i < PLANAR2_N * PLANAR2_N; ++i) Minv[i] = PLANAR2_R(0.0);
-    for (i = 0; i < PLANAR2_N; ++i) Minv[i * PLANAR2_N + i] = PLANAR2_R(1.0);
-    pa_cholesky_solve(PLANAR2_N, L, PLANAR2_N, Minv);   /* block of Gw, Eq. (21) */
+    pa_model_blocks(PLANAR2_N, PLANAR2_NX, L, acc, qdd, Fa, Minv);
 }

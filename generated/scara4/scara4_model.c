@@ -14,7 +14,7 @@ typedef scara4_real pa_real;
 #else
 #define PA_REAL_HUGE DBL_MAX
 #endif
-#include "pa_linalg.h"
+#include "pa_model.h"   /* factorising, solving, assembly, NaN policy */
 
 void scara4_mass_matrix(const scara4_real q[], const scara4_real theta[], scara4_real M[])
 {
@@ -1000,7 +1000,6 @@ void scara4_ekf_f(const scara4_real x[], const scara4_real tau[], scara4_real f[
 {
     scara4_real L[SCARA4_N * SCARA4_N];
     scara4_real qdd[SCARA4_N];
-    int i;
     {
         scara4_real w[22];
         w[0] = x[8];
@@ -1201,17 +1200,12 @@ void scara4_ekf_f(const scara4_real x[], const scara4_real tau[], scara4_real f[
         w[10] = w[10] - w[17];
         qdd[3] = w[10];
     }
-    /* Eq. (19): qdd = M^-1 (tau - C qd - G), M factorised numerically */
-    if (pa_cholesky(SCARA4_N, L) != 0) {
-        for (i = 0; i < SCARA4_NX; ++i) f[i] = ((scara4_real)NAN);
+    /* Eq. (19): qdd = M^-1 (tau - C qd - G); csrc/pa_model.h */
+    if (pa_model_solve(SCARA4_N, L, qdd) != 0) {
+        pa_model_nan(f, SCARA4_NX);
         return;
     }
-    pa_cholesky_solve(SCARA4_N, L, 1, qdd);
-    for (i = 0; i < SCARA4_N; ++i) {
-        f[i] = x[SCARA4_N + i];            /* Eq. (18) */
-        f[SCARA4_N + i] = qdd[i];
-    }
-    for (i = 2 * SCARA4_N; i < SCARA4_NX; ++i) f[i] = SCARA4_R(0.0);
+    pa_model_f(SCARA4_N, SCARA4_NX, x, qdd, f);
 }
 
 void scara4_ekf_jacobian(const scara4_real x[], const scara4_real tau[], scara4_real F[])
@@ -1219,7 +1213,6 @@ void scara4_ekf_jacobian(const scara4_real x[], const scara4_real tau[], scara4_
     scara4_real L[SCARA4_N * SCARA4_N];
     scara4_real qdd[SCARA4_N];
     scara4_real J[SCARA4_N * SCARA4_NX];
-    int i, j;
     {
         scara4_real w[22];
         w[0] = x[8];
@@ -1420,11 +1413,10 @@ void scara4_ekf_jacobian(const scara4_real x[], const scara4_real tau[], scara4_
         w[10] = w[10] - w[17];
         qdd[3] = w[10];
     }
-    if (pa_cholesky(SCARA4_N, L) != 0) {
-        for (i = 0; i < SCARA4_NX * SCARA4_NX; ++i) F[i] = ((scara4_real)NAN);
+    if (pa_model_solve(SCARA4_N, L, qdd) != 0) {
+        pa_model_nan(F, SCARA4_NX * SCARA4_NX);
         return;
     }
-    pa_cholesky_solve(SCARA4_N, L, 1, qdd);
     /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */
     {
         scara4_real u[40];
@@ -1829,19 +1821,13 @@ void scara4_ekf_jacobian(const scara4_real x[], const scara4_real tau[], scara4_
         u[32] = -u[32];
         J[107] = u[32];
     }
-    pa_cholesky_solve(SCARA4_N, L, SCARA4_NX, J);
-    for (i = 0; i < SCARA4_NX * SCARA4_NX; ++i) F[i] = SCARA4_R(0.0);
-    for (i = 0; i < SCARA4_N; ++i) {
-        F[i * SCARA4_NX + SCARA4_N + i] = SCARA4_R(1.0);   /* d qdot / d qd = I */
-        for (j = 0; j < SCARA4_NX; ++j) F[(SCARA4_N + i) * SCARA4_NX + j] = J[i * SCARA4_NX + j];
-    }
+    pa_model_jacobian(SCARA4_N, SCARA4_NX, L, J, F);
 }
 
 void scara4_ekf_noise_input(const scara4_real x[], scara4_real Gw[])
 {
     scara4_real L[SCARA4_N * SCARA4_N];
     scara4_real Minv[SCARA4_N * SCARA4_N];
-    int i, j;
     {
         scara4_real w[21];
         w[0] = x[8];
@@ -1948,24 +1934,17 @@ void scara4_ekf_noise_input(const scara4_real x[], scara4_real Gw[])
         L[15] = w[10];
     }
     if (pa_cholesky(SCARA4_N, L) != 0) {
-        for (i = 0; i < SCARA4_NX * SCARA4_NW; ++i) Gw[i] = ((scara4_real)NAN);
+        pa_model_nan(Gw, SCARA4_NX * SCARA4_NW);
         return;
     }
-    for (i = 0; i < SCARA4_N * SCARA4_N; ++i) Minv[i] = SCARA4_R(0.0);
-    for (i = 0; i < SCARA4_N; ++i) Minv[i * SCARA4_N + i] = SCARA4_R(1.0);
-    pa_cholesky_solve(SCARA4_N, L, SCARA4_N, Minv);
     /* Eq. (21): Gw = [[0, 0], [M^-1, 0], [0, I]] */
-    for (i = 0; i < SCARA4_NX * SCARA4_NW; ++i) Gw[i] = SCARA4_R(0.0);
-    for (i = 0; i < SCARA4_N; ++i)
-        for (j = 0; j < SCARA4_N; ++j) Gw[(SCARA4_N + i) * SCARA4_NW + j] = Minv[i * SCARA4_N + j];
-    for (i = 0; i < SCARA4_P; ++i) Gw[(2 * SCARA4_N + i) * SCARA4_NW + SCARA4_N + i] = SCARA4_R(1.0);
+    pa_model_noise_input(SCARA4_N, SCARA4_NX, SCARA4_NW, L, Minv, Gw);
 }
 
 void scara4_ekf_model(const scara4_real x[], const scara4_real tau[], scara4_real qdd[], scara4_real Fa[], scara4_real Minv[])
 {
     scara4_real L[SCARA4_N * SCARA4_N];
     scara4_real acc[SCARA4_N];
-    int i;
     {
         scara4_real w[22];
         w[0] = x[8];
@@ -2166,13 +2145,12 @@ void scara4_ekf_model(const scara4_real x[], const scara4_real tau[], scara4_rea
         w[10] = w[10] - w[17];
         acc[3] = w[10];
     }
-    if (pa_cholesky(SCARA4_N, L) != 0) {
-        for (i = 0; i < SCARA4_N; ++i) qdd[i] = ((scara4_real)NAN);
-        for (i = 0; i < SCARA4_N * SCARA4_NX; ++i) Fa[i] = ((scara4_real)NAN);
-        for (i = 0; i < SCARA4_N * SCARA4_N; ++i) Minv[i] = ((scara4_real)NAN);
+    if (pa_model_solve(SCARA4_N, L, acc) != 0) {   /* Eq. (19) */
+        pa_model_nan(qdd, SCARA4_N);
+        pa_model_nan(Fa, SCARA4_N * SCARA4_NX);
+        pa_model_nan(Minv, SCARA4_N * SCARA4_N);
         return;
     }
-    pa_cholesky_solve(SCARA4_N, L, 1, acc);   /* Eq. (19) */
     /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */
     {
         scara4_real u[40];
@@ -2577,9 +2555,5 @@ void scara4_ekf_model(const scara4_real x[], const scara4_real tau[], scara4_rea
         u[32] = -u[32];
         Fa[107] = u[32];
     }
-    pa_cholesky_solve(SCARA4_N, L, SCARA4_NX, Fa);   /* Fa = d qdd / dx */
-    for (i = 0; i < SCARA4_N; ++i) qdd[i] = acc[i];
-    for (i = 0; i < SCARA4_N * SCARA4_N; ++i) Minv[i] = SCARA4_R(0.0);
-    for (i = 0; i < SCARA4_N; ++i) Minv[i * SCARA4_N + i] = SCARA4_R(1.0);
-    pa_cholesky_solve(SCARA4_N, L, SCARA4_N, Minv);   /* block of Gw, Eq. (21) */
+    pa_model_blocks(SCARA4_N, SCARA4_NX, L, acc, qdd, Fa, Minv);
 }

@@ -14,7 +14,7 @@ typedef so101_real pa_real;
 #else
 #define PA_REAL_HUGE DBL_MAX
 #endif
-#include "pa_linalg.h"
+#include "pa_model.h"   /* factorising, solving, assembly, NaN policy */
 
 void so101_mass_matrix(const so101_real q[], const so101_real theta[], so101_real M[])
 {
@@ -9498,7 +9498,6 @@ void so101_ekf_f(const so101_real x[], const so101_real tau[], so101_real f[])
 {
     so101_real L[SO101_N * SO101_N];
     so101_real qdd[SO101_N];
-    int i;
     {
         so101_real w[102];
         w[0] = x[12];
@@ -11063,17 +11062,12 @@ void so101_ekf_f(const so101_real x[], const so101_real tau[], so101_real f[])
         w[47] = w[47] - w[38];
         qdd[4] = w[47];
     }
-    /* Eq. (19): qdd = M^-1 (tau - C qd - G), M factorised numerically */
-    if (pa_cholesky(SO101_N, L) != 0) {
-        for (i = 0; i < SO101_NX; ++i) f[i] = ((so101_real)NAN);
+    /* Eq. (19): qdd = M^-1 (tau - C qd - G); csrc/pa_model.h */
+    if (pa_model_solve(SO101_N, L, qdd) != 0) {
+        pa_model_nan(f, SO101_NX);
         return;
     }
-    pa_cholesky_solve(SO101_N, L, 1, qdd);
-    for (i = 0; i < SO101_N; ++i) {
-        f[i] = x[SO101_N + i];            /* Eq. (18) */
-        f[SO101_N + i] = qdd[i];
-    }
-    for (i = 2 * SO101_N; i < SO101_NX; ++i) f[i] = SO101_R(0.0);
+    pa_model_f(SO101_N, SO101_NX, x, qdd, f);
 }
 
 void so101_ekf_jacobian(const so101_real x[], const so101_real tau[], so101_real F[])
@@ -11081,7 +11075,6 @@ void so101_ekf_jacobian(const so101_real x[], const so101_real tau[], so101_real
     so101_real L[SO101_N * SO101_N];
     so101_real qdd[SO101_N];
     so101_real J[SO101_N * SO101_NX];
-    int i, j;
     {
         so101_real w[102];
         w[0] = x[12];
@@ -12646,11 +12639,10 @@ void so101_ekf_jacobian(const so101_real x[], const so101_real tau[], so101_real
         w[47] = w[47] - w[38];
         qdd[4] = w[47];
     }
-    if (pa_cholesky(SO101_N, L) != 0) {
-        for (i = 0; i < SO101_NX * SO101_NX; ++i) F[i] = ((so101_real)NAN);
+    if (pa_model_solve(SO101_N, L, qdd) != 0) {
+        pa_model_nan(F, SO101_NX * SO101_NX);
         return;
     }
-    pa_cholesky_solve(SO101_N, L, 1, qdd);
     /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */
     {
         so101_real u[290];
@@ -17709,19 +17701,13 @@ void so101_ekf_jacobian(const so101_real x[], const so101_real tau[], so101_real
         u[183] = -u[183];
         J[204] = u[183];
     }
-    pa_cholesky_solve(SO101_N, L, SO101_NX, J);
-    for (i = 0; i < SO101_NX * SO101_NX; ++i) F[i] = SO101_R(0.0);
-    for (i = 0; i < SO101_N; ++i) {
-        F[i * SO101_NX + SO101_N + i] = SO101_R(1.0);   /* d qdot / d qd = I */
-        for (j = 0; j < SO101_NX; ++j) F[(SO101_N + i) * SO101_NX + j] = J[i * SO101_NX + j];
-    }
+    pa_model_jacobian(SO101_N, SO101_NX, L, J, F);
 }
 
 void so101_ekf_noise_input(const so101_real x[], so101_real Gw[])
 {
     so101_real L[SO101_N * SO101_N];
     so101_real Minv[SO101_N * SO101_N];
-    int i, j;
     {
         so101_real w[68];
         w[0] = x[12];
@@ -18643,24 +18629,17 @@ void so101_ekf_noise_input(const so101_real x[], so101_real Gw[])
         L[24] = w[57];
     }
     if (pa_cholesky(SO101_N, L) != 0) {
-        for (i = 0; i < SO101_NX * SO101_NW; ++i) Gw[i] = ((so101_real)NAN);
+        pa_model_nan(Gw, SO101_NX * SO101_NW);
         return;
     }
-    for (i = 0; i < SO101_N * SO101_N; ++i) Minv[i] = SO101_R(0.0);
-    for (i = 0; i < SO101_N; ++i) Minv[i * SO101_N + i] = SO101_R(1.0);
-    pa_cholesky_solve(SO101_N, L, SO101_N, Minv);
     /* Eq. (21): Gw = [[0, 0], [M^-1, 0], [0, I]] */
-    for (i = 0; i < SO101_NX * SO101_NW; ++i) Gw[i] = SO101_R(0.0);
-    for (i = 0; i < SO101_N; ++i)
-        for (j = 0; j < SO101_N; ++j) Gw[(SO101_N + i) * SO101_NW + j] = Minv[i * SO101_N + j];
-    for (i = 0; i < SO101_P; ++i) Gw[(2 * SO101_N + i) * SO101_NW + SO101_N + i] = SO101_R(1.0);
+    pa_model_noise_input(SO101_N, SO101_NX, SO101_NW, L, Minv, Gw);
 }
 
 void so101_ekf_model(const so101_real x[], const so101_real tau[], so101_real qdd[], so101_real Fa[], so101_real Minv[])
 {
     so101_real L[SO101_N * SO101_N];
     so101_real acc[SO101_N];
-    int i;
     {
         so101_real w[102];
         w[0] = x[12];
@@ -20225,13 +20204,12 @@ void so101_ekf_model(const so101_real x[], const so101_real tau[], so101_real qd
         w[47] = w[47] - w[38];
         acc[4] = w[47];
     }
-    if (pa_cholesky(SO101_N, L) != 0) {
-        for (i = 0; i < SO101_N; ++i) qdd[i] = ((so101_real)NAN);
-        for (i = 0; i < SO101_N * SO101_NX; ++i) Fa[i] = ((so101_real)NAN);
-        for (i = 0; i < SO101_N * SO101_N; ++i) Minv[i] = ((so101_real)NAN);
+    if (pa_model_solve(SO101_N, L, acc) != 0) {   /* Eq. (19) */
+        pa_model_nan(qdd, SO101_N);
+        pa_model_nan(Fa, SO101_N * SO101_NX);
+        pa_model_nan(Minv, SO101_N * SO101_N);
         return;
     }
-    pa_cholesky_solve(SO101_N, L, 1, acc);   /* Eq. (19) */
     /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */
     {
         so101_real u[290];
@@ -25290,9 +25268,5 @@ void so101_ekf_model(const so101_real x[], const so101_real tau[], so101_real qd
         u[183] = -u[183];
         Fa[204] = u[183];
     }
-    pa_cholesky_solve(SO101_N, L, SO101_NX, Fa);   /* Fa = d qdd / dx */
-    for (i = 0; i < SO101_N; ++i) qdd[i] = acc[i];
-    for (i = 0; i < SO101_N * SO101_N; ++i) Minv[i] = SO101_R(0.0);
-    for (i = 0; i < SO101_N; ++i) Minv[i * SO101_N + i] = SO101_R(1.0);
-    pa_cholesky_solve(SO101_N, L, SO101_N, Minv);   /* block of Gw, Eq. (21) */
+    pa_model_blocks(SO101_N, SO101_NX, L, acc, qdd, Fa, Minv);
 }

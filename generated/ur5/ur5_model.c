@@ -14,7 +14,7 @@ typedef ur5_real pa_real;
 #else
 #define PA_REAL_HUGE DBL_MAX
 #endif
-#include "pa_linalg.h"
+#include "pa_model.h"   /* factorising, solving, assembly, NaN policy */
 
 void ur5_mass_matrix(const ur5_real q[], const ur5_real theta[], ur5_real M[])
 {
@@ -8810,7 +8810,6 @@ void ur5_ekf_f(const ur5_real x[], const ur5_real tau[], ur5_real f[])
 {
     ur5_real L[UR5_N * UR5_N];
     ur5_real qdd[UR5_N];
-    int i;
     {
         ur5_real w[119];
         w[0] = x[12];
@@ -10166,17 +10165,12 @@ void ur5_ekf_f(const ur5_real x[], const ur5_real tau[], ur5_real f[])
         w[72] = w[72] - w[48];
         qdd[5] = w[72];
     }
-    /* Eq. (19): qdd = M^-1 (tau - C qd - G), M factorised numerically */
-    if (pa_cholesky(UR5_N, L) != 0) {
-        for (i = 0; i < UR5_NX; ++i) f[i] = ((ur5_real)NAN);
+    /* Eq. (19): qdd = M^-1 (tau - C qd - G); csrc/pa_model.h */
+    if (pa_model_solve(UR5_N, L, qdd) != 0) {
+        pa_model_nan(f, UR5_NX);
         return;
     }
-    pa_cholesky_solve(UR5_N, L, 1, qdd);
-    for (i = 0; i < UR5_N; ++i) {
-        f[i] = x[UR5_N + i];            /* Eq. (18) */
-        f[UR5_N + i] = qdd[i];
-    }
-    for (i = 2 * UR5_N; i < UR5_NX; ++i) f[i] = UR5_R(0.0);
+    pa_model_f(UR5_N, UR5_NX, x, qdd, f);
 }
 
 void ur5_ekf_jacobian(const ur5_real x[], const ur5_real tau[], ur5_real F[])
@@ -10184,7 +10178,6 @@ void ur5_ekf_jacobian(const ur5_real x[], const ur5_real tau[], ur5_real F[])
     ur5_real L[UR5_N * UR5_N];
     ur5_real qdd[UR5_N];
     ur5_real J[UR5_N * UR5_NX];
-    int i, j;
     {
         ur5_real w[119];
         w[0] = x[12];
@@ -11540,11 +11533,10 @@ void ur5_ekf_jacobian(const ur5_real x[], const ur5_real tau[], ur5_real F[])
         w[72] = w[72] - w[48];
         qdd[5] = w[72];
     }
-    if (pa_cholesky(UR5_N, L) != 0) {
-        for (i = 0; i < UR5_NX * UR5_NX; ++i) F[i] = ((ur5_real)NAN);
+    if (pa_model_solve(UR5_N, L, qdd) != 0) {
+        pa_model_nan(F, UR5_NX * UR5_NX);
         return;
     }
-    pa_cholesky_solve(UR5_N, L, 1, qdd);
     /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */
     {
         ur5_real u[307];
@@ -17087,19 +17079,13 @@ void ur5_ekf_jacobian(const ur5_real x[], const ur5_real tau[], ur5_real F[])
         u[66] = u[66] * u[65];
         J[287] = u[66];
     }
-    pa_cholesky_solve(UR5_N, L, UR5_NX, J);
-    for (i = 0; i < UR5_NX * UR5_NX; ++i) F[i] = UR5_R(0.0);
-    for (i = 0; i < UR5_N; ++i) {
-        F[i * UR5_NX + UR5_N + i] = UR5_R(1.0);   /* d qdot / d qd = I */
-        for (j = 0; j < UR5_NX; ++j) F[(UR5_N + i) * UR5_NX + j] = J[i * UR5_NX + j];
-    }
+    pa_model_jacobian(UR5_N, UR5_NX, L, J, F);
 }
 
 void ur5_ekf_noise_input(const ur5_real x[], ur5_real Gw[])
 {
     ur5_real L[UR5_N * UR5_N];
     ur5_real Minv[UR5_N * UR5_N];
-    int i, j;
     {
         ur5_real w[67];
         w[0] = x[12];
@@ -17870,24 +17856,17 @@ void ur5_ekf_noise_input(const ur5_real x[], ur5_real Gw[])
         L[35] = w[46];
     }
     if (pa_cholesky(UR5_N, L) != 0) {
-        for (i = 0; i < UR5_NX * UR5_NW; ++i) Gw[i] = ((ur5_real)NAN);
+        pa_model_nan(Gw, UR5_NX * UR5_NW);
         return;
     }
-    for (i = 0; i < UR5_N * UR5_N; ++i) Minv[i] = UR5_R(0.0);
-    for (i = 0; i < UR5_N; ++i) Minv[i * UR5_N + i] = UR5_R(1.0);
-    pa_cholesky_solve(UR5_N, L, UR5_N, Minv);
     /* Eq. (21): Gw = [[0, 0], [M^-1, 0], [0, I]] */
-    for (i = 0; i < UR5_NX * UR5_NW; ++i) Gw[i] = UR5_R(0.0);
-    for (i = 0; i < UR5_N; ++i)
-        for (j = 0; j < UR5_N; ++j) Gw[(UR5_N + i) * UR5_NW + j] = Minv[i * UR5_N + j];
-    for (i = 0; i < UR5_P; ++i) Gw[(2 * UR5_N + i) * UR5_NW + UR5_N + i] = UR5_R(1.0);
+    pa_model_noise_input(UR5_N, UR5_NX, UR5_NW, L, Minv, Gw);
 }
 
 void ur5_ekf_model(const ur5_real x[], const ur5_real tau[], ur5_real qdd[], ur5_real Fa[], ur5_real Minv[])
 {
     ur5_real L[UR5_N * UR5_N];
     ur5_real acc[UR5_N];
-    int i;
     {
         ur5_real w[119];
         w[0] = x[12];
@@ -19243,13 +19222,12 @@ void ur5_ekf_model(const ur5_real x[], const ur5_real tau[], ur5_real qdd[], ur5
         w[72] = w[72] - w[48];
         acc[5] = w[72];
     }
-    if (pa_cholesky(UR5_N, L) != 0) {
-        for (i = 0; i < UR5_N; ++i) qdd[i] = ((ur5_real)NAN);
-        for (i = 0; i < UR5_N * UR5_NX; ++i) Fa[i] = ((ur5_real)NAN);
-        for (i = 0; i < UR5_N * UR5_N; ++i) Minv[i] = ((ur5_real)NAN);
+    if (pa_model_solve(UR5_N, L, acc) != 0) {   /* Eq. (19) */
+        pa_model_nan(qdd, UR5_N);
+        pa_model_nan(Fa, UR5_N * UR5_NX);
+        pa_model_nan(Minv, UR5_N * UR5_N);
         return;
     }
-    pa_cholesky_solve(UR5_N, L, 1, acc);   /* Eq. (19) */
     /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */
     {
         ur5_real u[307];
@@ -24792,9 +24770,5 @@ void ur5_ekf_model(const ur5_real x[], const ur5_real tau[], ur5_real qdd[], ur5
         u[66] = u[66] * u[65];
         Fa[287] = u[66];
     }
-    pa_cholesky_solve(UR5_N, L, UR5_NX, Fa);   /* Fa = d qdd / dx */
-    for (i = 0; i < UR5_N; ++i) qdd[i] = acc[i];
-    for (i = 0; i < UR5_N * UR5_N; ++i) Minv[i] = UR5_R(0.0);
-    for (i = 0; i < UR5_N; ++i) Minv[i * UR5_N + i] = UR5_R(1.0);
-    pa_cholesky_solve(UR5_N, L, UR5_N, Minv);   /* block of Gw, Eq. (21) */
+    pa_model_blocks(UR5_N, UR5_NX, L, acc, qdd, Fa, Minv);
 }
