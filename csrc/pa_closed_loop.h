@@ -30,7 +30,7 @@ void PA_FN(plant_step)(pa_real q[], pa_real qd[], const pa_real tau[], const pa_
 typedef int (*pa_step_fn)(void *c, const pa_real y[], const pa_real q_d[], const pa_real qd_d[],
                           const pa_real qdd_d[], pa_real tau[]);
 
-/* Closed loop in sampled mode, as pyadapt.simulate: at sample k the position is measured
+/* Closed loop in sampled mode, as pyadapt.sim.simulate: at sample k the position is measured
  * (y = q + noise[k], or quantised to lsb when lsb > 0), a sensor fault is applied (hold[k][i]:
  * the previous sample's y_i repeats; else fault[k][i] is added, so NaN, +-Inf and huge values
  * pass through), the controller steps and the plant is integrated over Ts. ref holds

@@ -78,7 +78,7 @@ static int ekf_deriv(const void *vc, const pa_inputs *in, const pa_real T[], con
 }
 
 /* PA_INTEGRATOR_DISCRETE: the discrete-time EKF, one measurement update and one prediction
- * (as pyadapt.ekf.EKF.discrete_step). z holds the prediction x_k|k-1, P_k|k-1. With the accepted
+ * (as pyadapt.controllers.ekf.EKF.discrete_step). z holds the prediction x_k|k-1, P_k|k-1. With the accepted
  * rows A, R_d = R / Ts (the per-sample variance of the intensity R) and nu = y_A - q_hat_A:
  *   update   S = P_AA + R_d,  W = S^-1 P_A: (= K^T),  x+ = x + W^T nu,  P+ = P - P_:A W
  *   predict  x' = x+ + Ts f(x+, T),  P' = Phi P+ Phi^T + Ts Gw Q Gw^T,  Phi = I + Ts F

@@ -1,5 +1,5 @@
 /* pa_integrator.h — values of every controller config's `integrator` field (the semantics of
- * both are in pa_step.h, item 4; pyadapt.controller.INTEGRATORS reads the names from here). */
+ * both are in pa_step.h, item 4; pyadapt.controllers.base.INTEGRATORS reads the names from here). */
 #ifndef PA_INTEGRATOR_H
 #define PA_INTEGRATOR_H
 

@@ -1,6 +1,6 @@
 /* pa_step.h — the step machinery shared by the three controllers (included by pa_control_impl.h).
  *
- * Sampled-data semantics (identical to pyadapt.controller, the Python reference), one call of a
+ * Sampled-data semantics (identical to pyadapt.controllers.base, the Python reference), one call of a
  * controller's *_step per sample k with the measurement y_k and the reference r_k:
  *
  *  1. Reference. A non-finite reference: PA_ERR_INPUT; the torque is the gravity hold (below),

@@ -1,6 +1,6 @@
 """The controller configs' fields, one table per controller: the C struct and its documented
 header (`<name>_control.h`, modelgen.emit_control), the experiment-file range checks
-(pyadapt.experiment) and a test that every `*_init` rejects what the table calls invalid.
+(pyadapt.studies.experiment) and a test that every `*_init` rejects what the table calls invalid.
 
 Per field: its C name (the Python config and the experiment file's [params] key where they
 have it), its size (N joints, P parameters, NX = 2N + P, or a scalar), unit, the valid range

@@ -4,7 +4,7 @@ The controllers' logic is hand-written once, robot-agnostic, in csrc/pa_control_
 module emits only the name-prefixed structs (fixed sizes from n and p), the prototypes and the
 macro bindings of the template to the robot's model kernels, plus the spec's parameter data.
 The header's declarations between `cffi:begin` and `cffi:end` use literal array sizes so that
-pyadapt.native can hand them to cffi unchanged.
+pyadapt.native.bindings can hand them to cffi unchanged.
 """
 from __future__ import annotations
 

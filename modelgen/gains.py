@@ -28,7 +28,7 @@ for a joint without one):
   qdot (sqrt(2) R w_e, sqrt(2) R w_e^3) and P0_THETA for theta; Q2 = P0_REL / DRIFT_TIME
   (theta parts times the parameter scale s_i);
 * adaptation: Gamma_i = gamma s_i, s_i = max(|theta0_i|, 1e-2 max|theta0|)^2 (as
-  pyadapt.controller.parameter_scale), gamma such that the fastest quasi-static relative
+  pyadapt.controllers.base.parameter_scale), gamma such that the fastest quasi-static relative
   adaptation mode runs at min_i w_i / ADAPT_RATIO: Lee-Khalil u' = -gamma (Y D)^T Kv^-1 (Y D) u,
   Craig u' = -gamma (Y D)^T M^-1 Psi Kp^-1 M^-1 (Y D) u (D = diag(sqrt(s)), averaged over the
   sampled states: q in the ranges, |qdot| <= V_REF, |qdd| <= A_REF, for Craig plus the noise
@@ -131,7 +131,7 @@ def joint_ranges(spec) -> np.ndarray:
 
 
 def parameter_scale(theta0) -> np.ndarray:
-    """s_i = max(|theta0_i|, 1e-2 max|theta0|)^2, as pyadapt.controller.parameter_scale."""
+    """s_i = max(|theta0_i|, 1e-2 max|theta0|)^2, as pyadapt.controllers.base.parameter_scale."""
     theta0 = np.asarray(theta0, float)
     floor = 1e-2 * max(float(np.abs(theta0).max()), 1e-12)
     return np.maximum(np.abs(theta0), floor) ** 2

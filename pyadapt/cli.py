@@ -12,8 +12,8 @@ from pathlib import Path
 from modelgen.atomic import OutputError, atomic_dir
 from modelgen.errors import SpecError
 
-from .controller import INTEGRATORS
-from .experiment import ExperimentError
+from pyadapt.controllers.base import INTEGRATORS
+from pyadapt.studies.experiment import ExperimentError
 
 
 DEFAULT_REPRODUCE_OUT = "out/reproduce"
@@ -26,7 +26,7 @@ def _holds(*names):
 
 
 def cmd_simulate(args) -> int:
-    from .experiment import load_experiment, run_experiment, write_outputs
+    from pyadapt.studies.experiment import load_experiment, run_experiment, write_outputs
 
     exp = load_experiment(args.experiment)
     out = Path(args.out or Path("out") / Path(args.experiment).stem)
@@ -52,13 +52,13 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    from .reproduce import reproduce
+    from pyadapt.studies.reproduce import reproduce
 
     out = Path(args.out)
     if args.workers is not None and not 1 <= args.workers <= 256:
         raise ExperimentError("--workers", None, f"expected 1..256, got {args.workers}")
     if args.experiments:
-        from .lab import reproduce_experiments
+        from pyadapt.studies.lab import reproduce_experiments
         out = Path(args.out if args.out != DEFAULT_REPRODUCE_OUT else "out/experiments")
         records = atomic_dir(out, lambda tmp: reproduce_experiments(
             tmp, backend=args.backend, quick=args.quick, workers=args.workers,
@@ -80,15 +80,15 @@ def cmd_reproduce(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import dumps, format_serial_table, format_table, run_bench, run_serial_bench
+    from pyadapt.studies.bench import dumps, format_serial_table, format_table, run_bench, run_serial_bench
 
     if args.steps > MAX_BENCH_STEPS:
         raise ExperimentError("--steps", None, f"at most {MAX_BENCH_STEPS} steps, got {args.steps}")
     if not args.python_seconds <= 1e5:
         raise ExperimentError("--python-seconds", None, f"at most 1e5 s, got {args.python_seconds}")
     if args.against:
-        from .pinbench import BenchUnavailable, against_pinocchio, format_against
-        from .pinbench import dumps as dumps_against
+        from pyadapt.native.pinbench import BenchUnavailable, against_pinocchio, format_against
+        from pyadapt.native.pinbench import dumps as dumps_against
         try:
             result = against_pinocchio(robots=tuple(args.robot or ("ur5", "panda")),
                                        progress=not (args.no_progress or args.json))
@@ -97,11 +97,11 @@ def cmd_bench(args) -> int:
         print(dumps_against(result) if args.json else format_against(result))
         return 0
     if args.robot:
-        from .gains import resolve_robot
+        from pyadapt.studies.gains import resolve_robot
         for robot in args.robot:       # a bundled name or an existing spec file (exit 2)
             resolve_robot(robot, "--robot")
     if args.march:
-        from .native import march_flags
+        from pyadapt.native.bindings import march_flags
         try:
             march_flags(args.march)
         except ValueError as exc:
@@ -127,7 +127,7 @@ def cmd_bench(args) -> int:
 def cmd_faults(args) -> int:
     import json
 
-    from .faults import CONTROLLERS, DURATIONS, KINDS, ROBOTS, campaign_episodes, format_table, \
+    from pyadapt.studies.faults import CONTROLLERS, DURATIONS, KINDS, ROBOTS, campaign_episodes, format_table, \
         run_campaign
 
     choices = {"--robot": (args.robot, ROBOTS), "--controller": (args.controller, CONTROLLERS),
@@ -153,7 +153,7 @@ def cmd_faults(args) -> int:
 def cmd_physical(args) -> int:
     import json
 
-    from .physical_study import CONTROLLERS, ROBOTS, SETS, format_payload_table, format_table, \
+    from pyadapt.studies.physical_study import CONTROLLERS, ROBOTS, SETS, format_payload_table, format_table, \
         run_study
 
     choices = {"--robot": (args.robot, ROBOTS), "--controller": (args.controller, CONTROLLERS),
@@ -240,7 +240,7 @@ def main(argv=None) -> int:
     f.add_argument("--no-progress", action="store_true", help="no progress bar")
     f.set_defaults(func=cmd_faults)
     ph = sub.add_parser("physical", help="base vs physically consistent parameters on the UR5 "
-                        "and Panda under the settings that drift (pyadapt/physical_study.py)")
+                        "and Panda under the settings that drift (pyadapt/studies/physical_study.py)")
     ph.add_argument("--robot", action="append", help="ur5 and/or panda (default: both)")
     ph.add_argument("--controller", action="append", help="controller(s) (default: all three)")
     ph.add_argument("--parameters", action="append", help="physical and/or base (default: both)")
@@ -252,7 +252,7 @@ def main(argv=None) -> int:
     ph.add_argument("--json", action="store_true", help="one JSON row per run")
     ph.add_argument("--no-progress", action="store_true", help="no progress bar")
     ph.set_defaults(func=cmd_physical)
-    from .studies_cli import add_parsers   # gains, tune, sweep
+    from pyadapt.studies.commands import add_parsers   # gains, tune, sweep
     add_parsers(sub)
     from modelgen.cli import with_defaults
     with_defaults(parser, sub)

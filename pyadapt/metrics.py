@@ -5,7 +5,7 @@ import numpy as np
 
 from modelgen.physical import pseudo_inertia
 
-from .status import status_counts
+from pyadapt.status import status_counts
 
 TORQUE_HF_CUTOFF_HZ = 10.0   # torque content above this counts as noise (closed loop ~0.3 Hz)
 RIPPLE_WINDOW = 21           # samples of the running median in torque_ripple_rms

@@ -25,8 +25,7 @@ import numpy as np
 import modelgen
 from modelgen.numeric import FUNCTIONS, NumericModel
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-ROBOTS_DIR = REPO_ROOT / "robots"
+from pyadapt.paths import ROBOTS_DIR
 CACHE_FORMAT = 1   # bump when the stored form changes
 
 
@@ -225,7 +224,7 @@ def cache_key(path) -> str | None:
 
 
 def _cache_file(key: str) -> Path:
-    from .native import cache_dir
+    from pyadapt.paths import cache_dir
     return cache_dir() / "models" / f"{key[:32]}.json"
 
 

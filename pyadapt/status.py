@@ -2,14 +2,15 @@
 
 ``STATUS_NAMES[code]`` is the name (``"PA_OK"``, ``"PA_WARN_OUTLIER"`` ...); the module also
 exposes each code as a constant (``status.PA_OK``). The rules for the torque and the state under
-each status are in csrc/pa_step.h and `pyadapt.controller`, identical in C and Python.
+each status are in csrc/pa_step.h and `pyadapt.controllers.base`, identical in C and Python.
 """
 from __future__ import annotations
 
 import re
-from pathlib import Path
 
-HEADER = Path(__file__).resolve().parents[1] / "csrc" / "pa_status.h"
+from pyadapt.paths import CSRC
+
+HEADER = CSRC / "pa_status.h"
 _DEFINE = re.compile(r"^#define (PA_[A-Z_]+) (\d+)\b", re.M)
 
 STATUS_CODES = {name: int(code) for name, code in _DEFINE.findall(HEADER.read_text())}

@@ -9,8 +9,9 @@ import pytest
 
 import modelgen
 from conftest import BUNDLED
-from pyadapt.model import REPO_ROOT, ROBOTS_DIR, load_robot
-from pyadapt.native import ModelKernels
+from pyadapt.model import load_robot
+from pyadapt.paths import REPO_ROOT, ROBOTS_DIR
+from pyadapt.native.bindings import ModelKernels
 
 GENERATED = REPO_ROOT / "generated"
 STRICT = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-Wdouble-promotion",
@@ -169,7 +170,7 @@ def test_one_kernel_table_gives_prototypes_model_json_and_cffi():
     import re
 
     from modelgen.emit import KERNELS
-    from pyadapt.native import GENERATED, load_model_lib
+    from pyadapt.native.bindings import GENERATED, load_model_lib
 
     for robot in ("planar2", "ur5"):
         meta = json.loads((GENERATED / robot / "model.json").read_text())

@@ -7,11 +7,11 @@ import pytest
 
 from modelgen.config_schema import SCHEMAS
 from pyadapt.cli import main
-from pyadapt.craig import Craig, CraigConfig
-from pyadapt.ekf import EKF, EKFConfig
-from pyadapt.lee_khalil import LeeKhalil, LeeKhalilConfig
+from pyadapt.controllers.craig import Craig, CraigConfig
+from pyadapt.controllers.ekf import EKF, EKFConfig
+from pyadapt.controllers.lee_khalil import LeeKhalil, LeeKhalilConfig
 from pyadapt.model import load_robot
-from pyadapt.native import _c_config, load_model_lib
+from pyadapt.native.bindings import _c_config, load_model_lib
 from pyadapt.status import PA_ERR_CONFIG, PA_OK
 
 ROBOT = "scara4"   # 4 joints, one prismatic, friction extras

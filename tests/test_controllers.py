@@ -2,13 +2,13 @@
 import numpy as np
 import pytest
 
-from pyadapt.craig import Craig, CraigConfig, parameter_reset
-from pyadapt.ekf import EKF, EKFConfig
-from pyadapt.lee_khalil import LeeKhalil, LeeKhalilConfig, projection
-from pyadapt.baselines import ComputedTorque
-from pyadapt.measurement import PositionSensor
+from pyadapt.controllers.craig import Craig, CraigConfig, parameter_reset
+from pyadapt.controllers.ekf import EKF, EKFConfig
+from pyadapt.controllers.lee_khalil import LeeKhalil, LeeKhalilConfig, projection
+from pyadapt.controllers.baselines import ComputedTorque
+from pyadapt.sim.measurement import PositionSensor
 from pyadapt.model import load_robot
-from pyadapt.simulate import SimConfig, simulate
+from pyadapt.sim.simulate import SimConfig, simulate
 from pyadapt.trajectories import SquareWave
 
 
@@ -144,7 +144,7 @@ def test_non_positive_definite_estimate_recovers_instead_of_diverging(planar2):
     from pyadapt.status import PA_ERR_STATE, PA_OK
     with pytest.raises(ValueError, match="theta0"):
         Craig(planar2, CraigConfig(), theta0=[-1.0, -1.0])
-    from pyadapt.controller import Measurement, Reference
+    from pyadapt.controllers.base import Measurement, Reference
     c = Craig(planar2, CraigConfig())
     ref = Reference(np.zeros(2), np.zeros(2), np.zeros(2))
     c.reset(np.zeros(2), ref)
@@ -186,7 +186,7 @@ def test_observer_zoh_is_the_exact_discretisation(g1, g2, h):
 def test_discrete_ekf_step_is_the_information_form_update_then_the_prediction(planar2):
     """One discrete EKF step against the information form of the update,
     P+ = (P^-1 + H^T R_d^-1 H)^-1, x+ = x + P+ H^T R_d^-1 nu, followed by the prediction."""
-    from pyadapt.controller import Measurement, Reference
+    from pyadapt.controllers.base import Measurement, Reference
 
     ekf = EKF(planar2, EKFConfig(integrator="discrete"))
     n, nx, Ts = ekf.n, ekf.nx, 1e-3

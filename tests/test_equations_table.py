@@ -16,7 +16,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 TABLE = ROOT / "docs" / "equations.md"
 N_EQUATIONS = 26                                   # the paper's numbered equations
-CONTROLLER_MODULES = ["lee_khalil", "craig", "ekf", "controller", "model"]
+CONTROLLER_MODULES = ["controllers.lee_khalil", "controllers.craig", "controllers.ekf",
+                      "controllers.base", "model"]
 NONE = "—"
 
 # "Eq. (13)", "Eq. 24", "Eqs. (13)-(14)", "Eqs. 9-12", "Eqs. (13)-(14), (18)-(26)",
@@ -204,11 +205,11 @@ def test_docstring_equations_are_in_the_table(name):
 
 # --- the checks can fail -------------------------------------------------------------------------
 def test_checks_reject_broken_rows(tmp_path):
-    assert 9 not in equation_numbers(inspect.getdoc(resolve("pyadapt.craig:parameter_reset")))
+    assert 9 not in equation_numbers(inspect.getdoc(resolve("pyadapt.controllers.craig:parameter_reset")))
     with pytest.raises(AttributeError):
-        resolve("pyadapt.craig:Craig.no_such_method")
+        resolve("pyadapt.controllers.craig:Craig.no_such_method")
     with pytest.raises(AssertionError):
-        resolve("pyadapt.craig:servo_acceleration")          # imported, defined in controller
+        resolve("pyadapt.controllers.craig:servo_acceleration")          # imported, defined in controller
     with pytest.raises(AssertionError):
         c_place_text("csrc/pa_craig.h:lk_law")
     assert 15 not in equation_numbers(c_place_text("csrc/pa_craig.h:servo_acceleration"))

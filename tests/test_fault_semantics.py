@@ -1,4 +1,4 @@
-"""The step's fault rules (pyadapt.controller, csrc/pa_step.h): Python == C at every step on
+"""The step's fault rules (pyadapt.controllers.base, csrc/pa_step.h): Python == C at every step on
 robots with friction, rotor inertia, a prismatic joint and every parameter mode, with and without
 sensor faults; config and reset validation; the gates; no latching."""
 from __future__ import annotations
@@ -11,15 +11,15 @@ import pytest
 
 import modelgen
 from pyadapt import status as st
-from pyadapt.controller import Measurement, Reference
-from pyadapt.craig import Craig, CraigConfig
-from pyadapt.ekf import EKF, EKFConfig
-from pyadapt.faults import fault_arrays
-from pyadapt.lee_khalil import LeeKhalil, LeeKhalilConfig
-from pyadapt.measurement import PositionSensor
+from pyadapt.controllers.base import Measurement, Reference
+from pyadapt.controllers.craig import Craig, CraigConfig
+from pyadapt.controllers.ekf import EKF, EKFConfig
+from pyadapt.studies.faults import fault_arrays
+from pyadapt.controllers.lee_khalil import LeeKhalil, LeeKhalilConfig
+from pyadapt.sim.measurement import PositionSensor
 from pyadapt.model import RobotModel, load_robot
-from pyadapt.native import NativeController
-from pyadapt.simulate import SimConfig, simulate
+from pyadapt.native.bindings import NativeController
+from pyadapt.sim.simulate import SimConfig, simulate
 from pyadapt.trajectories import make_trajectory
 
 FIXTURES = Path(__file__).parent / "fixtures"
@@ -98,7 +98,7 @@ def test_python_equals_c_on_bundled_robots_with_friction_and_gravity(robot, cont
 
 
 def _pair_paper(model, controller):
-    from pyadapt.experiment import load_experiment
+    from pyadapt.studies.experiment import load_experiment
     exp = load_experiment(Path(__file__).parents[1] / "experiments"
                           / f"carleton_{controller.replace('-', '_')}.toml")
     exp = dataclasses.replace(exp, duration=0.4)

@@ -1,11 +1,11 @@
-"""The fault campaign (pyadapt.faults, `pyadapt faults`): a fast subset in the default suite."""
+"""The fault campaign (pyadapt.studies.faults, `pyadapt faults`): a fast subset in the default suite."""
 import json
 
 import numpy as np
 import pytest
 
 from pyadapt.cli import main
-from pyadapt.faults import KINDS, Episode, campaign_episodes, fault_arrays, run_campaign
+from pyadapt.studies.faults import KINDS, Episode, campaign_episodes, fault_arrays, run_campaign
 
 
 def test_fault_arrays_put_each_kind_on_the_chosen_joints():
@@ -60,7 +60,7 @@ def test_cli_bad_arguments_exit_2(args, capsys):
 
 
 def test_table_names_every_robot_and_controller():
-    from pyadapt.faults import format_table
+    from pyadapt.studies.faults import format_table
     rows = run_campaign([Episode("planar2", c, "nan", 10) for c in ("craig", "ekf")],
                         progress=False)
     text = format_table(rows)
@@ -72,7 +72,7 @@ def test_open_loop_rate_of_a_pendulum_link():
     """arm3's last link alone (the others held), gravity along -y: an inverted pendulum above
     the horizontal, rate sqrt(m g c sin(phi) / I) with the spec's mass 0.8 kg, centre of mass
     0.125 m from the joint and I = izz + m c^2 + rotor inertia; zero below the horizontal."""
-    from pyadapt.faults import open_loop_rate
+    from pyadapt.studies.faults import open_loop_rate
     from pyadapt.model import load_robot
 
     model = load_robot("arm3")

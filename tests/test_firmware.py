@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from conftest import BUNDLED
-from pyadapt.model import REPO_ROOT
+from pyadapt.paths import REPO_ROOT
 
 GENERATED = REPO_ROOT / "generated"
 CSRC = REPO_ROOT / "csrc"

@@ -10,11 +10,11 @@ from modelgen.errors import SpecError
 from modelgen.gains import LK_RATE_TS, joint_ranges, parameter_scale
 from modelgen.spec import load_spec
 from pyadapt.cli import main
-from pyadapt.controller import parameter_scale as controller_scale
-from pyadapt.experiment import load_experiment
-from pyadapt.gains import robot_gains
-from pyadapt.native import _c_config, load_model_lib
-from pyadapt.runner import experiment_to_dict, run_closed_loop
+from pyadapt.controllers.base import parameter_scale as controller_scale
+from pyadapt.studies.experiment import load_experiment
+from pyadapt.studies.gains import robot_gains
+from pyadapt.native.bindings import _c_config, load_model_lib
+from pyadapt.studies.runner import experiment_to_dict, run_closed_loop
 
 FAST = ["carleton", "planar2", "arm3", "scara4"]
 

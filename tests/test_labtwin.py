@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from pyadapt.labtwin import LabTwin, TwinConfig
+from pyadapt.sim.labtwin import LabTwin, TwinConfig
 from pyadapt.model import load_robot
 
 
@@ -101,7 +101,7 @@ def test_reproduce_experiments_quick(tmp_path):
 
 @pytest.mark.parametrize("controller,gamma", [("lee-khalil", 0.3), ("craig", 0.1), ("ekf", None)])
 def test_lab_backends_agree(controller, gamma):
-    from pyadapt.lab import LabRun, run_lab
+    from pyadapt.studies.lab import LabRun, run_lab
     run = LabRun("x", controller, gamma, duration=2.0, pd_seconds=0.5)
     py, c = run_lab(run, "python"), run_lab(run, "c")
     assert len(py["t"]) == len(c["t"]) == 1000

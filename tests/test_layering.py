@@ -116,6 +116,41 @@ def test_import_graph_has_no_cycles():
     assert cycle is None, "import cycle: " + " -> ".join(cycle)
 
 
+# pyadapt's rooms, bottom to top: a module imports only from its own room or the ones below.
+PYADAPT_LAYERS = ("core", "controllers", "native", "sim", "studies", "cli")
+
+
+def layer_of(module: str) -> int:
+    """-1 for modelgen; pyadapt's top-level modules (paths, status, integrate, model,
+    trajectories, metrics) are the core, each subpackage its room, pyadapt.cli the top."""
+    parts = module.split(".")
+    if parts[0] == "modelgen":
+        return -1
+    room = parts[1] if len(parts) > 1 else "core"
+    return PYADAPT_LAYERS.index(room) if room in PYADAPT_LAYERS else 0
+
+
+def upward_imports(graph) -> list[str]:
+    return [f"{m} imports {dep}" for m, edges in sorted(graph.items())
+            for dep in sorted(edges) if layer_of(dep) > layer_of(m)]
+
+
+def test_pyadapt_rooms_import_only_downwards():
+    graph = import_graph()
+    rooms = {layer_of(m) for m in graph if m.startswith("pyadapt.")}
+    assert rooms == set(range(len(PYADAPT_LAYERS))), rooms   # every room has modules
+    up = upward_imports(graph)
+    assert not up, ("core < controllers < native < sim < studies < cli; upward imports:\n"
+                    + "\n".join(up))
+
+
+def test_upward_imports_are_found():
+    graph = {"pyadapt.model": {"pyadapt.sim.simulate": 3}, "pyadapt.sim.simulate": {},
+             "pyadapt.studies.lab": {"pyadapt.model": 1, "pyadapt.cli": 2}, "pyadapt.cli": {}}
+    assert upward_imports(graph) == ["pyadapt.model imports pyadapt.sim.simulate",
+                                     "pyadapt.studies.lab imports pyadapt.cli"]
+
+
 def test_find_cycle_finds_one():
     assert find_cycle({"a": {"b": 1}, "b": {"c": 1}, "c": {"a": 1}}) == ["a", "b", "c", "a"]
     assert find_cycle({"a": {"b": 1}, "b": {}, "c": {"a": 1, "b": 1}}) is None

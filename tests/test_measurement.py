@@ -1,11 +1,11 @@
-"""Tests for pyadapt.measurement (N-bit resolver position models)."""
+"""Tests for pyadapt.sim.measurement (N-bit resolver position models)."""
 
 import math
 
 import numpy as np
 import pytest
 
-from pyadapt.measurement import PositionSensor, resolver_lsb
+from pyadapt.sim.measurement import PositionSensor, resolver_lsb
 
 N_SAMPLES = 200_000
 Z = 5.0  # tolerance in standard errors (fixed seeds: deterministic anyway)

@@ -5,11 +5,11 @@ import subprocess
 import numpy as np
 import pytest
 
-from pyadapt.bench import paper_setup
-from pyadapt.controller import Measurement, Reference
-from pyadapt.measurement import PositionSensor
-from pyadapt.native import CSRC, GENERATED, NativeController, load_model_lib
-from pyadapt.simulate import SimConfig, simulate
+from pyadapt.studies.bench import paper_setup
+from pyadapt.controllers.base import Measurement, Reference
+from pyadapt.sim.measurement import PositionSensor
+from pyadapt.native.bindings import CSRC, GENERATED, NativeController, load_model_lib
+from pyadapt.sim.simulate import SimConfig, simulate
 
 CASES = [(r, c) for r in ("planar2", "carleton") for c in ("lee-khalil", "craig", "ekf")]
 
@@ -59,7 +59,7 @@ def test_closed_loop_matches_python_reference_every_step(robot, controller, nois
 
 def test_ekf_full_covariance_matches_reference_step_by_step():
     """Step both implementations side by side and compare the whole P every step."""
-    from pyadapt.ekf import EKF
+    from pyadapt.controllers.ekf import EKF
 
     model, ctrl, traj, Ts = paper_setup("planar2", "ekf")
     native = NativeController(model, ctrl, Ts)
@@ -121,7 +121,7 @@ def test_non_finite_inputs_give_their_status_finite_torque_and_recover():
 
 
 def test_invalid_config_is_rejected():
-    from pyadapt.lee_khalil import LeeKhalil, LeeKhalilConfig
+    from pyadapt.controllers.lee_khalil import LeeKhalil, LeeKhalilConfig
     model, _, _, Ts = paper_setup("planar2", "lee-khalil")
     with pytest.raises(ValueError, match="status 1"):
         NativeController(model, LeeKhalil(model, LeeKhalilConfig(epsilon=-1.0)), Ts)
@@ -208,7 +208,7 @@ def test_closed_loop_under_asan_and_ubsan_matches_reference(controller, tmp_path
     with -fsanitize=address,undefined: same torques and statuses as the Python reference."""
     import dataclasses
 
-    from pyadapt.faults import fault_arrays
+    from pyadapt.studies.faults import fault_arrays
     robot = "carleton"
     kind = {"lee-khalil": "lk", "craig": "craig", "ekf": "ekf"}[controller]
     model, ctrl, traj, Ts = paper_setup(robot, controller)

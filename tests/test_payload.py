@@ -1,4 +1,4 @@
-"""Payload scenarios (pyadapt.payload, [payload] in experiment files): the change of theta
+"""Payload scenarios (pyadapt.sim.payload, [payload] in experiment files): the change of theta
 against independent constructions (Pinocchio's point-mass inertia, a spec whose link already
 carries the payload, Pinocchio's RNEA on the UR5 URDF), Python == C with the plant switching
 mid-run, the experiment-file validation and the metrics."""
@@ -16,12 +16,12 @@ import pinocchio as pin
 import pytest
 
 import modelgen
-from pyadapt.experiment import ExperimentError, load_experiment
-from pyadapt.measurement import PositionSensor
+from pyadapt.studies.experiment import ExperimentError, load_experiment
+from pyadapt.sim.measurement import PositionSensor
 from pyadapt.model import RobotModel, load_robot
-from pyadapt.payload import (Payload, PayloadError, payload_delta, payload_metrics,
+from pyadapt.sim.payload import (Payload, PayloadError, payload_delta, payload_metrics,
                              point_mass_parameters, switch_step)
-from pyadapt.simulate import SimConfig, simulate
+from pyadapt.sim.simulate import SimConfig, simulate
 from pyadapt.trajectories import make_trajectory
 
 REPO = Path(__file__).resolve().parents[1]
@@ -291,7 +291,7 @@ def test_cli_metrics_report_the_payload(tmp_path):
 
 
 def test_runner_honours_the_payload(tmp_path):
-    from pyadapt.runner import experiment_to_dict, run_closed_loop
+    from pyadapt.studies.runner import experiment_to_dict, run_closed_loop
     exp = load_experiment(_experiment(tmp_path, GOOD, duration=1.0))
     plain = dataclasses.replace(exp, payload=None)
     with_p, without = (run_closed_loop({"experiment": experiment_to_dict(e)})

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 import modelgen.physical as physical
-import pyadapt.controller as controller_module
+import pyadapt.controllers.base as controller_module
 from pyadapt.metrics import inconsistent_samples, mass_eigs
 from pyadapt.model import load_robot
-from pyadapt.native import NativeController
-from pyadapt.physical_study import study_experiment
-from pyadapt.simulate import simulate
+from pyadapt.native.bindings import NativeController
+from pyadapt.studies.physical_study import study_experiment
+from pyadapt.sim.simulate import simulate
 from pyadapt.trajectories import make_trajectory
 
 pin = pytest.importorskip("pinocchio")
@@ -130,7 +130,7 @@ def test_python_equals_c_and_estimates_stay_physical(robot, controller, monkeypa
 def test_payload_run_reports_recovery_and_estimated_mass():
     """`pyadapt physical --payload`'s run: the plant picks up 2 kg at 10 s, the physical set
     reports an estimated added mass, M(theta_hat) stays positive definite, no step fails."""
-    from pyadapt.physical_study import run_one
+    from pyadapt.studies.physical_study import run_one
 
     row = run_one(("ur5", "craig", "physical", 12.0, True))
     p = row["payload"]

@@ -5,7 +5,7 @@ import shutil
 import pytest
 
 pytest.importorskip("pinocchio")
-from pyadapt import pinbench  # noqa: E402
+from pyadapt.native import pinbench  # noqa: E402
 
 
 @pytest.mark.slow

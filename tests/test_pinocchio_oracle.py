@@ -6,7 +6,7 @@ import pinocchio as pin  # the `pin` package, in the test extra
 import pytest
 
 from pyadapt.model import load_robot
-from pyadapt.native import ModelKernels
+from pyadapt.native.bindings import ModelKernels
 
 
 @pytest.fixture(scope="module")

@@ -2,9 +2,9 @@
 import matplotlib.pyplot as plt
 import numpy as np
 
-from pyadapt import plots
+from pyadapt.studies import plots
 from pyadapt.model import load_robot
-from pyadapt.simulate import SimResult
+from pyadapt.sim.simulate import SimResult
 
 
 def _result(model, steps=50):

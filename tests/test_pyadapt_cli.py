@@ -24,7 +24,7 @@ def test_help():
 
 
 def test_bundled_experiments_are_valid():
-    from pyadapt.experiment import load_experiment
+    from pyadapt.studies.experiment import load_experiment
     files = sorted((REPO / "experiments").glob("*.toml"))
     assert len(files) >= 4
     for f in files:
@@ -108,8 +108,8 @@ def test_bad_experiment_exit_2_and_nothing_written(tmp_path, edit, fragment):
 def test_old_velocity_gain_name_kd_is_refused(tmp_path, name):
     """kd was renamed to kv (the C structs' name): an old file, tune folder or Python config
     names the key and its new name instead of running or failing generically."""
-    from pyadapt.experiment import ExperimentError, load_experiment
-    from pyadapt.labgains import load_tuned
+    from pyadapt.studies.experiment import ExperimentError, load_experiment
+    from pyadapt.studies.labgains import load_tuned
 
     text = (REPO / "experiments" / f"{name}.toml").read_text()
     assert "\nkv = " in text and "kd" not in text
@@ -125,10 +125,10 @@ def test_old_velocity_gain_name_kd_is_refused(tmp_path, name):
 
 
 def test_python_configs_refuse_kd():
-    from pyadapt.baselines import ComputedTorqueConfig
-    from pyadapt.craig import CraigConfig
-    from pyadapt.ekf import EKFConfig
-    from pyadapt.lee_khalil import LeeKhalilConfig
+    from pyadapt.controllers.baselines import ComputedTorqueConfig
+    from pyadapt.controllers.craig import CraigConfig
+    from pyadapt.controllers.ekf import EKFConfig
+    from pyadapt.controllers.lee_khalil import LeeKhalilConfig
 
     for cls in (LeeKhalilConfig, CraigConfig, EKFConfig, ComputedTorqueConfig):
         assert cls(kv=3.0).kv == 3.0

@@ -4,8 +4,8 @@ adaptation doing its job (experiments/{ur5,panda}_{lee_khalil,craig,ekf}.toml)."
 import numpy as np
 import pytest
 
-from pyadapt.experiment import load_experiment, run_experiment
-from pyadapt.model import REPO_ROOT
+from pyadapt.studies.experiment import load_experiment, run_experiment
+from pyadapt.paths import REPO_ROOT
 
 EXPERIMENTS = REPO_ROOT / "experiments"
 CASES = [(r, c) for r in ("ur5", "panda") for c in ("lee_khalil", "craig", "ekf")]

@@ -24,7 +24,7 @@ import pytest
 
 from conftest import Worst, rel
 from pyadapt.model import load_robot
-from pyadapt.native import ModelKernels
+from pyadapt.native.bindings import ModelKernels
 
 ROBOTS = Path(__file__).resolve().parents[1] / "robots"
 SERIAL = ["arm3", "ur5", "panda"]

@@ -43,7 +43,8 @@ import pytest
 
 import modelgen
 from conftest import Worst, rel
-from pyadapt.model import REPO_ROOT, RobotModel
+from pyadapt.model import RobotModel
+from pyadapt.paths import REPO_ROOT
 
 ROBOTS = Path(__file__).resolve().parents[1] / "robots"
 TOL = 1e-9
@@ -834,7 +835,7 @@ def test_arm3_perturbations_keeping_the_groups_leave_torques_unchanged(arm3):
 def test_list_mode_generated_c_matches_model(tmp_path):
     """The generated C of a list-mode spec: regressor and its offset equal the Python model."""
     import modelgen
-    from pyadapt.native import load_model_lib
+    from pyadapt.native.bindings import load_model_lib
 
     text = (REPO_ROOT / "robots" / "arm3.toml").read_text()
     text = text.replace('name = "arm3"', 'name = "arm3list"').replace(

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from pyadapt.cli import main
-from pyadapt.experiment import load_experiment, run_experiment
-from pyadapt.runner import experiment_to_dict, run_closed_loop
+from pyadapt.studies.experiment import load_experiment, run_experiment
+from pyadapt.studies.runner import experiment_to_dict, run_closed_loop
 
 EXPERIMENT = """robot = "scara4"
 controller = "craig"
@@ -203,7 +203,7 @@ def test_uniform_noise_seeds_change_the_runs(experiment):
 
 
 def test_no_worse_than_start_penalises_only_the_excess():
-    from pyadapt.tune import constrained
+    from pyadapt.studies.tune import constrained
 
     s = {"no_worse_than_start": ["hf_rel", "saturation"], "constraint_penalty": 1000.0}
     start = {"objective": 10.0, "hf_rel": 0.002, "saturation": 0.0, "diverged": 0}
@@ -231,7 +231,7 @@ def test_tune_plant_settings_exit_2(tmp_path, capsys, table, message):
 
 
 def test_tune_on_the_lab_twin(tmp_path):
-    """`plant = "lab-twin"`: trials run the twin's protocol (pyadapt.lab); the start trial is
+    """`plant = "lab-twin"`: trials run the twin's protocol (pyadapt.studies.lab); the start trial is
     the file's gains and the best one is no noisier and saturates no more than it."""
     text = (Path(__file__).resolve().parents[1] / "experiments"
             / "carleton_craig_twin_tune.toml").read_text()
@@ -257,7 +257,7 @@ def test_tune_on_the_lab_twin(tmp_path):
 def test_throughput_rows_and_identical_results_on_both_runners(experiment):
     """`tune --throughput`: one row per (repetition, runner, worker count), and the same runs
     give the same objective on Dask and on the plain process pool, with 1 or 2 workers."""
-    from pyadapt.tune import speedups, throughput
+    from pyadapt.studies.tune import speedups, throughput
 
     rows = throughput(experiment, runs_per_worker=2, repeats=1)
     assert [(r["runner"], r["workers"]) for r in rows] == \
@@ -273,7 +273,7 @@ def test_throughput_rows_and_identical_results_on_both_runners(experiment):
 def test_runner_map_chunks_keep_order_and_count_every_item():
     """Runner.map sends the items in chunks (a few per worker): the results come back in the
     items' order, one per item, and the progress bar counts items, not chunks."""
-    from pyadapt.runner import Runner
+    from pyadapt.studies.runner import Runner
 
     class Bar:
         n = 0

@@ -608,7 +608,7 @@ def test_diverged_simulation_says_when_and_why(tmp_path, capsys, backend):
 def test_divergence_reasons():
     import numpy as np
 
-    from pyadapt.divergence import failed_step_reason, stop_reason
+    from pyadapt.sim.divergence import failed_step_reason, stop_reason
 
     class M:
         joints = ["a", "b"]
@@ -655,7 +655,7 @@ def test_expanded_terms_bounds_sympy_expand():
 
     import sympy as sp
 
-    from modelgen.spec import expanded_terms
+    from modelgen.spec.common import expanded_terms
 
     q1, q2, t = sp.symbols("q1 q2 t", real=True)
     atoms = [q1, q2, t, sp.cos(q1), sp.sin(q2), sp.Integer(2)]

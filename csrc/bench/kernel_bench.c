@@ -1,6 +1,6 @@
 /* kernel_bench.c — calls one generated model kernel, for `pyadapt bench --against pinocchio`.
  *
- * Built per robot and kernel by pyadapt/pinbench.py with
+ * Built per robot and kernel by pyadapt/native/pinbench.py with
  *   -DMODEL_HEADER='"<name>_model.h"' -DKERNEL_CALL='<name>_<kernel>(A(0), A(1), ...)'
  *   -DNARGS=<number of array arguments> -DBUFLEN=<doubles per argument>
  * and linked with the robot's <name>_model.c. Usage: kernel_bench INPUTS COUNT CALLS

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .experiment import Experiment, c_supported, run_experiment
-from .runner import run_parallel
+from pyadapt.studies.experiment import Experiment, c_supported, run_experiment
+from pyadapt.studies.runner import run_parallel
 
 # Paper numbers: peak tracking error per link (rad); None where the simulation diverged.
 PAPER = {
@@ -362,9 +362,9 @@ def claims_section(by_id):
 
 
 def defaults_text():
-    from .craig import CraigConfig
-    from .ekf import EKFConfig
-    from .lee_khalil import LeeKhalilConfig
+    from pyadapt.controllers.craig import CraigConfig
+    from pyadapt.controllers.ekf import EKFConfig
+    from pyadapt.controllers.lee_khalil import LeeKhalilConfig
 
     lk, cr, ek = LeeKhalilConfig(), CraigConfig(), EKFConfig()
     return "\n".join([
@@ -401,7 +401,7 @@ def reproduce(out, quick=False, workers=None, progress=True, backend="python") -
         cases = paper_cases() + context_cases() + sensitivity_cases()
     t0 = time.perf_counter()
     if backend == "c":  # build the C extensions once, before the workers need them
-        from .native import load_model_lib
+        from pyadapt.native.bindings import load_model_lib
         load_model_lib("planar2")
     runs = run_parallel(_run_case, [(c, backend) for c in with_twins(cases)], workers, progress,
                         "reproduce")
@@ -417,8 +417,8 @@ def reproduce(out, quick=False, workers=None, progress=True, backend="python") -
 
 
 def write_figures(figdir: Path, runs, noise_rms):
-    from .model import load_robot
-    from .plots import bar_chart, overlay_errors, run_figures
+    from pyadapt.model import load_robot
+    from pyadapt.studies.plots import bar_chart, overlay_errors, run_figures
 
     model = load_robot("planar2")
     for case, result, _, _ in runs:

@@ -2,7 +2,7 @@
 Craig Gamma = 0.1, the EKF's Q1/R) against the model-based starting gains and, when given, the
 sets `pyadapt tune` found (tuned on the rigid model in C; the twin adds what the model lacks:
 structural modes, friction, the 12-bit DAC and tachometer), with the protocol of
-`pyadapt.lab` (PD phase, then the Warshaw trajectory).
+`pyadapt.studies.lab` (PD phase, then the Warshaw trajectory).
 
 Columns per run: error band (the widest steady-state band |max - min| of the resolver error over
 the last 40 % of the run, over the links), torque HF RMS (above 5 Hz, the largest link) and
@@ -15,8 +15,8 @@ import math
 import tomllib
 from pathlib import Path
 
-from .experiment import ExperimentError, check_renamed
-from .lab import LabRun, lab_metrics, run_lab
+from pyadapt.studies.experiment import ExperimentError, check_renamed
+from pyadapt.studies.lab import LabRun, lab_metrics, run_lab
 
 TORQUE_LIMIT = 8.5   # Nm, the twin's DAC/amplifier limit (Sec. 2.2)
 PAPER_IDS = {"lee-khalil": ("lk-g0.3", 0.3), "craig": ("craig-g0.1", 0.1), "ekf": ("ekf", None)}
@@ -57,7 +57,7 @@ def run_twin(run: dict) -> dict:
     link, above 5 Hz), saturation (largest link's fraction), no status events."""
     import time
 
-    from .runner import experiment_from_dict
+    from pyadapt.studies.runner import experiment_from_dict
 
     t0 = time.perf_counter()
     exp = experiment_from_dict(run["experiment"])

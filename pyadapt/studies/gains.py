@@ -15,8 +15,8 @@ import numpy as np
 
 from modelgen.gains import GainSet, joint_ranges, model_based_gains
 
-from .experiment import ExperimentError
-from .model import ROBOTS_DIR, load_robot
+from pyadapt.studies.experiment import ExperimentError
+from pyadapt.model import ROBOTS_DIR, load_robot
 
 CONTROLLERS = ("lee-khalil", "craig", "ekf")
 DEFAULT_DURATION = 30.0

@@ -1,6 +1,6 @@
-"""Shared pieces of spec parsing: the Parameter record, number and key checks, identifiers
-and the expression parser (used by modelgen.spec and modelgen.serial_spec, which both import
-from here so that neither imports the other back)."""
+"""Shared pieces of spec parsing: the Parameter record, number and key checks, identifiers,
+the expression parser, numbers that may be expressions over `[constants]`, and the table of
+serial-chain extras. Every kind's module imports from here, none from another kind."""
 from __future__ import annotations
 
 import math
@@ -16,8 +16,8 @@ from sympy.parsing.sympy_parser import (
     standard_transformations,
 )
 
-from . import untrusted
-from .errors import SpecError
+from .. import untrusted
+from ..errors import SpecError
 
 NAME_RE = re.compile(r"^[a-z][a-z0-9_]*$")
 SYMBOL_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
@@ -48,10 +48,8 @@ class Parameter:
     initial: float
     bounds: tuple[float, float]
 
-
 def _is_number(value) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
-
 
 def _finite_number(path, key, value) -> float:
     if not _is_number(value):
@@ -59,7 +57,6 @@ def _finite_number(path, key, value) -> float:
     if not math.isfinite(value):
         raise SpecError(path, key, f"must be finite, got {value!r}")
     return untrusted.check_real(SpecError, path, key, value)
-
 
 def _unknown_keys(path, prefix, table: dict, allowed: set):
     extra = sorted(set(table) - allowed)
@@ -73,7 +70,6 @@ def _unknown_keys(path, prefix, table: dict, allowed: set):
 DERIVED_NAME_RE = re.compile(r"^(v_|a_|tau_).*|.*_dot$")
 MAX_EXPONENT = 64
 
-
 def _identifier(path, key, value, pattern=SYMBOL_RE) -> str:
     if not isinstance(value, str):
         raise SpecError(path, key, f"expected a string, got {type(value).__name__} {value!r}")
@@ -84,7 +80,6 @@ def _identifier(path, key, value, pattern=SYMBOL_RE) -> str:
         raise SpecError(path, key, f"{value!r} is a reserved name (names ending in _dot or "
                         "starting with v_, a_, tau_ are used by the derivation)")
     return value
-
 
 def _check_numbers(path, key, text, expr):
     """Reject exponents that would blow up, numbers the float build cannot hold, and trees
@@ -109,7 +104,6 @@ def _check_numbers(path, key, text, expr):
             if problem:
                 raise SpecError(path, key, f"number in {text!r}: {problem}")
 
-
 def expanded_terms(expr) -> int:
     """An upper bound on the number of terms of sp.expand(expr): sums add, products multiply,
     a k-th power of t terms has at most C(t + k - 1, k) (the derivation multiplies out)."""
@@ -121,7 +115,6 @@ def expanded_terms(expr) -> int:
         t, k = expanded_terms(expr.base), int(expr.exp)
         return comb(t + k - 1, k) if t > 1 else 1
     return 1
-
 
 def parse_expression(path, key, text, symbols: dict) -> sp.Expr:
     """Parse one expression string; every name must be in `symbols` or EXPRESSION_FUNCTIONS."""
@@ -172,3 +165,28 @@ def parse_expression(path, key, text, symbols: dict) -> sp.Expr:
         raise SpecError(path, key, f"expression {text[:60]!r} multiplies out to up to {terms} "
                         f"terms (expression budget: {untrusted.MAX_EXPANDED_TERMS})")
     return expr
+
+
+# serial-chain extras: spec name -> the link quantity it adds to the regressor
+EXTRAS = {"rotor_inertia": "ia", "viscous": "fv", "coulomb": "fc"}
+
+def _number(path, key, value, constants) -> float:
+    if isinstance(value, bool):
+        raise SpecError(path, key, f"expected a number, got {value!r}")
+    if isinstance(value, (int, float)):
+        out = float(value)
+    else:
+        symbols = {c: sp.Symbol(c, real=True) for c in constants}
+        expr = parse_expression(path, key, value, symbols)
+        expr = expr.subs({sp.Symbol(c, real=True): v for c, v in constants.items()})
+        if expr.free_symbols:
+            raise SpecError(path, key, f"{value!r} must evaluate to a number")
+        out = float(expr)
+    if not math.isfinite(out) or abs(out) > 1e12:
+        raise SpecError(path, key, f"must be a finite number of sensible size, got {out!r}")
+    return untrusted.check_real(SpecError, path, key, out)
+
+def _vector(path, key, value, size, constants):
+    if not isinstance(value, list) or len(value) != size:
+        raise SpecError(path, key, f"expected a list of {size} numbers")
+    return [_number(path, f"{key}[{i}]", v, constants) for i, v in enumerate(value)]

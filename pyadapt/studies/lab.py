@@ -18,15 +18,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .controller import Measurement, Reference
-from .craig import Craig, CraigConfig
-from .ekf import EKF, EKFConfig
-from .labtwin import LabTwin, TwinConfig
-from .lee_khalil import LeeKhalil, LeeKhalilConfig
-from .metrics import highpass_rms
-from .model import load_robot
-from .runner import run_parallel
-from .trajectories import Warshaw
+from pyadapt.controllers.base import Measurement, Reference
+from pyadapt.controllers.craig import Craig, CraigConfig
+from pyadapt.controllers.ekf import EKF, EKFConfig
+from pyadapt.sim.labtwin import LabTwin, TwinConfig
+from pyadapt.controllers.lee_khalil import LeeKhalil, LeeKhalilConfig
+from pyadapt.metrics import highpass_rms
+from pyadapt.model import load_robot
+from pyadapt.studies.runner import run_parallel
+from pyadapt.trajectories import Warshaw
 
 TS = 2e-3
 GAINS = dict(kp=36.0, kv=12.0)
@@ -96,7 +96,7 @@ def run_lab(run: LabRun, backend="python"):
     rq, rqd, rqdd = Warshaw().evaluate(t)
     y0 = twin.resolver(s)
     if backend == "c":
-        from .native import NativeController
+        from pyadapt.native.bindings import NativeController
         native = NativeController(model, ctrl, TS)
         native.reset(y0, Reference(rq[0], rqd[0], rqdd[0]))
     else:
@@ -310,7 +310,7 @@ def departures(by):
 
 
 def write_lab_report(out: Path, records, runs, backend, total_s, duration):
-    from .plots import overlay_errors, run_figures_lab
+    from pyadapt.studies.plots import overlay_errors, run_figures_lab
 
     by = {m["id"]: m for m in records}
     figs = out / "figures"
@@ -329,7 +329,7 @@ def write_lab_report(out: Path, records, runs, backend, total_s, duration):
          f"Backend {backend}; adaptive phase {duration:g} s after a 3 s PD phase; wall time "
          f"{total_s:.0f} s. Rerun: `pyadapt reproduce --experiments"
          f"{' --backend c' if backend == 'c' else ''}`.", "",
-         "## The twin (all effects switchable, `pyadapt/labtwin.py`)", "",
+         "## The twin (all effects switchable, `pyadapt/sim/labtwin.py`)", "",
          "- Carleton model with the bundled (assumed) θ = [0.35, 0.15, 0.07]; motor rotor inertia "
          "[0.05, 0.03] kg m² coupled to each link by a structural mode at [75, 60] Hz, ζ = 0.02 "
          "(well above the ≈1 Hz closed loop); viscous 0.02 Nm s/rad and Coulomb 0.08 Nm friction on "
@@ -388,7 +388,7 @@ def reproduce_experiments(out, backend="python", quick=False, workers=None, prog
     if not quick:
         runs += sensitivity_runs()
     if backend == "c":
-        from .native import load_model_lib
+        from pyadapt.native.bindings import load_model_lib
         load_model_lib("carleton")
     t0 = time.perf_counter()
     results = run_parallel(_job, [(r, backend) for r in runs], workers, progress, "experiments")

@@ -38,14 +38,13 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from .experiment import load_experiment
-from .status import PA_OK, PA_WARN_COVARIANCE, status_counts
+from pyadapt.studies.experiment import load_experiment
+from pyadapt.status import PA_OK, PA_WARN_COVARIANCE, status_counts
 
-EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+from pyadapt.paths import EXPERIMENTS
 ROBOTS = ("planar2", "carleton", "arm3", "ur5")
 CONTROLLERS = ("lee-khalil", "craig", "ekf")
 KINDS = {"nan": math.nan, "+inf": math.inf, "-inf": -math.inf, "+1e300": 1e300,
@@ -81,7 +80,7 @@ class Episode:
 
 
 def fault_arrays(kind, start_step, samples, steps, n, joints="0"):
-    """(fault, hold) arrays (steps x n) of one episode for pyadapt.simulate."""
+    """(fault, hold) arrays (steps x n) of one episode for pyadapt.sim.simulate."""
     fault = np.zeros((steps, n))
     hold = np.zeros((steps, n), dtype=np.uint8)
     cols = slice(None) if joints == "all" else [int(joints)]
@@ -95,7 +94,7 @@ def fault_arrays(kind, start_step, samples, steps, n, joints="0"):
 
 def guard_params(exp, model):
     """The campaign's gate settings for one experiment (module docstring)."""
-    from .trajectories import make_trajectory
+    from pyadapt.trajectories import make_trajectory
 
     t = np.linspace(0.0, exp.duration, 2001)
     q_d = make_trajectory(exp.trajectory, model.n).evaluate(t)[0]
@@ -119,8 +118,8 @@ def episode_experiment(ep: Episode, longest: int):
 
 def run_episode(ep: Episode, longest: int = max(DURATIONS), backend="c"):
     """Simulate one episode; returns (SimResult, experiment, model)."""
-    from .simulate import simulate
-    from .trajectories import make_trajectory
+    from pyadapt.sim.simulate import simulate
+    from pyadapt.trajectories import make_trajectory
 
     exp, model = episode_experiment(ep, longest)
     steps = int(round(exp.duration / exp.Ts))

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controller import (Controller, Measurement, Reference, check_theta0, parameter_scale,
+from pyadapt.controllers.base import (Controller, Measurement, Reference, check_theta0, parameter_scale,
                          per_item, renamed_keys, saturate)
 
 

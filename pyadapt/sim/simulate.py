@@ -4,7 +4,7 @@ Plant: Eq. (1) with the spec's true parameters, qdd = M^-1 (T - C qd - G), integ
 the applied torque is saturated at the spec's actuator limits (`[limits] torque`), and
 controllers are given that applied torque.
 
-Modes (see pyadapt.controller for the controller side):
+Modes (see pyadapt.controllers.base for the controller side):
 * ``sampled``: every Ts the position is measured, the controller computes T_k (held, zero-order
   hold) and advances its state by one RK4 step with inputs held; the plant is integrated over
   the sample with ``plant_substeps`` RK4 steps.
@@ -15,13 +15,13 @@ Modes (see pyadapt.controller for the controller side):
 
 A run stops early and is marked diverged when the tracking error exceeds
 ``divergence_error`` rad or the plant's state becomes non-finite (a controller fault does not
-stop it: the step's status is logged, see pyadapt.controller for the fault rules).
+stop it: the step's status is logged, see pyadapt.controllers.base for the fault rules).
 
-Sensor faults (`pyadapt.faults`) are two steps x n arrays applied to the measurement after the
+Sensor faults (`pyadapt.studies.faults`) are two steps x n arrays applied to the measurement after the
 noise, identically in both backends: where ``hold`` is set the previous sample's y_i repeats,
 elsewhere ``fault`` is added (NaN, +-Inf and huge values pass through).
 
-A plant change (``theta_switch = (k, theta_after)``, e.g. a payload, `pyadapt.payload`) makes the
+A plant change (``theta_switch = (k, theta_after)``, e.g. a payload, `pyadapt.sim.payload`) makes the
 plant run at theta_after from sample k on (the step from t_k to t_k+1 included), identically in
 both backends; the controller is not told.
 """
@@ -31,9 +31,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .controller import Measurement, Reference, saturate
-from .divergence import c_stop_reason, failed_step_reason, stop_reason
-from .integrate import rk4_step
+from pyadapt.controllers.base import Measurement, Reference, saturate
+from pyadapt.sim.divergence import c_stop_reason, failed_step_reason, stop_reason
+from pyadapt.integrate import rk4_step
 
 
 @dataclass
@@ -62,7 +62,7 @@ class SimResult:
     status: np.ndarray = field(default_factory=lambda: np.zeros(0, int))  # every step's status
     outliers: int = 0            # samples with a rejected joint
     recoveries: int = 0          # re-initialisations from the measurement
-    diverged_reason: str | None = None   # what stopped the run (pyadapt.divergence)
+    diverged_reason: str | None = None   # what stopped the run (pyadapt.sim.divergence)
 
     @property
     def error(self):
@@ -245,7 +245,7 @@ def simulate(model, controller, trajectory, sensor, cfg: SimConfig, theta_plant=
 def _simulate_c(model, controller, trajectory, sensor, cfg, theta_plant, q0, real, faults=None,
                 theta_switch=None):
     """simulate() on the C core: same reference, same noise sequence, same logs."""
-    from .native import NativeController
+    from pyadapt.native.bindings import NativeController
 
     if cfg.mode != "sampled":
         raise ValueError("the C core implements the sampled mode only")

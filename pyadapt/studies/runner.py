@@ -3,7 +3,7 @@
 A *run* is a plain dict (picklable, so any Dask worker can take it): the experiment as a dict
 (the keys of an experiment file, `robot` a bundled name or an absolute spec path) plus
 overrides — `theta0` (initial estimates), `seed`, trajectory and noise tables. `run_closed_loop`
-executes it with the generated C core (`pyadapt.native`: the whole sampled loop, plant
+executes it with the generated C core (`pyadapt.native.bindings`: the whole sampled loop, plant
 included, in one call, without logging the controller state) and returns scalar metrics.
 
 `Runner` submits runs to a Dask cluster: a `LocalCluster` of worker processes on this machine
@@ -27,8 +27,8 @@ from multiprocessing import Pool
 
 import numpy as np
 
-from .experiment import Experiment, ExperimentError, validate
-from .metrics import highpass_rms
+from pyadapt.studies.experiment import Experiment, ExperimentError, validate
+from pyadapt.metrics import highpass_rms
 
 WAIT_FOR_WORKERS = 60   # s: an existing scheduler must have a worker by then
 EXPERIMENT_KEYS = ("robot", "controller", "mode", "duration", "Ts", "plant_substeps", "seed",
@@ -51,7 +51,7 @@ def _reference(trajectory: str, n: int, steps: int, Ts: float) -> np.ndarray:
     """[q_d, qd_d, qdd_d] at the steps + 1 samples (read-only): kept per process, as a study's
     runs share a few trajectories and evaluating the prefiltered reference was a third of a
     run's time (45 of 137 ms per 60 s arm3 run)."""
-    from .trajectories import make_trajectory
+    from pyadapt.trajectories import make_trajectory
 
     t = np.arange(steps + 1) * Ts
     ref = np.concatenate(make_trajectory(json.loads(trajectory), n).evaluate(t), axis=1)
@@ -65,8 +65,8 @@ def run_closed_loop(run: dict) -> dict:
     10 Hz, second half), hf_rel (mean of torque_hf_rms / torque scale), saturation (fraction of
     samples with a joint at its torque limit), status_events (steps whose status was not PA_OK:
     an error, a rejected sample or the covariance warning), diverged, diverged_at, seconds (wall time)."""
-    from .controller import Reference
-    from .native import NativeController
+    from pyadapt.controllers.base import Reference
+    from pyadapt.native.bindings import NativeController
 
     t0 = time.perf_counter()
     exp = experiment_from_dict(run["experiment"])
@@ -85,7 +85,7 @@ def run_closed_loop(run: dict) -> dict:
     native = NativeController(model, controller, exp.Ts)
     native.reset(rq[0].copy(), Reference(rq[0], rqd[0], rqdd[0]))
     noise, lsb = None, 0.0
-    if sensor.kind == "uniform":   # the draws of pyadapt.simulate, in the same order
+    if sensor.kind == "uniform":   # the draws of pyadapt.sim.simulate, in the same order
         noise = np.array([sensor.measure(np.zeros(model.n)) for _ in range(steps)])
     elif sensor.kind == "quantize":
         lsb = sensor.lsb
@@ -141,13 +141,13 @@ def study_settings(path, table_name: str, defaults: dict) -> dict:
 
 
 def _controller_classes(name):
-    from .experiment import CONTROLLERS
+    from pyadapt.studies.experiment import CONTROLLERS
     return CONTROLLERS[name]
 
 
 def check_c_experiment(exp: Experiment):
     """The studies run the C core: sampled mode, output-feedback controllers."""
-    from .experiment import c_supported
+    from pyadapt.studies.experiment import c_supported
     if exp.mode != "sampled":
         raise ExperimentError(exp.source, "mode", "studies run the C core: mode must be 'sampled'")
     if not c_supported(exp):

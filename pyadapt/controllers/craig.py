@@ -6,7 +6,7 @@ Linear observer per joint, Eq. (17), driven by the measured position y and by v 
     q_hat'    = qdot_hat + K1 (y - q_hat)
     qdot_hat' = v        + K2 (y - q_hat)
 The acceleration estimate is "a copy of the qdot_hat' term": qdd_hat = v + K2 (y - q_hat).
-While a joint's sample is rejected by the gate (pyadapt.controller) its qdot_hat' is the model's
+While a joint's sample is rejected by the gate (pyadapt.controllers.base) its qdot_hat' is the model's
 acceleration under the applied torque, M^-1(q_hat, theta_hat) (T - h), instead of v.
 
 Control, Eqs. (13)-(14), with the observer's estimates (the arguments of C^ are unstated in the
@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controller import (Controller, check_theta0, parameter_scale, per_item, renamed_keys,
+from pyadapt.controllers.base import (Controller, check_theta0, parameter_scale, per_item, renamed_keys,
                          servo_acceleration)
 
 

@@ -17,7 +17,7 @@ duration = 10.0                  # s per run (default: the experiment's)
 success_error = 0.05             # a run succeeds: no divergence, no error status, rms below
 ```
 
-Every run goes to the Dask runner (`pyadapt.runner`). Writes `runs.csv` (one row per run:
+Every run goes to the Dask runner (`pyadapt.studies.runner`). Writes `runs.csv` (one row per run:
 factor levels, metrics, success), `summary.json` (success rate and median rms error per level
 of each factor) and `success_by_factor.png`, `error_by_factor.png`.
 """
@@ -32,9 +32,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .experiment import ExperimentError, load_experiment
-from .payload import supported as payload_supported
-from .runner import (Runner, check_c_experiment, experiment_to_dict, run_closed_loop,
+from pyadapt.studies.experiment import ExperimentError, load_experiment
+from pyadapt.sim.payload import supported as payload_supported
+from pyadapt.studies.runner import (Runner, check_c_experiment, experiment_to_dict, run_closed_loop,
                      study_settings)
 
 FACTORS = ("initial_error", "encoder_bits", "amplitude", "seeds", "payload")
@@ -92,7 +92,7 @@ def design(s: dict, exp, model) -> tuple[list, list]:
 
 
 def make_run(base: dict, model, point: dict, s: dict, index: int) -> dict:
-    from .tune import trial_runs
+    from pyadapt.studies.tune import trial_runs
 
     e = dict(base)
     if e["noise"].get("kind", "none") == "none":

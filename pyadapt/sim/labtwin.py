@@ -25,9 +25,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .controller import per_item
-from .integrate import rk4_step
-from .model import chol_solve, cholesky
+from pyadapt.controllers.base import per_item
+from pyadapt.integrate import rk4_step
+from pyadapt.model import chol_solve, cholesky
 
 
 @dataclass

@@ -11,12 +11,12 @@ plant_substeps = 1            # plant RK4 steps per sample
 seed = 1                      # measurement-noise seed
 [trajectory]                  # pyadapt.trajectories.make_trajectory
 kind = "square"
-[noise]                       # pyadapt.measurement.PositionSensor
+[noise]                       # pyadapt.sim.measurement.PositionSensor
 kind = "uniform"              # none | uniform | quantize
 bits = 12
 [params]                      # fields of the controller's config dataclass
 gamma = 1.0
-[payload]                     # optional, pyadapt.payload: the plant (only) picks up a point mass
+[payload]                     # optional, pyadapt.sim.payload: the plant (only) picks up a point mass
 link = "q3"                   # joint name: the body that joint moves carries it
 mass = 2.0                    # kg
 offset = [0.0, 0.0, 0.05]     # m, in that body's frame (default: its origin)
@@ -34,16 +34,16 @@ from pathlib import Path
 
 from modelgen import config_schema, untrusted
 
-from .baselines import ComputedTorque, ComputedTorqueConfig
-from .budget import check_run
-from .controller import INTEGRATORS, RENAMED
-from .craig import Craig, CraigConfig
-from .ekf import EKF, EKFConfig
-from .lee_khalil import LeeKhalil, LeeKhalilConfig
-from .measurement import PositionSensor
-from .model import ROBOTS_DIR, load_robot
-from .simulate import SimConfig
-from .trajectories import make_trajectory
+from pyadapt.controllers.baselines import ComputedTorque, ComputedTorqueConfig
+from pyadapt.studies.budget import check_run
+from pyadapt.controllers.base import INTEGRATORS, RENAMED
+from pyadapt.controllers.craig import Craig, CraigConfig
+from pyadapt.controllers.ekf import EKF, EKFConfig
+from pyadapt.controllers.lee_khalil import LeeKhalil, LeeKhalilConfig
+from pyadapt.sim.measurement import PositionSensor
+from pyadapt.model import ROBOTS_DIR, load_robot
+from pyadapt.sim.simulate import SimConfig
+from pyadapt.trajectories import make_trajectory
 
 CONTROLLERS = {
     "lee-khalil": (LeeKhalil, LeeKhalilConfig),
@@ -106,8 +106,8 @@ class Experiment:
                          divergence_error=self.divergence_error, log_every=log_every)
 
     def payload_spec(self):
-        """The validated [payload] as a pyadapt.payload.Payload, or None."""
-        from .payload import Payload
+        """The validated [payload] as a pyadapt.sim.payload.Payload, or None."""
+        from pyadapt.sim.payload import Payload
 
         if self.payload is None:
             return None
@@ -116,7 +116,7 @@ class Experiment:
 
     def plant_switch(self, model):
         """(k, theta_after) of the payload for simulate(theta_switch=...), or None."""
-        from .payload import payload_delta, switch_step
+        from pyadapt.sim.payload import payload_delta, switch_step
 
         spec = self.payload_spec()
         if spec is None:
@@ -264,7 +264,7 @@ def validate(exp: Experiment) -> Experiment:
 
 def _check_payload(exp: Experiment, model) -> dict:
     """The [payload] table, checked against the robot (names the key at fault)."""
-    from .payload import PayloadError, payload_delta
+    from pyadapt.sim.payload import PayloadError, payload_delta
 
     path, table = exp.source, exp.payload
     if not isinstance(table, dict):
@@ -333,8 +333,8 @@ def c_supported(exp: Experiment) -> bool:
 def run_experiment(exp: Experiment, backend: str = "python", progress: bool = False,
                    log_every: int = 1):
     """Simulate one experiment; returns (SimResult, metrics dict)."""
-    from .metrics import run_metrics
-    from .simulate import simulate
+    from pyadapt.metrics import run_metrics
+    from pyadapt.sim.simulate import simulate
 
     if backend not in ("python", "c"):
         raise ExperimentError(exp.source, "backend", f"expected 'python' or 'c', got {backend!r}")
@@ -350,7 +350,7 @@ def run_experiment(exp: Experiment, backend: str = "python", progress: bool = Fa
                       progress=progress, backend=backend, theta_switch=exp.plant_switch(model))
     metrics = run_metrics(result, model)
     if exp.payload is not None:
-        from .payload import payload_metrics
+        from pyadapt.sim.payload import payload_metrics
         metrics["payload"] = payload_metrics(result, exp.payload_spec(), model)
     return result, metrics
 
@@ -361,7 +361,7 @@ def write_outputs(outdir, exp: Experiment, result, metrics, figures=True):
 
     import numpy as np
 
-    from .plots import run_figures
+    from pyadapt.studies.plots import run_figures
 
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)

@@ -6,13 +6,13 @@ import json
 import statistics
 from pathlib import Path
 
-from .experiment import ExperimentError
+from pyadapt.studies.experiment import ExperimentError
 
 CONTROLLERS = ("lee-khalil", "craig", "ekf")
 
 
 def cmd_gains(args) -> int:
-    from .gains import (dump_toml, experiment_dict, format_gains, resolve_robot, robot_gains,
+    from pyadapt.studies.gains import (dump_toml, experiment_dict, format_gains, resolve_robot, robot_gains,
                         robot_reference)
 
     if args.duration <= 0:
@@ -34,8 +34,8 @@ def cmd_gains(args) -> int:
         files.append(out)
     print("experiment file(s): " + ", ".join(str(f) for f in files))
     if args.check:
-        from .experiment import load_experiment
-        from .runner import experiment_to_dict, run_closed_loop
+        from pyadapt.studies.experiment import load_experiment
+        from pyadapt.studies.runner import experiment_to_dict, run_closed_loop
         print(f"closed loop in C, {args.duration:g} s each:")
         for c, f in zip(controllers, files):   # the written files, as `pyadapt simulate` reads them
             res = run_closed_loop({"experiment": experiment_to_dict(load_experiment(f))})
@@ -43,7 +43,7 @@ def cmd_gains(args) -> int:
                   f"rms error {res['rms_error']:.3g} peak {res['peak_error']:.3g} "
                   f"torque HF/limit {res['hf_rel']:.3g} saturation {res['saturation']:.3g}")
     if args.lab:
-        from .labgains import compare, format_rows, load_tuned
+        from pyadapt.studies.labgains import compare, format_rows, load_tuned
         if model.name != "carleton":
             raise ExperimentError("--lab", None, "the lab twin is of the Carleton robot")
         rows = compare({c: gs.experiment_params(c) for c in controllers},
@@ -54,7 +54,7 @@ def cmd_gains(args) -> int:
 
 
 def cmd_tune(args) -> int:
-    from .tune import speedups, throughput, tune
+    from pyadapt.studies.tune import speedups, throughput, tune
 
     out = Path(args.out or Path("out") / "tune" / Path(args.experiment).stem)
     if args.trials is not None and args.trials < 1:
@@ -85,7 +85,7 @@ def cmd_tune(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from .sweep import sweep
+    from pyadapt.studies.sweep import sweep
 
     out = Path(args.out or Path("out") / "sweep" / Path(args.experiment).stem)
     summary = sweep(args.experiment, out, scheduler=args.scheduler, workers=args.workers,
@@ -106,7 +106,7 @@ def add_parsers(sub):
     g.add_argument("--duration", type=float, default=30.0, help="run length in the file, s")
     g.add_argument("--check", action="store_true", help="also run each file in C and report")
     g.add_argument("--lab", action="store_true", help="carleton: compare with the paper's "
-                   "hand-tuned gains on the lab twin (pyadapt/labgains.py)")
+                   "hand-tuned gains on the lab twin (pyadapt/studies/labgains.py)")
     g.add_argument("--tuned", nargs="*", help="with --lab: `pyadapt tune` output folders")
     g.add_argument("--lab-duration", type=float, default=150.0, help="with --lab: s")
     g.set_defaults(func=cmd_gains)

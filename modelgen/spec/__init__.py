@@ -3,7 +3,9 @@
 A spec is a TOML file. `load_spec` parses it, validates every key and returns a `Spec`.
 Every problem raises `SpecError` naming the file, the key and what is wrong; nothing is
 written anywhere by loading. The model kinds are listed in `MODEL_KINDS`; the `[model]` of
-kinds "serial" and "urdf" is loaded by `modelgen.serial_spec`.
+kinds "serial" and "urdf" is loaded by `modelgen.spec.serial` (with `dh` and
+`urdf`), that of kind "mass-matrix" by `modelgen.spec.mass_matrix`; `common` holds the shared
+field parsing.
 """
 from __future__ import annotations
 
@@ -13,16 +15,13 @@ from pathlib import Path
 
 import sympy as sp
 
-from . import untrusted
-from .errors import SpecError
-from .spec_common import (  # noqa: F401  (re-exported: modelgen.spec is the public entry)
-    NAME_RE, SYMBOL_RE, EXPRESSION_FUNCTIONS, RESERVED_NAMES, Parameter,
-    _is_number, _finite_number, _unknown_keys, DERIVED_NAME_RE, MAX_EXPONENT,
-    _identifier, _check_numbers, expanded_terms, parse_expression)
+from .. import untrusted
+from ..errors import SpecError
+from .common import NAME_RE, Parameter, _finite_number, _identifier, _unknown_keys
+from .mass_matrix import _load_mass_matrix_model, _load_parameters
 
 TOP_LEVEL_KEYS = {"name", "description", "joints", "model", "parameters", "constants", "limits",
                   "sensors"}
-PARAMETER_KEYS = {"true", "initial", "bounds", "description"}
 LIMIT_KEYS = {"torque", "position"}
 
 
@@ -64,69 +63,7 @@ class Spec:
             return ("revolute",) * self.n
         return tuple(b.type for b in self.chain.bodies)
 
-
-def _load_mass_matrix_model(path, model: dict, joints, symbols) -> dict:
-    _unknown_keys(path, "model", model, {"kind", "mass_matrix", "potential"})
-    if "mass_matrix" not in model:
-        raise SpecError(path, "model.mass_matrix", "missing required key")
-    rows = model["mass_matrix"]
-    n = len(joints)
-    if not isinstance(rows, list) or not all(isinstance(r, list) for r in rows):
-        raise SpecError(path, "model.mass_matrix", "expected a list of rows (list of lists of strings)")
-    if len(rows) != n:
-        raise SpecError(path, "model.mass_matrix",
-                        f"has {len(rows)} rows but there are {n} joints")
-    matrix = []
-    for i, row in enumerate(rows):
-        if len(row) != n:
-            raise SpecError(path, f"model.mass_matrix[{i}]",
-                            f"has {len(row)} entries but there are {n} joints")
-        matrix.append(tuple(parse_expression(path, f"model.mass_matrix[{i}][{j}]", e, symbols)
-                            for j, e in enumerate(row)))
-    for i in range(n):
-        for j in range(i + 1, n):
-            if sp.simplify(matrix[i][j] - matrix[j][i]) != 0:
-                raise SpecError(path, f"model.mass_matrix[{i}][{j}]",
-                                f"M is not symmetric: M[{i}][{j}] = {matrix[i][j]} but "
-                                f"M[{j}][{i}] = {matrix[j][i]}")
-    potential = parse_expression(path, "model.potential", model.get("potential", "0"), symbols)
-    return {"mass_matrix": tuple(matrix), "potential": potential}
-
-
 MODEL_KINDS = ("mass-matrix", "serial", "urdf")
-
-
-def _load_parameters(path, table) -> tuple[Parameter, ...]:
-    if not isinstance(table, dict) or not table:
-        raise SpecError(path, "parameters", "expected at least one [parameters.<name>] table")
-    params = []
-    for name, entry in table.items():
-        key = f"parameters.{name}"
-        _identifier(path, key, name)
-        if not isinstance(entry, dict):
-            raise SpecError(path, key, "expected a table with keys true, initial, bounds")
-        _unknown_keys(path, key, entry, PARAMETER_KEYS)
-        if not isinstance(entry.get("description", ""), str):
-            raise SpecError(path, f"{key}.description", "expected a string")
-        for required in ("true", "initial", "bounds"):
-            if required not in entry:
-                raise SpecError(path, f"{key}.{required}", "missing required key")
-        true = _finite_number(path, f"{key}.true", entry["true"])
-        initial = _finite_number(path, f"{key}.initial", entry["initial"])
-        bounds = entry["bounds"]
-        if not isinstance(bounds, list) or len(bounds) != 2:
-            raise SpecError(path, f"{key}.bounds", "expected a list of two numbers [a, b]")
-        lo = _finite_number(path, f"{key}.bounds[0]", bounds[0])
-        hi = _finite_number(path, f"{key}.bounds[1]", bounds[1])
-        if not lo < hi:
-            raise SpecError(path, f"{key}.bounds", f"lower bound {lo} must be below upper bound {hi}")
-        if not lo <= initial <= hi:
-            raise SpecError(path, f"{key}.initial", f"{initial} lies outside its bounds [{lo}, {hi}]")
-        if not lo <= true <= hi:
-            raise SpecError(path, f"{key}.true", f"{true} lies outside its bounds [{lo}, {hi}]")
-        params.append(Parameter(name, true, initial, (lo, hi)))
-    return tuple(params)
-
 
 def _joint_names(path, joints) -> tuple:
     if not isinstance(joints, list) or not joints:
@@ -138,7 +75,6 @@ def _joint_names(path, joints) -> tuple:
         dup = next(j for j in joints if joints.count(j) > 1)
         raise SpecError(path, "joints", f"duplicate joint name {dup!r}")
     return joints
-
 
 def load_spec(path) -> Spec:
     """Load and validate a robot spec; raises SpecError on any problem."""
@@ -195,7 +131,7 @@ def load_spec(path) -> Spec:
     if kind == "mass-matrix":
         parameters = _load_parameters(path, data["parameters"])
     else:
-        from .serial_spec import load_serial_model
+        from .serial import load_serial_model
 
         model_fields, joints, parameters = load_serial_model(
             path, kind, model, joints, constants, data.get("parameters", {}))
@@ -233,7 +169,7 @@ def load_spec(path) -> Spec:
         if all(e is not None for e in efforts):   # URDF <limit effort>
             torque_limit = tuple(efforts)
 
-    from .gains import load_position_limit, load_sensors
+    from ..gains import load_position_limit, load_sensors
     position_limit = load_position_limit(path, limits.get("position"), joints,
                                          model_fields.get("chain"))
     sensors = load_sensors(path, data.get("sensors", {}))

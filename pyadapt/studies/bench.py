@@ -15,13 +15,13 @@ import time
 
 import numpy as np
 
-from .controller import INTEGRATORS
-from .craig import Craig, CraigConfig
-from .ekf import EKF, EKFConfig
-from .lee_khalil import LeeKhalil, LeeKhalilConfig
-from .measurement import PositionSensor
-from .model import load_robot
-from .trajectories import SquareWave, Warshaw
+from pyadapt.controllers.base import INTEGRATORS
+from pyadapt.controllers.craig import Craig, CraigConfig
+from pyadapt.controllers.ekf import EKF, EKFConfig
+from pyadapt.controllers.lee_khalil import LeeKhalil, LeeKhalilConfig
+from pyadapt.sim.measurement import PositionSensor
+from pyadapt.model import load_robot
+from pyadapt.trajectories import SquareWave, Warshaw
 
 ROBOTS = ("planar2", "carleton")
 CONTROLLERS = ("lee-khalil", "craig", "ekf")
@@ -69,8 +69,8 @@ def step_times(robot, controller, real="double", steps=1_000_000, setup=None, bi
                integrator="rk4", extra_cflags=()):
     """Per-step C times, replaying the controller's own closed loop (`setup`: paper_setup or
     experiment_setup; positions quantised to `bits`)."""
-    from .controller import Reference
-    from .native import NativeController, build_label
+    from pyadapt.controllers.base import Reference
+    from pyadapt.native.bindings import NativeController, build_label
 
     model, ctrl, traj, Ts = with_integrator(setup or paper_setup, integrator)(robot, controller)
     t = np.arange(steps + 1) * Ts
@@ -91,7 +91,7 @@ def step_times(robot, controller, real="double", steps=1_000_000, setup=None, bi
 
 
 def closed_loop_times(robot, controller, seconds=100.0, python_seconds=100.0, setup=None):
-    from .simulate import SimConfig, simulate
+    from pyadapt.sim.simulate import SimConfig, simulate
 
     model, ctrl, traj, Ts = (setup or paper_setup)(robot, controller)
     sensor = PositionSensor("quantize")
@@ -99,8 +99,8 @@ def closed_loop_times(robot, controller, seconds=100.0, python_seconds=100.0, se
     simulate(model, ctrl, traj, sensor, SimConfig(Ts=Ts, duration=seconds), backend="c")
     c_total = time.perf_counter() - t0
     # the C call alone (reference and logs prepared outside)
-    from .controller import Reference
-    from .native import NativeController
+    from pyadapt.controllers.base import Reference
+    from pyadapt.native.bindings import NativeController
     steps = int(round(seconds / Ts))
     tt = np.arange(steps + 1) * Ts
     rq, rqd, rqdd = traj.evaluate(tt)
@@ -124,15 +124,15 @@ def any_setup(robot: str, controller: str):
     paper's gains for planar2 and carleton, else the bundled experiments/<robot>_<ctrl>.toml
     where there is one, else the robot's model-based starting gains (`pyadapt gains`) on its
     default trajectory."""
-    from .model import REPO_ROOT
-    from .trajectories import make_trajectory
+    from pyadapt.paths import REPO_ROOT
+    from pyadapt.trajectories import make_trajectory
 
     if robot in ROBOTS:
         return paper_setup(robot, controller)
     if (REPO_ROOT / "experiments" / f"{robot}_{controller.replace('-', '_')}.toml").is_file():
         return experiment_setup(robot, controller)
-    from .experiment import Experiment, validate
-    from .gains import experiment_dict
+    from pyadapt.studies.experiment import Experiment, validate
+    from pyadapt.studies.gains import experiment_dict
 
     ref, model, gs = _robot_gains(robot)
     data = experiment_dict(model, gs, controller, ref)
@@ -145,7 +145,7 @@ def any_setup(robot: str, controller: str):
 def _robot_gains(robot: str):
     """(spec reference, model, GainSet) of a robot's model-based gains, once per process: a
     bench run sets each of its controllers up several times."""
-    from .gains import resolve_robot, robot_gains
+    from pyadapt.studies.gains import resolve_robot, robot_gains
 
     ref = resolve_robot(robot, "--robot")
     return (ref, *robot_gains(ref))
@@ -155,7 +155,7 @@ def run_bench(steps=1_000_000, python_seconds=100.0, robots=ROBOTS, reals=("doub
               progress=True, march=None):
     """Step times (both integrators, both real types; with `march` also the -march=<march>
     build, in the same run), closed loop C vs Python, discrete vs RK4 accuracy, op counts."""
-    from .native import generated_for, march_flags
+    from pyadapt.native.bindings import generated_for, march_flags
 
     builds = [()] + ([march_flags(march)] if march else [])
     models = {r: any_setup(r, CONTROLLERS[0])[0] for r in robots}   # bad input fails first
@@ -184,7 +184,7 @@ def integrator_accuracy(robot, controller, seconds=None, setup=None):
     difference relative to the RK4 run's RMS torque, and the final parameter estimates' largest
     relative difference (base parameters a run does not excite may wander apart in either).
     `seconds`: the paper's run length for planar2 (100 s), else 30 s."""
-    from .simulate import SimConfig, simulate
+    from pyadapt.sim.simulate import SimConfig, simulate
 
     seconds = seconds or (100.0 if robot == "planar2" else 30.0)
     runs = {}
@@ -256,7 +256,7 @@ def float_study(epsilons=(1e-3, 5e-4, 4e-4, 3e-4), seconds=20.0, Ts=1e-3):
     """Lee-Khalil on planar2 with 12-bit quantised positions: float vs double build of the C
     step at several eps (the observer gain 1/eps^2 magnifies rounding). Torque deviation over
     the first 2 s relative to each joint's peak torque, and the peak-error change."""
-    from .simulate import SimConfig, simulate
+    from pyadapt.sim.simulate import SimConfig, simulate
 
     model = load_robot("planar2")
     rows = []
@@ -286,9 +286,9 @@ SERIAL_TARGETS = {"panda_build_s": 60.0, "panda_ekf_step_us": 100.0, "ur5_id_flo
 
 def experiment_setup(robot: str, controller: str):
     """(model, controller, trajectory, Ts) of experiments/<robot>_<controller>.toml."""
-    from .experiment import load_experiment
-    from .model import REPO_ROOT
-    from .trajectories import make_trajectory
+    from pyadapt.studies.experiment import load_experiment
+    from pyadapt.paths import REPO_ROOT
+    from pyadapt.trajectories import make_trajectory
 
     exp = load_experiment(REPO_ROOT / "experiments" / f"{robot}_{controller.replace('-', '_')}.toml")
     model = exp.model()
@@ -303,7 +303,7 @@ def build_times(robot="panda", repeats=3):
     import sys
     import tempfile
 
-    from .model import ROBOTS_DIR
+    from pyadapt.model import ROBOTS_DIR
 
     code = ("import time, sys; t0 = time.perf_counter(); from modelgen.cli import main; "
             "rc = main(['build', sys.argv[1], '--out', sys.argv[2]]); "
@@ -327,7 +327,7 @@ def inverse_dynamics_comparison(robot="ur5", calls=200_000, repeats=7):
     boost.python argument conversion). The C kernel is also timed in a C loop."""
     import timeit
 
-    from .native import GENERATED, load_model_lib
+    from pyadapt.native.bindings import GENERATED, load_model_lib
 
     try:
         import pinocchio as pin
@@ -335,7 +335,7 @@ def inverse_dynamics_comparison(robot="ur5", calls=200_000, repeats=7):
         return {"robot": robot, "skipped": "Pinocchio (pip package `pin`) is not installed"}
     model = load_robot(robot)
     ffi, lib = load_model_lib(robot)
-    from .pinbench import pinocchio_model
+    from pyadapt.native.pinbench import pinocchio_model
     pmodel = pinocchio_model(robot)   # the spec's URDF, gravity and locks
     pdata = pmodel.createData()
     empty = pin.Model()
@@ -374,7 +374,7 @@ def inverse_dynamics_comparison(robot="ur5", calls=200_000, repeats=7):
 
 
 def run_serial_bench(steps=20_000, build_repeats=3, progress=True, march=None):
-    from .native import march_flags
+    from pyadapt.native.bindings import march_flags
 
     builds = [()] + ([march_flags(march)] if march else [])
     out = {"build": build_times("panda", build_repeats), "steps": []}

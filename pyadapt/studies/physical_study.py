@@ -15,20 +15,19 @@ sample (the EKF's at every 10th: LOG_EVERY).
 
 With `payload=True` (`pyadapt physical --payload`) the runs use the experiment files' own gains
 and encoders instead, and the plant (only) picks up PAYLOAD_KG on its last body at PAYLOAD_AT s
-(`[payload]`, pyadapt.payload): each row reports the time until the tracking error is back
+(`[payload]`, pyadapt.sim.payload): each row reports the time until the tracking error is back
 within 2x the pre-payload error and, for the physical set, the estimated added mass.
 """
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 import numpy as np
 
-from .experiment import load_experiment
-from .status import status_counts
+from pyadapt.studies.experiment import load_experiment
+from pyadapt.status import status_counts
 
-EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+from pyadapt.paths import EXPERIMENTS
 ROBOTS = ("ur5", "panda")
 CONTROLLERS = ("lee-khalil", "craig", "ekf")
 SETS = ("physical", "base")
@@ -60,10 +59,10 @@ def study_experiment(robot, controller, pset, duration, payload=False):
 
 def run_one(item):
     """One run on the C core; returns its row."""
-    from .metrics import mass_and_consistency
-    from .payload import payload_metrics
-    from .simulate import simulate
-    from .trajectories import make_trajectory
+    from pyadapt.metrics import mass_and_consistency
+    from pyadapt.sim.payload import payload_metrics
+    from pyadapt.sim.simulate import simulate
+    from pyadapt.trajectories import make_trajectory
 
     robot, controller, pset, duration, payload = item
     exp = study_experiment(robot, controller, pset, duration, payload)

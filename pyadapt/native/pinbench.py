@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .native import CFLAGS, CSRC, GENERATED, cache_dir
+from pyadapt.native.bindings import CFLAGS, CSRC, GENERATED, cache_dir
 
 BENCH_SRC = CSRC / "bench"
 ROBOTS = ("ur5", "panda")
@@ -97,7 +97,7 @@ def pinocchio_model(robot: str):
     """Pinocchio's model of a bundled URDF robot: the URDF, the spec's gravity and locks."""
     import pinocchio as pin
 
-    from .model import ROBOTS_DIR
+    from pyadapt.model import ROBOTS_DIR
     spec = ROBOTS_DIR / f"{robot}.toml"
     toml = tomllib.loads(spec.read_text())["model"]
     if toml.get("kind") != "urdf":
@@ -285,7 +285,7 @@ def against_pinocchio(robots=ROBOTS, kernels=tuple(COUNTERPARTS), repeats=5, cal
     """The comparison table's rows (see the module docstring)."""
     import pinocchio
 
-    from .model import load_robot
+    from pyadapt.model import load_robot
 
     callgrind = shutil.which("valgrind") is not None
     pin_exe = pinocchio_program()

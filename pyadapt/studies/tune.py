@@ -5,7 +5,7 @@ log space (each in [1/range, range]); the first trial is the experiment's own ga
 multipliers 1), so the reported factor is start / best. Trials are asked in fixed batches
 (`batch`, independent of the cluster size, so the same seed gives the same trials on any
 cluster), each trial's runs (trajectory amplitudes x seeds) go to the Dask runner
-(`pyadapt.runner`), and the results are told back in order.
+(`pyadapt.studies.runner`), and the results are told back in order.
 
 Objective of a trial: the mean over its runs of
 
@@ -34,7 +34,7 @@ saturation_weight = 10.0
 status_weight = 100.0
 divergence_penalty = 1000.0
 plant = "model"        # or "lab-twin": each trial is one run of the Carleton lab twin's
-                       # protocol (pyadapt.lab) for `duration`; its error band takes the place
+                       # protocol (pyadapt.studies.lab) for `duration`; its error band takes the place
                        # of rms_error (amplitudes and seeds do not apply)
 no_worse_than_start = ["hf_rel", "saturation"]   # optional: a trial worse than the start on
 constraint_penalty = 1000.0      # these pays constraint_penalty x its relative excess
@@ -59,8 +59,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .experiment import ExperimentError, load_experiment
-from .runner import (Runner, check_c_experiment, experiment_to_dict, run_closed_loop,
+from pyadapt.studies.experiment import ExperimentError, load_experiment
+from pyadapt.studies.runner import (Runner, check_c_experiment, experiment_to_dict, run_closed_loop,
                      study_settings)
 
 KNOBS = {
@@ -86,7 +86,7 @@ def apply_knobs(exp_dict: dict, model, x: dict) -> dict:
     p = dict(exp_dict["params"])
     n, Ts = model.n, exp_dict["Ts"]
     ctrl = exp_dict["controller"]
-    from .experiment import CONTROLLERS
+    from pyadapt.studies.experiment import CONTROLLERS
     cfg_default = CONTROLLERS[ctrl][1]()
 
     def get(key):   # the file's value or the config default; per-joint gains as arrays
@@ -249,7 +249,7 @@ def tune(path, out, scheduler=None, workers=2, trials=None, progress=True) -> di
         if model.name != "carleton":
             raise ExperimentError(path, "tune.plant", f"the lab twin is the Carleton robot's; "
                                   f"this experiment's robot is {model.name!r}")
-        from .labgains import run_twin
+        from pyadapt.studies.labgains import run_twin
         run_fn = run_twin
         s = {**s, "amplitudes": [1.0], "seeds": [int(exp.seed)]}   # one fixed protocol run
     out = Path(out)
@@ -308,7 +308,7 @@ def start_metrics(study) -> dict | None:
 def write_outputs(out, path, exp, base, model, study, knobs, s, wall, n_workers):
     from optuna.trial import TrialState
 
-    from .gains import dump_toml
+    from pyadapt.studies.gains import dump_toml
 
     trials = [t for t in study.trials if t.state == TrialState.COMPLETE]
     trials.sort(key=lambda t: t.number)
@@ -325,7 +325,7 @@ def write_outputs(out, path, exp, base, model, study, knobs, s, wall, n_workers)
     tuned = apply_knobs(base, model, {k: best.params[k] for k in knobs})
     tuned_file = {k: v for k, v in tuned.items() if k != "robot"}
     robot = base["robot"]
-    from .gains import robot_reference
+    from pyadapt.studies.gains import robot_reference
     tuned_file = {"description": f"tuned by pyadapt tune from {Path(path).name} "
                                  f"(objective {best.value:.4g}, start {start.value:.4g})",
                   "robot": robot_reference(robot, out / "best.toml"),
@@ -347,9 +347,9 @@ def write_outputs(out, path, exp, base, model, study, knobs, s, wall, n_workers)
 
 def c_initialiser(exp_dict: dict, controller: str) -> str:
     """A C function setting every field of the tuned config (the generated struct's fields,
-    read back from the cffi struct `pyadapt.native` would pass to *_init)."""
-    from .native import _c_config, load_model_lib
-    from .runner import experiment_from_dict
+    read back from the cffi struct `pyadapt.native.bindings` would pass to *_init)."""
+    from pyadapt.native.bindings import _c_config, load_model_lib
+    from pyadapt.studies.runner import experiment_from_dict
 
     exp = experiment_from_dict(exp_dict)
     model = exp.model()

@@ -14,7 +14,7 @@ Control, Eqs. (13)-(14), with the filter's estimates:
 
 State z = [x_hat (2n+p), P (row-major, (2n+p)^2)]. After every step P is replaced by (P + P^T)/2
 and theta_hat is clipped to its bounds (a projection of the estimate onto the box). A rejected
-measurement row (the gate of `pyadapt.controller`) carries no information: R^-1 = 0 there. The
+measurement row (the gate of `pyadapt.controllers.base`) carries no information: R^-1 = 0 there. The
 innovation gate accepts the rows when nu^T S^-1 nu <= gate_chi2 with nu = y - q_hat and
 S = P_qq + R / Ts (R / Ts: the per-sample variance of the intensity R). After every step P is
 checked for positive definiteness (PA_WARN_COVARIANCE, counted in cov_events); after more than
@@ -34,10 +34,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controller import (Controller, check_theta0, parameter_scale, per_item, renamed_keys,
+from pyadapt.controllers.base import (Controller, check_theta0, parameter_scale, per_item, renamed_keys,
                          servo_acceleration)
-from .model import chol_solve, cholesky
-from .status import PA_OK, PA_WARN_COVARIANCE
+from pyadapt.model import chol_solve, cholesky
+from pyadapt.status import PA_OK, PA_WARN_COVARIANCE
 
 
 @renamed_keys

@@ -20,9 +20,7 @@ import numpy as np
 
 from modelgen.config_schema import integer_fields
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-GENERATED = REPO_ROOT / "generated"
-CSRC = REPO_ROOT / "csrc"
+from pyadapt.paths import CSRC, GENERATED, cache_dir
 # -O3 vectorises the EKF covariance loops; PYADAPT_CFLAGS overrides the optimisation flags (the
 # strict-warning build of the generated C is tested separately); PYADAPT_MARCH=<cpu> adds
 # -march=<cpu> (e.g. x86-64-v3 for AVX2 + FMA, native): the extension then runs only on such CPUs
@@ -51,10 +49,6 @@ def build_label(extra_cflags: tuple = ()) -> str:
 
 _PROTOTYPE = re.compile(r"^(?:void|int) [a-z0-9_]+\(.*\);$")
 _DEFINE = re.compile(r"^#define ([A-Z0-9_]+) (\d+)\b")
-
-
-def cache_dir() -> Path:
-    return Path(os.environ.get("PYADAPT_CACHE", REPO_ROOT / "build" / "native"))
 
 
 _CFFI_BLOCK = re.compile(r"/\* cffi:begin \*/(.*?)/\* cffi:end \*/", re.S)
@@ -344,8 +338,8 @@ class NativeController:
         """The whole sampled closed loop in C; returns (completed, q, qd, tau, z, status) logs
         (z: every z_every-th sample, empty unless log_state) and sets `last_diverged`. fault
         (added to y) and hold (1: y repeats the previous sample) are steps x n sensor-fault
-        arrays (pyadapt.faults). theta_switch: None or (k, theta_after), the plant's parameters
-        from sample k on (a payload, pyadapt.payload)."""
+        arrays (pyadapt.studies.faults). theta_switch: None or (k, theta_after), the plant's parameters
+        from sample k on (a payload, pyadapt.sim.payload)."""
         n = self.n
         nz = len(self.c.z)
         z_every = max(1, int(z_every))

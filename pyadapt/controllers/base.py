@@ -20,7 +20,7 @@ With ``integrator = "discrete"`` the RK4 step is replaced by the controller's ``
 one evaluation of the model per sample. Lee-Khalil and Craig advance their linear observers by
 the exact zero-order-hold discretisation (`pyadapt.integrate.observer_zoh`: the stiff high-gain
 part is exact for any eps / Ts) with the model acceleration held, and theta by one Euler step;
-the EKF makes one measurement update and one prediction (`pyadapt.ekf`).
+the EKF makes one measurement update and one prediction (`pyadapt.controllers.ekf`).
 
 Fault rules of the output-feedback controllers (``guarded_step``; status codes in
 `pyadapt.status`), identical to the C core:
@@ -59,8 +59,8 @@ import numpy as np
 
 from modelgen.physical import body_ok, project
 
-from .integrate import observer_advance, observer_zoh, rk4_step
-from .status import HEADER, PA_ERR_INPUT, PA_ERR_STATE, PA_OK, PA_WARN_OUTLIER
+from pyadapt.integrate import observer_advance, observer_zoh, rk4_step
+from pyadapt.status import HEADER, PA_ERR_INPUT, PA_ERR_STATE, PA_OK, PA_WARN_OUTLIER
 
 
 @dataclass

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controller import Controller, per_item, renamed_keys, servo_acceleration
+from pyadapt.controllers.base import Controller, per_item, renamed_keys, servo_acceleration
 
 
 @renamed_keys
