@@ -7,7 +7,7 @@ CasADi and the URDF parser) are imported by the first use of `load_spec`, `deriv
 from .version import __version__
 from .errors import SpecError
 
-_LAZY = {"load_spec": "spec", "derive": "derivation", "build": "emit", "render": "emit"}
+_LAZY = {"load_spec": "specs", "derive": "derivation", "build": "emit", "render": "emit"}
 
 __all__ = ["SpecError", "load_spec", "derive", "build", "render", "__version__"]
 

@@ -40,7 +40,7 @@ def load_and_derive(path, budget):
     """Load, derive and check regularity within the time budget (SpecError naming the key of
     the stage that ran out)."""
     from .derivation import derive
-    from .spec import load_spec
+    from .specs import load_spec
 
     stage = "model"
     try:

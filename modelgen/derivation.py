@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import sympy as sp
 
 from .errors import SpecError
-from .spec import Spec
+from .specs import Spec
 
 
 @dataclass

@@ -23,7 +23,7 @@ from .physical import layout as physical_layout
 from .emit_build import cmake_lists, makefile
 from .derivation import Derivation, derive
 from .errors import SpecError
-from .spec import Spec
+from .specs import Spec
 from .untrusted import comment_text, file_label
 
 

@@ -9,7 +9,7 @@ starts with its own `#` comment header.
 from __future__ import annotations
 
 from .version import __version__
-from .spec import Spec
+from .specs import Spec
 from .untrusted import file_label
 
 STRICT = "-pedantic -Wall -Wextra -Werror -Wdouble-promotion -Wfloat-equal"

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from .config_schema import SCHEMAS
 from .physical import layout as physical_layout
-from .spec import Spec
+from .specs import Spec
 
 
 def _fields(real, schema, sizes, name) -> str:

@@ -8,7 +8,7 @@ import pytest
 from conftest import BUNDLED
 from modelgen.errors import SpecError
 from modelgen.gains import LK_RATE_TS, joint_ranges, parameter_scale
-from modelgen.spec import load_spec
+from modelgen.specs import load_spec
 from pyadapt.cli import main
 from pyadapt.controllers.base import parameter_scale as controller_scale
 from pyadapt.studies.experiment import load_experiment

@@ -15,7 +15,7 @@ import pytest
 
 from modelgen.cli import main as modelgen_main
 from modelgen.emit import render
-from modelgen.spec import load_spec
+from modelgen.specs import load_spec
 
 ROBOTS = Path(__file__).resolve().parents[1] / "robots"
 

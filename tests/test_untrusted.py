@@ -655,7 +655,7 @@ def test_expanded_terms_bounds_sympy_expand():
 
     import sympy as sp
 
-    from modelgen.spec.common import expanded_terms
+    from modelgen.specs.common import expanded_terms
 
     q1, q2, t = sp.symbols("q1 q2 t", real=True)
     atoms = [q1, q2, t, sp.cos(q1), sp.sin(q2), sp.Integer(2)]

@@ -1,5 +1,5 @@
 """`[model]` of kind "serial": a DH or modified-DH table, one `[[model.links]]` per joint
-(the keys are listed in modelgen/spec/serial.py)."""
+(the keys are listed in modelgen/specs/serial.py)."""
 from __future__ import annotations
 
 from ..chain import chain_from_dh, inertial_problem

@@ -1,5 +1,5 @@
 """`[model]` of kind "urdf": a URDF file (read by modelgen/urdf.py), its root..tip path and
-locked side joints (the keys are listed in modelgen/spec/serial.py)."""
+locked side joints (the keys are listed in modelgen/specs/serial.py)."""
 from __future__ import annotations
 
 import os

@@ -3,8 +3,8 @@
 A spec is a TOML file. `load_spec` parses it, validates every key and returns a `Spec`.
 Every problem raises `SpecError` naming the file, the key and what is wrong; nothing is
 written anywhere by loading. The model kinds are listed in `MODEL_KINDS`; the `[model]` of
-kinds "serial" and "urdf" is loaded by `modelgen.spec.serial` (with `dh` and
-`urdf`), that of kind "mass-matrix" by `modelgen.spec.mass_matrix`; `common` holds the shared
+kinds "serial" and "urdf" is loaded by `modelgen.specs.serial` (with `dh` and
+`urdf`), that of kind "mass-matrix" by `modelgen.specs.mass_matrix`; `common` holds the shared
 field parsing.
 """
 from __future__ import annotations
