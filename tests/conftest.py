@@ -3,6 +3,28 @@ import pytest
 
 BUNDLED = ["planar2", "carleton", "arm3", "ur5", "panda", "scara4", "so101"]
 SERIAL = ["arm3", "ur5", "panda"]   # kinds serial / urdf (CasADi RNEA derivation)
+BIG = ("ur5", "panda", "so101")     # URDF-size models: their compiles and runs take the longest
+
+
+def slow_when(values, is_slow, unpack=True):
+    """Parametrize values (tuples for several argnames unless unpack=False), each marked `slow`
+    when is_slow(value): deselected by the default `pytest`, run by
+    `pytest -m "slow or not slow"` (CI)."""
+    def param(v, marks=()):
+        if unpack and isinstance(v, tuple):
+            return pytest.param(*v, marks=marks)
+        return pytest.param(v, marks=marks)
+    return [param(v, pytest.mark.slow) if is_slow(v) else param(v) for v in values]
+
+
+def run_cli(capsys, main, *args):
+    """(exit code, stdout, stderr) of a CLI's main(argv), in this process."""
+    try:
+        code = main([str(a) for a in args])
+    except SystemExit as exc:
+        code = exc.code
+    out = capsys.readouterr()
+    return code, out.out, out.err
 
 
 def pytest_addoption(parser):
@@ -15,7 +37,7 @@ def update_golden(request):
     return request.config.getoption("--update-golden")
 
 
-@pytest.fixture(params=BUNDLED)
+@pytest.fixture(params=slow_when(BUNDLED, lambda r: r in BIG))
 def robot(request):
     from pyadapt.model import load_robot
     return load_robot(request.param)

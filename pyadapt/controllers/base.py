@@ -14,7 +14,7 @@ for one sample period Ts; the controller state is advanced by ONE classical RK4 
 of dz/dt = derivative(z, y_k, r_k, T_k) with y_k, the reference r_k and T_k held constant over
 the step; then z_{k+1} = discrete_update(z). (Forward Euler would put the Lee-Khalil observer at
 eps = Ts on its stability boundary; RK4's region contains those eigenvalues, see
-tests/test_controllers.py.)
+tests/controllers/test_controllers.py.)
 
 With ``integrator = "discrete"`` the RK4 step is replaced by the controller's ``discrete_step``:
 one evaluation of the model per sample. Lee-Khalil and Craig advance their linear observers by

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import slow_when
 
 import modelgen.physical as physical
 import pyadapt.controllers.base as controller_module
@@ -18,7 +19,7 @@ from pyadapt.sim.simulate import simulate
 from pyadapt.trajectories import make_trajectory
 
 pin = pytest.importorskip("pinocchio")
-ROBOTS = Path(__file__).resolve().parents[1] / "experiments" / "robots"
+ROBOTS = Path(__file__).resolve().parents[2] / "experiments" / "robots"
 
 
 def _pin_min_eig(pi):
@@ -76,6 +77,7 @@ def test_projection_is_the_nearest_pseudo_inertia():
         assert np.linalg.norm(cand - bad) >= best - 1e-12
 
 
+@pytest.mark.slow   # builds the physical-set robots in C
 def test_theta0_must_be_physical_in_python_and_c():
     model = load_robot(str(ROBOTS / "ur5_physical.toml"))
     exp = study_experiment("ur5", "craig", "physical", 1.0)
@@ -90,7 +92,7 @@ def test_theta0_must_be_physical_in_python_and_c():
     assert native._fn("init")(native.c, native.cfg) == 1          # PA_ERR_CONFIG
 
 
-@pytest.mark.parametrize("robot", ["ur5", "panda"])
+@pytest.mark.parametrize("robot", slow_when(["ur5", "panda"], lambda r: r == "panda"))
 @pytest.mark.parametrize("controller", ["lee-khalil", "craig", "ekf"])
 def test_python_equals_c_and_estimates_stay_physical(robot, controller, monkeypatch):
     """The drifting settings, 14-bit encoders: Python == C at every step, the projection active,

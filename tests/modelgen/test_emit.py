@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import modelgen
-from conftest import BUNDLED
+from conftest import BIG, BUNDLED, slow_when
 from pyadapt.model import load_robot
 from pyadapt.paths import REPO_ROOT, ROBOTS_DIR
 from pyadapt.native.bindings import ModelKernels
@@ -21,8 +21,8 @@ KERNELS = ["mass_matrix", "coriolis_matrix", "gravity", "bias", "regressor", "re
            "ekf_f", "ekf_jacobian", "ekf_noise_input"]
 
 
-@pytest.mark.parametrize("name", BUNDLED)
-@pytest.mark.parametrize("real", ["double", "float"])
+@pytest.mark.parametrize("name,real", slow_when([(r, x) for r in BUNDLED for x in ("double", "float")],
+                                               lambda c: c[0] in BIG or c[1] == "float" and c[0] != "planar2"))
 def test_strict_compile(name, real, tmp_path):
     flags = [f"-D{name.upper()}_REAL_FLOAT"] if real == "float" else []
     for src in sorted((GENERATED / name).glob("*.c")):
@@ -47,8 +47,9 @@ def _kernel_args(model, rng):
             "ekf_jacobian": (x, tau), "ekf_noise_input": (x,)}
 
 
-@pytest.mark.parametrize("name", BUNDLED)
-@pytest.mark.parametrize("real,tol", [("double", 1e-12), ("float", 5e-5)])
+@pytest.mark.parametrize("name", slow_when(BUNDLED, lambda r: r not in ("carleton", "scara4")))
+@pytest.mark.parametrize("real,tol", [("double", 1e-12),
+                                      pytest.param("float", 5e-5, marks=pytest.mark.slow)])
 def test_c_matches_symbolic_model(name, real, tol):
     model = load_robot(name)
     kernels = ModelKernels(name, real)

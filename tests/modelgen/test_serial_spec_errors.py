@@ -7,10 +7,12 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import run_cli
 
 from modelgen import SpecError, load_spec
+from modelgen.cli import main
 
-ROBOTS = Path(__file__).resolve().parents[1] / "robots"
+ROBOTS = Path(__file__).resolve().parents[2] / "robots"
 
 
 # --- a small URDF: base -(j1, z)- l1 -(j2, y)- l2 -(j3, y)- l3 -------------------------------
@@ -438,7 +440,7 @@ CLI_CASES = {   # case -> (URDF_CASES or DH_CASES entry, extra fragments the lin
 
 
 @pytest.mark.parametrize("case", sorted(CLI_CASES))
-def test_cli_exit_2_one_line_nothing_written(case, tmp_path):
+def test_cli_exit_2_one_line_nothing_written(case, tmp_path, capsys):
     table, extra = CLI_CASES[case]
     if table == "urdf":
         spec_text, urdf_text, urdf_name, key, fragments = URDF_CASES[case]
@@ -448,16 +450,15 @@ def test_cli_exit_2_one_line_nothing_written(case, tmp_path):
         spec_text, key, fragments = DH_CASES[case]
         spec = write(tmp_path, spec_text, urdf_text=None)
     out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-m", "modelgen.cli", "build", str(spec),
-                           "--out", str(out)], capture_output=True, text=True)
-    assert proc.returncode == 2, proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1, proc.stderr
+    code, stdout, stderr = run_cli(capsys, main, "build", spec, "--out", out)   # in-process
+    assert code == 2, stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1, stderr
     line = lines[0]
     assert line.startswith(f"error: {spec}: {key}: "), line
     for fragment in [*fragments, *extra]:
         assert fragment in line, line
-    assert proc.stdout == ""
+    assert stdout == ""
     assert not out.exists() or not any(out.iterdir())
 
 

@@ -8,8 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_cli
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def run(*args, cwd=None):
@@ -91,15 +92,16 @@ def test_simulate_discrete_integrator_on_the_c_backend(tmp_path):
      "integrator: 'discrete' applies to the sampled mode"),
     (("gamma = 1.0", "gamma = 1.0\nintegrator = \"discrete\""), "params.integrator"),
 ])
-def test_bad_experiment_exit_2_and_nothing_written(tmp_path, edit, fragment):
+def test_bad_experiment_exit_2_and_nothing_written(tmp_path, edit, fragment, capsys):
+    from pyadapt.cli import main   # in-process; the tests around it go through `python -m`
     text = (REPO / "experiments" / "planar2_craig.toml").read_text()
     assert edit[0] in text
     exp = tmp_path / "bad.toml"
     exp.write_text(text.replace(edit[0], edit[1]))
     out = tmp_path / "out"
-    proc = run("simulate", str(exp), "--out", str(out))
-    assert proc.returncode == 2
-    assert str(exp) in proc.stderr and fragment in proc.stderr
+    code, _, stderr = run_cli(capsys, main, "simulate", exp, "--out", out)
+    assert code == 2
+    assert str(exp) in stderr and fragment in stderr
     assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 
@@ -150,6 +152,7 @@ def test_missing_experiment_file(tmp_path):
     assert proc.returncode == 2 and "file not found" in proc.stderr
 
 
+@pytest.mark.slow   # the paper study, quick form: minutes
 def test_reproduce_quick(tmp_path):
     out = tmp_path / "rep"
     proc = run("reproduce", "--quick", "--out", str(out), "--no-progress")
@@ -180,6 +183,7 @@ def test_reproduce_quick(tmp_path):
     assert (out / "figures" / "overlay_link1.png").exists()
 
 
+@pytest.mark.slow   # the paper study twice
 def test_reproduce_quick_c_backend_gives_the_same_table(tmp_path):
     tables = {}
     for backend in ("python", "c"):
@@ -197,6 +201,7 @@ def test_reproduce_quick_c_backend_gives_the_same_table(tmp_path):
             np.testing.assert_allclose(got[key], ref[key], rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.slow   # derives, builds and times a robot
 def test_bench_runs_a_spec_outside_the_checkout(tmp_path):
     """`pyadapt bench --robot SPEC`: a robot of no bundled experiment runs its model-based gains
     in C (double and float) and in Python; a name that is neither bundled nor a file: exit 2

@@ -4,6 +4,7 @@ import subprocess
 
 import numpy as np
 import pytest
+from conftest import slow_when
 
 from pyadapt.studies.bench import paper_setup
 from pyadapt.controllers.base import Measurement, Reference
@@ -29,8 +30,10 @@ def _state_log_python(res, ctrl):
     return np.hstack([est["q_hat"], est["qd_hat"], est["theta_hat"]])
 
 
-@pytest.mark.parametrize("robot,controller", CASES)
-@pytest.mark.parametrize("noise", ["none", "uniform"])
+# carleton Craig noise-free by default (tests/controllers/test_fault_semantics.py runs every controller
+# Python == C on a SCARA by default); planar2 (20 000 samples in Python), noise: slow
+@pytest.mark.parametrize("robot,controller", slow_when(CASES, lambda c: c != ("carleton", "craig")))
+@pytest.mark.parametrize("noise", slow_when(["none", "uniform"], lambda n: n == "uniform"))
 def test_closed_loop_matches_python_reference_every_step(robot, controller, noise):
     py, ctrl = _run(robot, controller, noise, "python", 20.0)
     c, _ = _run(robot, controller, noise, "c", 20.0)
@@ -201,6 +204,7 @@ int main(int argc, char **argv)
 
 
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+@pytest.mark.slow   # three sanitiser builds
 @pytest.mark.parametrize("controller", ["lee-khalil", "craig", "ekf"])
 def test_closed_loop_under_asan_and_ubsan_matches_reference(controller, tmp_path):
     """The closed-loop equivalence run through a sequence of sensor faults (NaN, +-Inf, 1e300,

@@ -90,3 +90,4 @@ def test_experiment_files_refuse_what_the_table_calls_invalid(kind, controller, 
         err = capsys.readouterr().err
         assert f"params.{f.name}" in err, err
         assert not (tmp_path / "out").exists()
+

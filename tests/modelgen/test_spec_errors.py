@@ -3,8 +3,10 @@ import subprocess
 import sys
 
 import pytest
+from conftest import run_cli
 
-from pyadapt.model import ROBOTS_DIR
+from modelgen.cli import main
+from pyadapt.paths import ROBOTS_DIR
 
 GOOD = (ROBOTS_DIR / "planar2.toml").read_text()
 
@@ -69,7 +71,25 @@ CORPUS = {
 
 
 @pytest.mark.parametrize("case", sorted(CORPUS))
-def test_bad_spec_exit_2_message_and_nothing_written(case, tmp_path):
+def test_bad_spec_exit_2_message_and_nothing_written(case, tmp_path, capsys):
+    # in-process (modelgen.cli.main); the subprocess tests below go through `python -m`
+    text, fragment = CORPUS[case]
+    spec = tmp_path / f"{case}.toml"
+    if text is not None:
+        spec.write_text(text)
+    out = tmp_path / "out"
+    code, stdout, stderr = run_cli(capsys, main, "build", "--out", out, spec)
+    assert code == 2, stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1, stderr
+    assert str(spec) in lines[0]
+    assert fragment in lines[0], lines[0]
+    assert stdout == ""
+    assert not out.exists() or not any(out.iterdir())
+
+
+@pytest.mark.parametrize("case", ["nonlinear_in_theta", "missing_file", "not_toml"])
+def test_bad_spec_through_the_command_line(case, tmp_path):
     text, fragment = CORPUS[case]
     spec = tmp_path / f"{case}.toml"
     if text is not None:
@@ -78,12 +98,8 @@ def test_bad_spec_exit_2_message_and_nothing_written(case, tmp_path):
     proc = subprocess.run([sys.executable, "-m", "modelgen.cli", "build", "--out", str(out),
                            str(spec)], capture_output=True, text=True)
     assert proc.returncode == 2, proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1, proc.stderr
-    assert str(spec) in lines[0]
-    assert fragment in lines[0], lines[0]
-    assert proc.stdout == ""
-    assert not out.exists() or not any(out.iterdir())
+    assert proc.stderr.count("\n") == 1 and fragment in proc.stderr and str(spec) in proc.stderr
+    assert proc.stdout == "" and (not out.exists() or not any(out.iterdir()))
 
 
 def test_one_bad_spec_among_good_ones_writes_nothing(tmp_path):

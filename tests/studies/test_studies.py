@@ -146,6 +146,7 @@ def test_tune_through_a_scheduler_address_gives_the_local_numbers(experiment, tm
     assert json.loads((remote / "summary.json").read_text())["workers"] >= 1
 
 
+@pytest.mark.slow   # a Dask cluster and a grid of runs
 def test_sweep_grid_outputs_with_a_payload_factor(experiment, tmp_path, capsys):
     out = tmp_path / "sweep"
     assert main(["sweep", str(experiment), "--out", str(out), "--no-progress"]) == 0
@@ -230,10 +231,11 @@ def test_tune_plant_settings_exit_2(tmp_path, capsys, table, message):
     assert message in capsys.readouterr().err and not out.exists()
 
 
+@pytest.mark.slow   # lab-twin runs per trial
 def test_tune_on_the_lab_twin(tmp_path):
     """`plant = "lab-twin"`: trials run the twin's protocol (pyadapt.studies.lab); the start trial is
     the file's gains and the best one is no noisier and saturates no more than it."""
-    text = (Path(__file__).resolve().parents[1] / "experiments"
+    text = (Path(__file__).resolve().parents[2] / "experiments"
             / "carleton_craig_twin_tune.toml").read_text()
     text = re.sub(r"(?m)^duration = .*$", "duration = 6.0", text)
     text = re.sub(r"(?m)^trials = .*$", "trials = 4", text)
@@ -254,6 +256,7 @@ def test_tune_on_the_lab_twin(tmp_path):
     assert load_experiment(out / "best.toml").controller == "craig"
 
 
+@pytest.mark.slow   # times 1 and 2 workers
 def test_throughput_rows_and_identical_results_on_both_runners(experiment):
     """`tune --throughput`: one row per (repetition, runner, worker count), and the same runs
     give the same objective on Dask and on the plain process pool, with 1 or 2 workers."""

@@ -18,7 +18,7 @@ from modelgen import untrusted
 from modelgen.cli import main as modelgen_main
 from pyadapt.cli import main as pyadapt_main
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 ROBOTS = REPO / "robots"
 PLANAR2 = (ROBOTS / "planar2.toml").read_text()
 SLOW_CASE_SECONDS = 10.0

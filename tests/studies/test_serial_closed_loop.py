@@ -38,6 +38,7 @@ def _rms(res, lo, hi):
     return float(np.sqrt(np.mean(e[k0:k1] ** 2)))
 
 
+@pytest.mark.slow   # the full ur5/panda experiments in C
 @pytest.mark.parametrize("robot,controller", CASES)
 def test_experiment_runs_and_adaptation_helps(robot, controller):
     """The full experiment in C: no divergence, estimates closer to the truth than the 30 %

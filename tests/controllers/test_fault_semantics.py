@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import slow_when
 
 import modelgen
 from pyadapt import status as st
@@ -22,7 +23,7 @@ from pyadapt.native.bindings import NativeController
 from pyadapt.sim.simulate import SimConfig, simulate
 from pyadapt.trajectories import make_trajectory
 
-FIXTURES = Path(__file__).parent / "fixtures"
+FIXTURES = Path(__file__).parents[1] / "fixtures"
 GATE = dict(y_jump=0.5, y_stuck=0.02, reinit_after=40)
 
 
@@ -77,7 +78,8 @@ def _assert_same(py, c):
 
 
 @pytest.mark.parametrize("controller", ["lee-khalil", "craig", "ekf"])
-@pytest.mark.parametrize("mode", ['"base"', '"standard"', '["q1_m", "q2_mx", "d3_m", "q4_izz", '
+@pytest.mark.parametrize("mode", ['"base"', pytest.param('"standard"', marks=pytest.mark.slow),
+                                  '["q1_m", "q2_mx", "d3_m", "q4_izz", '
                                   '"q1_fv", "d3_fc", "q2_ia"]'])
 def test_python_equals_c_with_friction_rotor_and_a_prismatic_joint(tmp_path, controller, mode):
     tag = {'"base"': "b", '"standard"': "s"}.get(mode, "l")
@@ -99,7 +101,7 @@ def test_python_equals_c_on_bundled_robots_with_friction_and_gravity(robot, cont
 
 def _pair_paper(model, controller):
     from pyadapt.studies.experiment import load_experiment
-    exp = load_experiment(Path(__file__).parents[1] / "experiments"
+    exp = load_experiment(Path(__file__).parents[2] / "experiments"
                           / f"carleton_{controller.replace('-', '_')}.toml")
     exp = dataclasses.replace(exp, duration=0.4)
     out = []
@@ -112,10 +114,12 @@ def _pair_paper(model, controller):
 
 FAULTS = [("nan", 30, "all"), ("+1e300", 5, "0"), ("jump+1", 30, "0"), ("jump+1", 60, "0"),
           ("stuck", 100, "all"), ("-inf", 1, "all")]
+# by default one dropout, one jump and one stuck sensor; the others in the slow run
+FAULTS_PARAMS = slow_when(FAULTS, lambda f: f not in FAULTS[::2])
 
 
 @pytest.mark.parametrize("controller", ["lee-khalil", "craig", "ekf"])
-@pytest.mark.parametrize("fault,samples,joints", FAULTS)
+@pytest.mark.parametrize("fault,samples,joints", FAULTS_PARAMS)
 def test_python_equals_c_under_sensor_faults(tmp_path, controller, fault, samples, joints):
     """Same statuses, torques and states in both backends through the gate, the rejection runs
     and the re-initialisation (reinit_after = 40 samples: the 60-sample jump is taken for a move
@@ -313,8 +317,10 @@ def test_a_stuck_reading_re_anchors_the_joint_where_the_reference_took_it(kind):
 
 
 @pytest.mark.parametrize("controller", ["lee-khalil", "craig", "ekf"])
-@pytest.mark.parametrize("fault", [None, ("nan", 30, "all"), ("jump+1", 30, "0"),
-                                   ("stuck", 100, "all")])
+@pytest.mark.parametrize("fault", slow_when([None, ("nan", 30, "all"), ("jump+1", 30, "0"),
+                                             ("stuck", 100, "all")],
+                                            lambda f: f not in (None, ("nan", 30, "all")),
+                                            unpack=False))
 def test_discrete_integrator_python_equals_c(tmp_path, controller, fault):
     """integrator = "discrete" (one model evaluation per sample) is the same in both backends
     on the SCARA with friction, rotor inertia and a prismatic joint, nominal and under faults."""
@@ -332,3 +338,4 @@ def test_discrete_integrator_python_equals_c(tmp_path, controller, fault):
     rk4, _ = _pair(model, controller, duration=steps * 2e-3, faults=faults, **dict(extra,
                                                                                  integrator="rk4"))
     assert np.abs(rk4.torque - py.torque).max() > 1e-6
+

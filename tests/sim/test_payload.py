@@ -24,7 +24,7 @@ from pyadapt.sim.payload import (Payload, PayloadError, payload_delta, payload_m
 from pyadapt.sim.simulate import SimConfig, simulate
 from pyadapt.trajectories import make_trajectory
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 MASS, OFFSET = 1.7, np.array([0.03, -0.02, 0.05])
 
 # a spatial 3R arm from a standard DH table (links off the joint axes, so every standard

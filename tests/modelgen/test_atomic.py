@@ -17,7 +17,7 @@ from modelgen.cli import main as modelgen_main
 from modelgen.emit import render
 from modelgen.specs import load_spec
 
-ROBOTS = Path(__file__).resolve().parents[1] / "robots"
+ROBOTS = Path(__file__).resolve().parents[2] / "robots"
 
 
 @pytest.fixture
@@ -152,6 +152,7 @@ def run_concurrent(tmp_path, two_specs, builds):
     assert leftovers(out) == []
 
 
+@pytest.mark.slow   # two full builds racing
 def test_concurrent_builds_of_one_spec(tmp_path, two_specs, capsys):
     run_concurrent(tmp_path, two_specs, builds=20)
 

@@ -7,7 +7,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from conftest import BUNDLED
+from conftest import BIG, BUNDLED, slow_when
 from pyadapt.paths import REPO_ROOT
 
 GENERATED = REPO_ROOT / "generated"
@@ -45,8 +45,8 @@ def test_build_files_are_generated(name):
     assert f"{name}_defaults.c" in cmake
 
 
-@pytest.mark.parametrize("name", BUNDLED)
-@pytest.mark.parametrize("real", ["double", "float"])
+@pytest.mark.parametrize("name,real", slow_when([(r, x) for r in BUNDLED for x in ("double", "float")],
+                                               lambda c: c[0] in BIG or c[1] == "float" and c[0] != "planar2"))
 def test_makefile_builds_allocation_free_library(name, real, tmp_path):
     need("make", "gcc", "ar", "nm")
     folder = GENERATED / name
@@ -178,11 +178,10 @@ def test_firmware_loop_runs_at_500_hz(firmware_loop, controller):
     check_firmware_run(firmware_loop, "carleton", controller, 3)
 
 
-# every other bundled robot, with its own generated defaults (the big URDF models take a
-# while to compile: slow)
-@pytest.mark.parametrize("robot", [pytest.param(r, marks=pytest.mark.slow)
-                                   if r in ("ur5", "panda", "so101") else r
-                                   for r in BUNDLED if r != "carleton"])
+# every other bundled robot, with its own generated defaults (slow: a build per robot; the
+# 500 Hz test above runs the same program on carleton by default)
+@pytest.mark.slow
+@pytest.mark.parametrize("robot", [r for r in BUNDLED if r != "carleton"])
 def test_firmware_loop_uses_the_generated_defaults(robot, tmp_path):
     exe = build_firmware_loop(tmp_path / "fw", robot)
     for controller in ("craig", "lk", "ekf"):

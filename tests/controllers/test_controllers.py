@@ -70,6 +70,7 @@ def _decays(model, controller, mode="sampled", duration=15.0):
     lambda m: Craig(m, CraigConfig(), theta0=m.theta_true),
     lambda m: EKF(m, EKFConfig(P0=[1e-2] * 4 + [1e-6] * 2), theta0=m.theta_true),
 ], ids=["lee-khalil", "craig", "ekf"])
+@pytest.mark.slow   # 60 s of RK4 closed loop each; the discrete decay tests run by default
 def test_tracking_error_decays_with_true_parameters(planar2, make):
     _decays(planar2, make(planar2))
 
@@ -80,6 +81,7 @@ def test_computed_torque_with_true_model_tracks(planar2):
     assert np.abs(res.error).max() < 0.01
 
 
+@pytest.mark.slow   # 100 s of closed loop in Python
 def test_ekf_parameters_converge_within_2_percent_in_100s(planar2):
     res = simulate(planar2, EKF(planar2, EKFConfig()), SquareWave(2), PositionSensor("none"),
                    SimConfig(duration=100.0, mode="sampled", log_every=100))
@@ -109,6 +111,7 @@ def test_runs_are_reproducible_by_seed(planar2):
     assert np.abs(a.torque - c.torque).max() > 1e-3
 
 
+@pytest.mark.slow   # four closed loops at shrinking Ts
 def test_continuous_and_sampled_modes_agree_as_ts_shrinks(planar2):
     diffs = []
     for Ts in (4e-3, 2e-3, 1e-3):
@@ -213,8 +216,8 @@ def test_discrete_ekf_step_is_the_information_form_update_then_the_prediction(pl
 @pytest.mark.parametrize("make", [
     lambda m: LeeKhalil(m, LeeKhalilConfig(integrator="discrete"), theta0=m.theta_true),
     lambda m: Craig(m, CraigConfig(integrator="discrete"), theta0=m.theta_true),
-    lambda m: EKF(m, EKFConfig(P0=[1e-2] * 4 + [1e-6] * 2, integrator="discrete"),
-                  theta0=m.theta_true),
+    pytest.param(lambda m: EKF(m, EKFConfig(P0=[1e-2] * 4 + [1e-6] * 2, integrator="discrete"),
+                               theta0=m.theta_true), marks=pytest.mark.slow),
 ], ids=["lee-khalil", "craig", "ekf"])
 def test_discrete_integrator_tracking_error_decays(planar2, make):
     """The discrete forms regulate like the RK4 ones (Lee-Khalil at eps = Ts, where forward

@@ -26,7 +26,7 @@ from conftest import Worst, rel
 from pyadapt.model import load_robot
 from pyadapt.native.bindings import ModelKernels
 
-ROBOTS = Path(__file__).resolve().parents[1] / "robots"
+ROBOTS = Path(__file__).resolve().parents[2] / "robots"
 SERIAL = ["arm3", "ur5", "panda"]
 TOL = 1e-9          # C against Pinocchio
 FD_TOL = 1e-6       # central finite differences

@@ -49,6 +49,7 @@ def test_tachometer_adc(carleton):
     assert v[1] == pytest.approx(10.0, abs=lsb)   # clipped at the ADC's full scale
 
 
+@pytest.mark.slow   # a long lab-twin run
 def test_structural_mode_frequency(carleton):
     """Free vibration of the motor-link deflection rings at the stated frequency."""
     cfg = TwinConfig(friction=False, mode_zeta=[0.0, 0.0])
@@ -76,6 +77,7 @@ def test_rigid_equivalent_is_the_bundled_model(carleton):
     np.testing.assert_allclose(acc, ref, rtol=1e-12)
 
 
+@pytest.mark.slow   # the whole lab study, quick form: minutes
 def test_reproduce_experiments_quick(tmp_path):
     out = tmp_path / "exp"
     proc = subprocess.run([sys.executable, "-m", "pyadapt.cli", "reproduce", "--experiments",
@@ -99,7 +101,8 @@ def test_reproduce_experiments_quick(tmp_path):
     assert (out / "figures" / "overlay_link2.png").exists()
 
 
-@pytest.mark.parametrize("controller,gamma", [("lee-khalil", 0.3), ("craig", 0.1), ("ekf", None)])
+@pytest.mark.parametrize("controller,gamma", [("lee-khalil", 0.3), ("craig", 0.1),
+                                              pytest.param("ekf", None, marks=pytest.mark.slow)])
 def test_lab_backends_agree(controller, gamma):
     from pyadapt.studies.lab import LabRun, run_lab
     run = LabRun("x", controller, gamma, duration=2.0, pd_seconds=0.5)

@@ -46,7 +46,7 @@ from conftest import Worst, rel
 from pyadapt.model import RobotModel
 from pyadapt.paths import REPO_ROOT
 
-ROBOTS = Path(__file__).resolve().parents[1] / "robots"
+ROBOTS = Path(__file__).resolve().parents[2] / "robots"
 TOL = 1e-9
 STATES = 40
 STANDARD = ("m", "mx", "my", "mz", "ixx", "ixy", "iyy", "ixz", "iyz", "izz")
@@ -832,6 +832,7 @@ def test_arm3_perturbations_keeping_the_groups_leave_torques_unchanged(arm3):
     assert generic_change > 1e-3
 
 
+@pytest.mark.slow   # derives and compiles two robots
 def test_list_mode_generated_c_matches_model(tmp_path):
     """The generated C of a list-mode spec: regressor and its offset equal the Python model."""
     import modelgen
