@@ -244,6 +244,20 @@ static const pa_ops ekf_ops = {PA_EKF_NZ, 2 * PA_N, ekf_torque, ekf_deriv, ekf_d
                                ekf_reinit_joint, ekf_follow_reference, ekf_restart, ekf_update,
                                ekf_gate, 0};
 
+/* Between the full checks of pd_check_every: P finite with a positive diagonal (O(NX^2)).
+ * In exact arithmetic the update removes only the accepted rows' information (S > 0) and the
+ * prediction adds Ts Gw Q Gw^T >= 0, so P stays positive definite; the full factorisation
+ * guards against rounding, which builds up over many samples, and a blow-up shows in the
+ * diagonal at once. */
+static int plausible_covariance(const pa_real P[])
+{
+    int a;
+    if (!all_finite(P, PA_NX * PA_NX)) return 0;
+    for (a = 0; a < PA_NX; ++a)
+        if (!(P[a * PA_NX + a] > 0)) return 0;
+    return 1;
+}
+
 int PA_FN(ekf_init)(PA_FN(ekf) *c, const PA_FN(ekf_config) *cfg)
 {
     pa_common cm;
@@ -253,7 +267,7 @@ int PA_FN(ekf_init)(PA_FN(ekf) *c, const PA_FN(ekf_config) *cfg)
     if (!finite_positive(cfg->R, PA_N) || !finite_nonneg(cfg->Q1, PA_N)
         || !finite_nonneg(cfg->Q2, PA_P) || !finite_positive(cfg->P0, PA_NX)
         || !finite_nonneg(cfg->kp, PA_N) || !finite_nonneg(cfg->kv, PA_N)
-        || !isfinite(cfg->gate_chi2))
+        || !isfinite(cfg->gate_chi2) || cfg->pd_check_every < 0)
         return PA_ERR_CONFIG;
     c->cfg = *cfg;
     memset(&c->guard, 0, sizeof c->guard);
@@ -286,7 +300,8 @@ int PA_FN(ekf_step)(PA_FN(ekf) *c, const pa_real y[], const pa_real q_d[], const
     c->steps++;
     status = guarded_step(c, &ekf_ops, &cm, c->z, &c->guard, y, q_d, qd_d, qdd_d, tau,
                           &c->errors);
-    if (positive_definite(c->z + PA_NX, L)) {
+    if (c->cfg.pd_check_every > 1 && c->steps % (unsigned long)c->cfg.pd_check_every != 0
+            ? plausible_covariance(c->z + PA_NX) : positive_definite(c->z + PA_NX, L)) {
         c->cov_run = 0;
         return status;
     }

@@ -110,6 +110,9 @@ SCHEMAS = {
         *_GATE,
         Field("gate_chi2", "", "-", "", "100 (fault campaign); 0: off",
               "innovation gate nu^T S^-1 nu <= gate_chi2 (<= 0: off)"),
+        Field("pd_check_every", "long", "samples", "", "0 (every sample); 10 for big robots",
+              ">= 0: P's full Cholesky check every this many samples (<= 1: every sample); "
+              "between them only P finite with a positive diagonal"),
         Field("Ts", "", "s", "> 0", "0.001 (planar2), 0.002 (Carleton)", "sample time"),
         _REINIT,
         _INTEGRATOR,

@@ -113,6 +113,7 @@ typedef struct {
     scara4_real y_jump[4];      /* largest accepted |y - predicted position| (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.5 */
     scara4_real y_stuck[4];     /* stuck: y unchanged while q_d moved more than this (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.05 */
     scara4_real gate_chi2;      /* innovation gate nu^T S^-1 nu <= gate_chi2 (<= 0: off); typical 100 (fault campaign); 0: off */
+    long pd_check_every;        /* >= 0: P's full Cholesky check every this many samples (<= 1: every sample); between them only P finite with a positive diagonal; unit samples; typical 0 (every sample); 10 for big robots */
     scara4_real Ts;             /* sample time; valid > 0; unit s; typical 0.001 (planar2), 0.002 (Carleton) */
     long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init; unit samples; typical 500; 2.5 s / Ts in the fault campaign */
     int integrator;             /* PA_INTEGRATOR_RK4: one RK4 step per sample; PA_INTEGRATOR_DISCRETE: the discrete-time form, one model evaluation per sample; typical PA_INTEGRATOR_RK4 (0, the paper's laws) */

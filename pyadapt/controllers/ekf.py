@@ -17,8 +17,9 @@ and theta_hat is clipped to its bounds (a projection of the estimate onto the bo
 measurement row (the gate of `pyadapt.controllers.base`) carries no information: R^-1 = 0 there. The
 innovation gate accepts the rows when nu^T S^-1 nu <= gate_chi2 with nu = y - q_hat and
 S = P_qq + R / Ts (R / Ts: the per-sample variance of the intensity R). After every step P is
-checked for positive definiteness (PA_WARN_COVARIANCE, counted in cov_events); after more than
-reinit_after such steps in a row P is re-initialised from P0.
+checked for positive definiteness (PA_WARN_COVARIANCE, counted in cov_events; with
+pd_check_every = k > 1 fully on every k-th sample, in between only finite with a positive
+diagonal); after more than reinit_after such steps in a row P is re-initialised from P0.
 
 integrator = "discrete": the discrete-time EKF with the same tuning, one model evaluation per
 sample. The state holds the prediction x_k|k-1, P_k|k-1 (the torque of sample k is computed
@@ -58,6 +59,7 @@ class EKFConfig:
     y_stuck: float | list = 0.0     # stuck: y unchanged while q_d moved more than this
     reinit_after: int = 500         # rejections (or failed steps) in a row before re-init
     gate_chi2: float = 0.0          # innovation gate on nu^T S^-1 nu (0: off)
+    pd_check_every: int = 0         # full PD check of P every k samples (<= 1: every sample)
     integrator: str = "rk4"         # "rk4" (Eqs. 25-26) or "discrete" (discrete_step)
 
 
@@ -84,6 +86,9 @@ class EKF(Controller):
         check_theta0(self.theta0, self.lower, self.upper, model.physical)
         if not np.isfinite(config.gate_chi2):
             raise ValueError(f"gate_chi2 must be finite, got {config.gate_chi2!r}")
+        every = config.pd_check_every
+        if isinstance(every, bool) or not isinstance(every, int) or every < 0:
+            raise ValueError(f"pd_check_every must be an integer >= 0, got {every!r}")
         self.guarded = True
         self.theta_at = 2 * n
         self.cov_events = self.cov_run = 0
@@ -186,13 +191,21 @@ class EKF(Controller):
         return bool(nu @ w <= self.cfg.gate_chi2)
 
     def after_step(self, status):
-        """P positive definite? Counted; P re-initialised after reinit_after in a row."""
-        try:
-            cholesky(self._split(self.z)[1])
-            self.cov_run = 0
-            return status
-        except np.linalg.LinAlgError:
-            pass
+        """P positive definite? Counted; P re-initialised after reinit_after in a row. With
+        pd_check_every = k > 1 the full check runs on every k-th sample, and in between only
+        P finite with a positive diagonal (csrc/pa_ekf.h gives the reason)."""
+        P, every = self._split(self.z)[1], self.cfg.pd_check_every
+        if every > 1 and self.steps % every != 0:
+            if np.all(np.isfinite(P)) and np.all(np.diag(P) > 0):
+                self.cov_run = 0
+                return status
+        else:
+            try:
+                cholesky(P)
+                self.cov_run = 0
+                return status
+            except np.linalg.LinAlgError:
+                pass
         self.cov_events += 1
         self.cov_run += 1
         if self.cov_run > self.reinit_after:

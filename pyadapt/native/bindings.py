@@ -240,7 +240,8 @@ def _c_config(ffi, name, controller, Ts, torque_limit):
     else:
         q = np.diag(controller.Q)
         fields.update(kp=controller.kp, kv=controller.kv, R=controller.R, Q1=q[:n],
-                      Q2=q[n:], P0=np.diag(controller.P0), gate_chi2=controller.cfg.gate_chi2)
+                      Q2=q[n:], P0=np.diag(controller.P0), gate_chi2=controller.cfg.gate_chi2,
+                      pd_check_every=controller.cfg.pd_check_every)
     for key, value in fields.items():
         if key in INTEGER_FIELDS:
             setattr(cfg, key, int(value))

@@ -47,15 +47,16 @@ def paper_setup(robot: str, controller: str):
     return model, make[controller](), traj, Ts
 
 
-def with_integrator(setup, integrator: str):
-    """`setup` (paper_setup, any_setup, ...) whose controller steps with `integrator`."""
+def with_config(setup, **changes):
+    """`setup` (paper_setup, any_setup, ...) whose controller config has `changes` (e.g.
+    integrator="discrete", pd_check_every=10; fields the config lacks are left alone)."""
     import dataclasses
 
     def make(robot, controller):
         model, ctrl, traj, Ts = setup(robot, controller)
-        if integrator != ctrl.cfg.integrator:
-            ctrl = type(ctrl)(model, dataclasses.replace(ctrl.cfg, integrator=integrator),
-                              theta0=ctrl.theta0)
+        fields = {k: v for k, v in changes.items() if getattr(ctrl.cfg, k, v) != v}
+        if fields:
+            ctrl = type(ctrl)(model, dataclasses.replace(ctrl.cfg, **fields), theta0=ctrl.theta0)
         return model, ctrl, traj, Ts
     return make
 
@@ -66,13 +67,14 @@ def _stats(ns):
 
 
 def step_times(robot, controller, real="double", steps=1_000_000, setup=None, bits=12,
-               integrator="rk4", extra_cflags=()):
+               integrator="rk4", extra_cflags=(), pd_check_every=0):
     """Per-step C times, replaying the controller's own closed loop (`setup`: paper_setup or
-    experiment_setup; positions quantised to `bits`)."""
+    experiment_setup; positions quantised to `bits`; pd_check_every: the EKF's)."""
     from pyadapt.controllers.base import Reference
     from pyadapt.native.bindings import NativeController, build_label
 
-    model, ctrl, traj, Ts = with_integrator(setup or paper_setup, integrator)(robot, controller)
+    model, ctrl, traj, Ts = with_config(setup or paper_setup, integrator=integrator,
+                                        pd_check_every=pd_check_every)(robot, controller)
     t = np.arange(steps + 1) * Ts
     rq, rqd, rqdd = traj.evaluate(t)
     ref = np.concatenate([rq, rqd, rqdd], axis=1)
@@ -86,6 +88,7 @@ def step_times(robot, controller, real="double", steps=1_000_000, setup=None, bi
     ns = native.bench(y, ref[:done])
     out = {"robot": robot, "controller": controller, "real": real, "integrator": integrator,
            "build": build_label(extra_cflags), **_stats(ns),
+           "pd_check_every": getattr(ctrl.cfg, "pd_check_every", None),
            "timer_overhead_median_ns": float(np.median(native.timer_overhead()))}
     return out
 
@@ -189,7 +192,8 @@ def integrator_accuracy(robot, controller, seconds=None, setup=None):
     seconds = seconds or (100.0 if robot == "planar2" else 30.0)
     runs = {}
     for integ in INTEGRATORS:
-        model, ctrl, traj, Ts = with_integrator(setup or paper_setup, integ)(robot, controller)
+        model, ctrl, traj, Ts = with_config(setup or paper_setup, integrator=integ)(robot,
+                                                                                   controller)
         runs[integ] = simulate(model, ctrl, traj, PositionSensor("none"),
                                SimConfig(Ts=Ts, duration=seconds), backend="c")
     a, b = runs["rk4"], runs["discrete"]
@@ -281,6 +285,7 @@ def float_study(epsilons=(1e-3, 5e-4, 4e-4, 3e-4), seconds=20.0, Ts=1e-3):
 
 # --- serial robots (UR5, Panda): the targets of the serial-robot issue ------------------------
 SERIAL_ROBOTS = ("ur5", "panda")
+PD_CHECK = 10   # the serial bench's EKF rows with pd_check_every = 10
 SERIAL_TARGETS = {"panda_build_s": 60.0, "panda_ekf_step_us": 100.0, "ur5_id_flops": 500}
 
 
@@ -378,11 +383,13 @@ def run_serial_bench(steps=20_000, build_repeats=3, progress=True, march=None):
 
     builds = [()] + ([march_flags(march)] if march else [])
     out = {"build": build_times("panda", build_repeats), "steps": []}
-    jobs = [(r, c, i, b) for r in SERIAL_ROBOTS for c in CONTROLLERS for i in INTEGRATORS
-            for b in builds]
-    for robot, ctrl, integ, build in _progress(jobs, progress, "serial step times"):
+    # the EKF also with P's full PD check every PD_CHECK samples (pd_check_every)
+    jobs = [(r, c, i, b, pd) for r in SERIAL_ROBOTS for c in CONTROLLERS for i in INTEGRATORS
+            for b in builds for pd in ((0, PD_CHECK) if c == "ekf" else (0,))]
+    for robot, ctrl, integ, build, pd in _progress(jobs, progress, "serial step times"):
         out["steps"].append(step_times(robot, ctrl, "double", steps, setup=experiment_setup,
-                                       bits=18, integrator=integ, extra_cflags=build))
+                                       bits=18, integrator=integ, extra_cflags=build,
+                                       pd_check_every=pd))
     out["inverse_dynamics"] = inverse_dynamics_comparison("ur5")
     out["targets"] = dict(SERIAL_TARGETS)
     return out
@@ -394,11 +401,14 @@ def format_serial_table(result) -> str:
     lines = [f"modelgen build panda (base parameters, model + 3 controllers): median "
              f"{b['median_s']:.2f} s (min {b['min_s']:.2f}, max {b['max_s']:.2f}, "
              f"{b['repeats']} runs; target <= {t['panda_build_s']:g} s)", "",
-             "| robot | controller | integrator | build | median us | p99 us | max us |",
-             "|---|---|---|---|---:|---:|---:|"]
+             "| robot | controller | integrator | build | PD check of P | median us | p99 us | "
+             "max us |",
+             "|---|---|---|---|---|---:|---:|---:|"]
     for s in result["steps"]:
+        every = s.get("pd_check_every")
+        check = "" if every is None else ("every sample" if every <= 1 else f"every {every}")
         lines.append(f"| {s['robot']} | {s['controller']} | {s.get('integrator', 'rk4')} | "
-                     f"{s.get('build', '')} | {s['median_ns'] / 1e3:.1f} | "
+                     f"{s.get('build', '')} | {check} | {s['median_ns'] / 1e3:.1f} | "
                      f"{s['p99_ns'] / 1e3:.1f} | {s['max_ns'] / 1e3:.1f} |")
     lines.append(f"(target: panda ekf median <= {t['panda_ekf_step_us']:g} us)")
     d = result["inverse_dynamics"]

@@ -139,9 +139,10 @@ def _number(path, key, value, positive=True):
 
 
 # controller parameters that must be positive, or non-negative: the configs' table
-# (modelgen.config_schema), which the C *_init checks enforce too (tests/test_config_schema.py)
+# (modelgen.config_schema), which the C *_init checks enforce too (tests/modelgen/test_config_schema.py)
 POSITIVE = config_schema.positive()
 NON_NEGATIVE = config_schema.non_negative()
+INTEGER_FIELDS = config_schema.integer_fields()   # C int or long: an integer in the file
 
 
 def _check_param(path, key, value, fld):
@@ -155,6 +156,10 @@ def _check_param(path, key, value, fld):
     if isinstance(default, str):
         if not isinstance(value, str):
             raise ExperimentError(path, where, f"expected a string, got {value!r}")
+        return
+    if key in INTEGER_FIELDS:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ExperimentError(path, where, f"expected an integer, got {value!r}")
         return
     values = value if isinstance(value, list) else [value]
     if not values:
@@ -179,6 +184,12 @@ def _culprit(exp: Experiment, model) -> str:
     """The [params] key whose list makes the controller fail (a gain list of the wrong length
     otherwise surfaces as numpy's broadcast message), with the lengths it accepts."""
     lists = [k for k, v in exp.params.items() if isinstance(v, list)]
+    scalars = {k: v for k, v in exp.params.items() if k not in lists}
+    try:   # a scalar at fault (e.g. an integer field out of range): the one its message names
+        dataclasses.replace(exp, params=scalars).make_controller(model)
+    except (ValueError, TypeError) as exc:
+        named = [k for k in scalars if str(exc).startswith(k + " ")]
+        return f"params.{named[0]}" if named else "params"
     for key in lists:
         alone = {k: v for k, v in exp.params.items() if k == key or k not in lists}
         try:

@@ -339,3 +339,52 @@ def test_discrete_integrator_python_equals_c(tmp_path, controller, fault):
                                                                                  integrator="rk4"))
     assert np.abs(rk4.torque - py.torque).max() > 1e-6
 
+
+@pytest.mark.parametrize("integrator", ["rk4", "discrete"])
+def test_pd_check_every_k_samples_is_the_same_in_python_and_c(tmp_path, integrator):
+    """pd_check_every = 7 on the SCARA under a dropout: the same statuses, torques and states in
+    both backends (the full check runs on the same samples)."""
+    model = _variant(tmp_path, "scara_pd", '"base"')
+    steps = 250
+    faults = fault_arrays("nan", 50, 30, steps, model.n, "all")
+    py, c = _pair(model, "ekf", duration=steps * 2e-3, faults=faults,
+                  **dict(GATE, gate_chi2=100.0, integrator=integrator, pd_check_every=7))
+    _assert_same(py, c)
+    assert not py.diverged and py.status[-1] == st.PA_OK
+
+
+@pytest.mark.parametrize("every,first", [(0, 1), (1, 1), (5, 5)])
+def test_an_indefinite_covariance_is_caught_at_the_next_full_check(every, first):
+    """P indefinite with a positive diagonal passes the cheap check between full checks and is
+    reported (PA_WARN_COVARIANCE) at the next sample that is a multiple of pd_check_every, in
+    Python and in C; a negative variance is caught at once by the cheap check."""
+    model = load_robot("planar2")
+    ctrl = _controller(model, "ekf", pd_check_every=every)
+    native = NativeController(model, ctrl, 2e-3)
+    ref = Reference(np.zeros(2), np.zeros(2), np.zeros(2))
+    nx = ctrl.nx
+    bad = ctrl.P0.copy()                          # theta block indefinite, diagonal as P0
+    bad[4, 5] = bad[5, 4] = 2.0 * np.sqrt(bad[4, 4] * bad[5, 5])
+    statuses = {}
+
+    def set_covariance(c, P):
+        z = c.z if c is ctrl else native.c.z        # the reference's array, the C struct's
+        for i, v in enumerate(np.ravel(P)):
+            z[nx + i] = v
+
+    for key, c in (("py", ctrl), ("c", native)):
+        c.reset(np.zeros(2), ref)
+        set_covariance(c, bad)
+        statuses[key] = []
+        for _ in range(first):
+            c.step(Measurement(np.zeros(2)), ref, 2e-3)
+            statuses[key].append(c.last_status)
+    assert statuses["py"] == statuses["c"]
+    assert statuses["py"] == [st.PA_OK] * (first - 1) + [st.PA_WARN_COVARIANCE], statuses
+    for key, c in (("py", ctrl), ("c", native)):   # a negative variance: caught at once
+        c.reset(np.zeros(2), ref)
+        P = ctrl.P0.copy()
+        P[5, 5] = -P[5, 5]
+        set_covariance(c, P)
+        c.step(Measurement(np.zeros(2)), ref, 2e-3)
+        assert c.last_status == st.PA_WARN_COVARIANCE, key

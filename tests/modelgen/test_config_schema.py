@@ -91,3 +91,23 @@ def test_experiment_files_refuse_what_the_table_calls_invalid(kind, controller, 
         assert f"params.{f.name}" in err, err
         assert not (tmp_path / "out").exists()
 
+
+def test_pd_check_every_is_a_non_negative_integer(tmp_path, capsys):
+    """C init, the Python config and an experiment file refuse a negative pd_check_every;
+    0 (every sample) and 10 are valid."""
+    from pyadapt.controllers.ekf import EKF, EKFConfig
+    model, ffi, lib, cfg = _config("ekf")
+    for value, status in ((-1, PA_ERR_CONFIG), (0, PA_OK), (10, PA_OK)):
+        trial = ffi.new(f"{ROBOT}_ekf_config *", cfg[0])
+        trial.pd_check_every = value
+        assert _init(ffi, lib, "ekf", trial) == status, value
+    for bad in (-1, 2.5, True):
+        with pytest.raises(ValueError, match="pd_check_every"):
+            EKF(model, EKFConfig(pd_check_every=bad))
+    for value, fragment in ((-1, "must be an integer >= 0"), (2.5, "expected an integer")):
+        path = tmp_path / "e.toml"
+        path.write_text(EXPERIMENT.format(controller="ekf", key="pd_check_every", value=value))
+        assert main(["simulate", str(path), "--out", str(tmp_path / "out"), "--no-progress"]) == 2
+        err = capsys.readouterr().err
+        assert "params.pd_check_every: " in err and fragment in err, err
+        assert not (tmp_path / "out").exists()

@@ -91,6 +91,9 @@ def test_simulate_discrete_integrator_on_the_c_backend(tmp_path):
     (("mode = \"sampled\"", "mode = \"continuous\"\nintegrator = \"discrete\""),
      "integrator: 'discrete' applies to the sampled mode"),
     (("gamma = 1.0", "gamma = 1.0\nintegrator = \"discrete\""), "params.integrator"),
+    (("gamma = 1.0", "gamma = 1.0\nreinit_after = 2.5"), "params.reinit_after: expected an integer"),
+    (("gamma = 1.0", "gamma = 1.0\nreinit_after = 0"),
+     "params.reinit_after: reinit_after must be an integer >= 1"),
 ])
 def test_bad_experiment_exit_2_and_nothing_written(tmp_path, edit, fragment, capsys):
     from pyadapt.cli import main   # in-process; the tests around it go through `python -m`
