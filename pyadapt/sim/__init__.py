@@ -1,2 +1,3 @@
-"""The plant side: the closed-loop simulator, the Carleton lab twin (a plant with drive and
-sensor effects), sensor models, payload changes and the divergence rules."""
+"""The plant side: the closed-loop simulator and its plant interface (plant: RigidPlant, the
+default; the Carleton lab twin, a plant with drive and sensor effects, runs through the same
+loop), sensor models, payload changes and the divergence rules."""

@@ -146,8 +146,29 @@ class LabTwin:
         al = chol_solve(cholesky(Ml), spring - model.bias(ql, vl, th))
         return np.concatenate([vm, vl, am, al])
 
-    def advance(self, s, tau, Ts):
+    def integrate(self, s, tau, Ts):
+        """s after Ts under the applied torque tau (after the DAC)."""
         h = Ts / self.cfg.substeps
         for _ in range(self.cfg.substeps):
             s = rk4_step(lambda _t, x: self.derivative(x, tau), 0.0, s, h)
         return s
+
+    # --- the plant interface of the closed loop (pyadapt.sim.plant) -------------------------
+    def advance(self, s, T, Ts):
+        """One sample under the torque command T: through the DAC, then the dynamics."""
+        return self.integrate(s, self.dac(T), Ts)
+
+    def initial_measurement(self, s):
+        return self.resolver(s)
+
+    def measure(self, s):
+        return self.resolver(s)
+
+    def position(self, s):
+        return self.motor(s)[0]      # what the resolvers see: the tracked position
+
+    def velocity(self, s):
+        return self.motor(s)[1]
+
+    def record(self, s, T):
+        return {"q_l": self.link(s)[0], "tau": self.dac(T), "mode_energy": self.mode_energy(s)}

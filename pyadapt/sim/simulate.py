@@ -1,4 +1,5 @@
 """Closed-loop simulation: true plant (RK4), sensor, reference trajectory and one controller.
+The plant is `pyadapt.sim.plant.RigidPlant` unless another plant is given (the lab twin).
 
 Plant: Eq. (1) with the spec's true parameters, qdd = M^-1 (T - C qd - G), integrated by RK4;
 the applied torque is saturated at the spec's actuator limits (`[limits] torque`), and
@@ -34,6 +35,7 @@ import numpy as np
 from pyadapt.controllers.base import Measurement, Reference, saturate
 from pyadapt.sim.divergence import c_stop_reason, failed_step_reason, stop_reason
 from pyadapt.integrate import rk4_step
+from pyadapt.sim.plant import RigidPlant
 
 
 @dataclass
@@ -63,6 +65,7 @@ class SimResult:
     outliers: int = 0            # samples with a rejected joint
     recoveries: int = 0          # re-initialisations from the measurement
     diverged_reason: str | None = None   # what stopped the run (pyadapt.sim.divergence)
+    plant_log: dict = field(default_factory=dict)   # the plant's own series (Plant.record)
 
     @property
     def error(self):
@@ -71,11 +74,13 @@ class SimResult:
 
 
 class _Loop:
-    """One closed loop's pieces; `sampled_step` and `continuous_step` advance one sample."""
+    """One closed loop's pieces; `sampled_step` and `continuous_step` advance one sample.
+    `stepper` is the controller or its C twin (NativeController), which steps it."""
 
-    def __init__(self, model, controller, sensor, cfg, theta, refs):
-        self.model, self.c, self.sensor, self.cfg = model, controller, sensor, cfg
-        self.theta, self.n = theta, model.n
+    def __init__(self, model, controller, stepper, plant, cfg, refs):
+        self.model, self.c, self.stepper, self.plant, self.cfg = (model, controller, stepper,
+                                                                  plant, cfg)
+        self.n = model.n
         self.limit = model.torque_limit
         self.m = int(cfg.plant_substeps)
         self.h = cfg.Ts / self.m
@@ -90,33 +95,25 @@ class _Loop:
     def _torque(self, z, meas, ref):
         return saturate(self.c.torque(z, meas, ref), self.limit)
 
-    def plant_rhs(self, T):
-        n, model, theta = self.n, self.model, self.theta
-        return lambda _t, s: np.concatenate(
-            [s[n:], model.forward_dynamics(s[:n], s[n:], T, theta)])
-
-    def sampled_step(self, k, q, qd, y):
-        c, n = self.c, self.n
+    def sampled_step(self, k, s, y):
+        c, plant = self.c, self.plant
         ref = self.ref(2 * self.m * k)
-        meas = self._meas(y, qd.copy())
+        meas = self._meas(y, plant.velocity(s).copy())
         if c.guarded:
-            T = c.step(meas, ref, self.cfg.Ts)
+            T = self.stepper.step(meas, ref, self.cfg.Ts)
         else:
             T = self._torque(c.z, meas, ref)
             if not np.all(np.isfinite(T)):
                 raise FloatingPointError("non-finite torque")
             if c.needs_acceleration:
-                meas.qdd = self.model.forward_dynamics(q, qd, T, self.theta)
+                meas.qdd = plant.acceleration(s, T)
             c.advance(meas, ref, T, self.cfg.Ts)
-        s = np.concatenate([q, qd])
-        rhs = self.plant_rhs(T)
-        for _ in range(self.m):
-            s = rk4_step(rhs, 0.0, s, self.h)
-        return s[:n], s[n:], T
+        return plant.advance(s, T, self.cfg.Ts), T
 
-    def continuous_step(self, k, q, qd, y):
+    def continuous_step(self, k, s, y):
         c, n, h = self.c, self.n, self.h
-        noise = None if self.sensor.kind == "quantize" else y - q
+        q, qd = s[:n], s[n:]
+        noise = None if self.plant.sensor.kind == "quantize" else y - q
         j0 = 2 * self.m * k
         T_out = self._torque(c.z, self._meas(y, qd), self.ref(j0))
         s = np.concatenate([q, qd, c.z])
@@ -127,17 +124,17 @@ class _Loop:
             def rhs(tau, st, stage_ref=stage_ref):
                 qq, vv, zz = st[:n], st[n:2 * n], st[2 * n:]
                 r = stage_ref[tau]
-                yy = self.sensor.measure(qq) if noise is None else qq + noise
+                yy = self.plant.sensor.measure(qq) if noise is None else qq + noise
                 meas = self._meas(yy, vv)
                 TT = self._torque(zz, meas, r)
-                acc = self.model.forward_dynamics(qq, vv, TT, self.theta)
+                acc = self.model.forward_dynamics(qq, vv, TT, self.plant.theta)
                 meas.qdd = acc
                 return np.concatenate([vv, acc, c.derivative(zz, meas, r, TT)])
 
             s = rk4_step(rhs, 0.0, s, h)
             s[2 * n:] = c.discrete_update(s[2 * n:])
         c.z = s[2 * n:]
-        return s[:n], s[n:2 * n], T_out
+        return s[:2 * n], T_out
 
 
 def apply_fault(k, y, yprev, faults):
@@ -153,39 +150,53 @@ def apply_fault(k, y, yprev, faults):
 
 def simulate(model, controller, trajectory, sensor, cfg: SimConfig, theta_plant=None,
              q0=None, progress=False, backend="python", real="double",
-             faults=None, theta_switch=None) -> SimResult:
+             faults=None, theta_switch=None, plant=None, s0=None) -> SimResult:
     """Run one closed loop; returns the logged time series (logged at the sample instants:
     the state at t_k and the torque applied over [t_k, t_k+1)).
 
     backend="c" runs the whole loop (controller step and plant RK4) in the generated C core
     (sampled mode only; `real` selects its double or float build); "python" is the reference.
     faults: None or (fault, hold) arrays of shape (steps, n); theta_switch: None or
-    (k, theta_after), the plant's parameters from sample k on (module docstring)."""
+    (k, theta_after), the plant's parameters from sample k on (module docstring).
+
+    plant: None for the rigid-body plant of Eq. (1) at theta_plant (`RigidPlant` with `sensor`),
+    or another plant (`pyadapt.sim.plant`, e.g. the lab twin) started at state s0, sampled
+    mode only; with backend="c" the C step of the controller is then driven from this loop."""
     if cfg.mode not in ("sampled", "continuous"):
         raise ValueError(f"mode must be 'sampled' or 'continuous', got {cfg.mode!r}")
-    if backend == "c":
+    if backend not in ("python", "c"):
+        raise ValueError(f"backend must be 'python' or 'c', got {backend!r}")
+    if plant is not None and (cfg.mode != "sampled" or faults is not None
+                              or theta_switch is not None or s0 is None):
+        raise ValueError("a plant other than the rigid model needs s0 and runs in the sampled "
+                         "mode, without faults or a parameter switch")
+    if backend == "c" and plant is None:
         return _simulate_c(model, controller, trajectory, sensor, cfg, theta_plant, q0, real,
                            faults, theta_switch)
-    if backend != "python":
-        raise ValueError(f"backend must be 'python' or 'c', got {backend!r}")
-    n = model.n
     theta = model.theta_true if theta_plant is None else np.asarray(theta_plant, float)
     steps = int(round(cfg.duration / cfg.Ts))
     m = int(cfg.plant_substeps)
     grid = np.arange(2 * m * steps + 1) * (0.5 * cfg.Ts / m)
     refs = trajectory.evaluate(grid)
-    loop = _Loop(model, controller, sensor, cfg, theta, refs)
+    if plant is None:
+        plant = RigidPlant(model, theta, sensor, m)
+        s = plant.initial_state(refs[0][0] if q0 is None else q0)
+    else:
+        s = np.asarray(s0, float).copy()
+    stepper = controller
+    if backend == "c":   # the C step of the same controller, driven sample by sample
+        from pyadapt.native.bindings import NativeController
+        stepper = NativeController(model, controller, cfg.Ts, real)
+    loop = _Loop(model, controller, stepper, plant, cfg, refs)
     advance = loop.sampled_step if cfg.mode == "sampled" else loop.continuous_step
-
-    q = refs[0][0].copy() if q0 is None else np.asarray(q0, float).copy()
-    qd = np.zeros(n)
-    # the observers start at the first measurement, at rest (no sensor noise drawn for it)
-    controller.reset(q.copy(), loop.ref(0))
+    # the observers start at the first measurement, at rest (RigidPlant: no noise drawn for it)
+    stepper.reset(plant.initial_measurement(s), loop.ref(0))
+    n = model.n
     keep = max(1, int(cfg.log_every))
     nlog = (steps + keep - 1) // keep
     log_t = np.empty(nlog)
     log_q, log_qd, log_qdes, log_qddes, log_T = (np.empty((nlog, n)) for _ in range(5))
-    est_log = {}
+    est_log, plant_log = {}, {}
     diverged, diverged_at, reason = False, None, None
 
     iterator = range(steps)
@@ -196,50 +207,56 @@ def simulate(model, controller, trajectory, sensor, cfg: SimConfig, theta_plant=
     stored = 0
     statuses = np.zeros(steps, dtype=int)
     ndone = 0
-    yprev = q.copy()
+    yprev = plant.position(s).copy()
     switch, theta_after = (steps, theta) if theta_switch is None else \
         (int(theta_switch[0]), np.asarray(theta_switch[1], float))
     for k in iterator:
         if k == switch:   # the plant picks up the payload
-            loop.theta = theta_after
-        z_before = controller.z
-        y = sensor.measure(q)
+            plant.theta = theta_after
+        z_before = stepper.z
+        y = plant.measure(s)
         if faults is not None:
             with np.errstate(invalid="ignore", over="ignore"):
                 y = apply_fault(k, np.array(y, float), yprev, faults)
             yprev = y.copy()
         try:
-            q_next, qd_next, T = advance(k, q, qd, y)
+            s_next, T = advance(k, s, y)
         except (np.linalg.LinAlgError, FloatingPointError) as exc:
             # e.g. an estimated mass matrix that is no longer positive definite
             diverged, diverged_at = True, k * cfg.Ts
             reason = failed_step_reason(exc)
             break
-        statuses[k] = controller.last_status
+        statuses[k] = stepper.last_status
         ndone = k + 1
         if k % keep == 0:
             log_t[stored] = k * cfg.Ts
-            log_q[stored], log_qd[stored], log_T[stored] = q, qd, T
+            log_q[stored], log_qd[stored] = plant.position(s), plant.velocity(s)
+            log_T[stored] = T
             log_qdes[stored], log_qddes[stored] = refs[0][2 * m * k], refs[1][2 * m * k]
             for key, val in controller.estimates(z_before).items():
                 if key == "P":
                     key, val = "P_diag", np.diag(val)
                 est_log.setdefault(key, np.empty((nlog, np.size(val))))[stored] = val
+            for key, val in plant.record(s, T).items():
+                plant_log.setdefault(key, np.empty((nlog, np.size(val))))[stored] = val
             stored += 1
-        q, qd = q_next, qd_next
-        reason = stop_reason(model, controller.z, q, qd, refs[0][2 * m * (k + 1)],
-                             cfg.divergence_error)
+        s = s_next
+        reason = stop_reason(model, stepper.z, plant.position(s), plant.velocity(s),
+                             refs[0][2 * m * (k + 1)], cfg.divergence_error)
         if reason:
             diverged, diverged_at = True, (k + 1) * cfg.Ts
             break
     sl = slice(0, stored)
     est = {k: v[sl] for k, v in est_log.items()}
+    counts = stepper.counters if backend == "c" else {"outliers": controller.outliers,
+                                                      "recoveries": controller.recoveries}
     theta_hat = est.get("theta_hat", np.tile(model.theta_true, (stored, 1)))
     return SimResult(t=log_t[sl], q=log_q[sl], qd=log_qd[sl], q_des=log_qdes[sl],
                      qd_des=log_qddes[sl], torque=log_T[sl], theta_hat=theta_hat, estimates=est,
                      diverged=diverged, diverged_at=diverged_at, Ts=cfg.Ts * keep,
-                     status=statuses[:ndone], outliers=controller.outliers,
-                     recoveries=controller.recoveries, diverged_reason=reason)
+                     status=statuses[:ndone], outliers=counts["outliers"],
+                     recoveries=counts["recoveries"], diverged_reason=reason,
+                     plant_log={k: v[sl] for k, v in plant_log.items()})
 
 
 def _simulate_c(model, controller, trajectory, sensor, cfg, theta_plant, q0, real, faults=None,

@@ -18,17 +18,18 @@ from pathlib import Path
 
 import numpy as np
 
-from pyadapt.controllers.base import Measurement, Reference
 from pyadapt.controllers.craig import Craig, CraigConfig
 from pyadapt.controllers.ekf import EKF, EKFConfig
 from pyadapt.sim.labtwin import LabTwin, TwinConfig
 from pyadapt.controllers.lee_khalil import LeeKhalil, LeeKhalilConfig
 from pyadapt.metrics import highpass_rms
 from pyadapt.model import load_robot
+from pyadapt.sim.simulate import SimConfig, simulate
 from pyadapt.studies.runner import run_parallel
 from pyadapt.trajectories import Warshaw
 
 TS = 2e-3
+DIVERGENCE = 3.0          # rad: |q_m - q_d| beyond it stops a run (diverged)
 GAINS = dict(kp=36.0, kv=12.0)
 HF_CUTOFF_HZ = 5.0        # Warshaw content ends at 4 omega = 0.8 Hz; closed loop ~1 Hz
 SETTLED_FRACTION = 0.4    # steady-state bounds over the last 40 % of the run
@@ -83,53 +84,23 @@ def make_controller(model, run: LabRun):
 
 
 def run_lab(run: LabRun, backend="python"):
-    """Simulate one experiment on the twin; returns a dict of time series (adaptive phase)."""
+    """Simulate one experiment on the twin; returns a dict of time series (adaptive phase).
+    The adaptive phase is `simulate`'s sampled loop with the twin as the plant."""
     model = load_robot("carleton")
     twin = LabTwin(model, dataclasses.replace(TwinConfig(), **run.twin))
     ctrl = make_controller(model, run)
     s = twin.initial_state(run.q_start)
     for _ in range(int(round(run.pd_seconds / TS))):          # PD phase towards 0 rad
         y, v = twin.resolver(s), twin.tachometer(s)
-        s = twin.advance(s, twin.dac(-8.0 * y - 1.5 * v), TS)
-    steps = int(round(run.duration / TS))
-    t = np.arange(steps + 1) * TS
-    rq, rqd, rqdd = Warshaw().evaluate(t)
-    y0 = twin.resolver(s)
-    if backend == "c":
-        from pyadapt.native.bindings import NativeController
-        native = NativeController(model, ctrl, TS)
-        native.reset(y0, Reference(rq[0], rqd[0], rqdd[0]))
-    else:
-        ctrl.reset(y0, Reference(rq[0], rqd[0], rqdd[0]))
-    n = model.n
-    logs = {k: np.full((steps, n), np.nan) for k in ("q_m", "q_l", "y", "tau_cmd", "tau",
-                                                      "mode_energy")}
-    logs["theta_hat"] = np.full((steps, model.p), np.nan)
-    logs["q_hat_err"] = np.full((steps, n), np.nan)
-    done, diverged = steps, False
-    for k in range(steps):
-        ref = Reference(rq[k], rqd[k], rqdd[k])
-        y = twin.resolver(s)
-        meas = Measurement(y)
-        stepper = native if backend == "c" else ctrl   # the same fault rules in both
-        z = stepper.z
-        T = stepper.step(meas, ref, TS)
-        est = ctrl.estimates(z)
-        qm, ql = twin.motor(s)[0], twin.link(s)[0]
-        logs["q_m"][k], logs["q_l"][k], logs["y"][k] = qm, ql, y
-        logs["tau_cmd"][k], logs["theta_hat"][k] = T, est["theta_hat"]
-        logs["q_hat_err"][k] = (est["q_hat"] - qm) if "q_hat" in est else \
-            (est["e_hat"] - (qm - rq[k]))
-        tau = twin.dac(T)
-        logs["tau"][k] = tau
-        logs["mode_energy"][k] = twin.mode_energy(s)
-        s = twin.advance(s, tau, TS)
-        if not np.all(np.isfinite(s)) or np.abs(twin.motor(s)[0] - rq[k + 1]).max() > 3.0:
-            done, diverged = k + 1, True
-            break
-    out = {k: v[:done] for k, v in logs.items()}
-    out.update(t=t[:done], q_des=rq[:done], diverged=diverged, torque_limit=twin.torque_limit)
-    return out
+        s = twin.advance(s, -8.0 * y - 1.5 * v, TS)
+    cfg = SimConfig(Ts=TS, duration=run.duration, divergence_error=DIVERGENCE)
+    res = simulate(model, ctrl, Warshaw(), None, cfg, plant=twin, s0=s, backend=backend)
+    est = res.estimates
+    q_hat_err = est["q_hat"] - res.q if "q_hat" in est else est["e_hat"] - res.error
+    return {"t": res.t, "q_m": res.q, "q_l": res.plant_log["q_l"], "tau_cmd": res.torque,
+            "tau": res.plant_log["tau"], "mode_energy": res.plant_log["mode_energy"],
+            "theta_hat": res.theta_hat, "q_hat_err": q_hat_err, "q_des": res.q_des,
+            "diverged": res.diverged, "torque_limit": twin.torque_limit}
 
 
 def lab_metrics(run: LabRun, res) -> dict:

@@ -60,7 +60,7 @@ def test_structural_mode_frequency(carleton):
     d = np.empty(n)
     for k in range(n):
         d[k] = s[0] - s[2]
-        s = twin.advance(s, np.zeros(2), Ts)
+        s = twin.integrate(s, np.zeros(2), Ts)
     spec = np.abs(np.fft.rfft(d - d.mean()))
     freqs = np.fft.rfftfreq(n, Ts)
     f_peak = freqs[spec.argmax()]
