@@ -111,3 +111,46 @@ def test_pd_check_every_is_a_non_negative_integer(tmp_path, capsys):
         err = capsys.readouterr().err
         assert "params.pd_check_every: " in err and fragment in err, err
         assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("kind", sorted(SCHEMAS))
+def test_every_field_the_python_config_shares_reaches_the_c_struct(kind):
+    """The cffi fill (pyadapt.native.bindings._c_config) carries every field the Python config
+    and the table have in common: changing one field alone changes that C member (a field the
+    fill forgot would stay at its zero). Ts is the loop's sample time, passed separately."""
+    import dataclasses
+
+    import numpy as np
+
+    model, ffi, _, base = _config(kind)
+    cls, cfg_cls = CONTROLLERS[kind]
+    shared = [f.name for f in SCHEMAS[kind]
+              if f.name in cfg_cls.__dataclass_fields__ and f.name != "Ts"]
+    assert len(shared) >= 10, shared
+
+    def member(cfg, name):
+        v = getattr(cfg, name)
+        return float(v) if isinstance(v, (int, float)) else np.array(list(v), float)
+
+    checked = []
+    for name in shared:
+        default = getattr(cfg_cls(), name)
+        if isinstance(default, bool) or default is None:
+            continue
+        if isinstance(default, str):
+            candidates = ["discrete"] if name == "integrator" else []
+        elif isinstance(default, int):
+            candidates = [default + 3]
+        else:
+            d = np.asarray(default, float)
+            candidates = [(d * 1.5 + 0.25).tolist(), (-(np.abs(d) * 1.5 + 0.25)).tolist()]
+        for value in candidates:
+            try:
+                ctrl = cls(model, dataclasses.replace(cfg_cls(), **{name: value}))
+            except ValueError:
+                continue
+            _, cfg = _c_config(ffi, ROBOT, ctrl, 2e-3, model.torque_limit)
+            assert not np.array_equal(member(cfg, name), member(base, name)), (kind, name)
+            checked.append(name)
+            break
+    assert len(checked) >= 10 and "reinit_after" in checked, checked
