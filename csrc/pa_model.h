@@ -54,6 +54,15 @@ static void pa_model_jacobian(int n, int nx, const pa_real L[], pa_real J[], pa_
     }
 }
 
+/* Minv = M^-1 from the factor L of pa_cholesky (n x n). */
+static void pa_model_inverse(int n, const pa_real L[], pa_real Minv[])
+{
+    int i;
+    for (i = 0; i < n * n; ++i) Minv[i] = 0;
+    for (i = 0; i < n; ++i) Minv[i * n + i] = 1;
+    pa_cholesky_solve(n, L, n, Minv);
+}
+
 /* The non-constant blocks of the EKF step: Fa <- M^-1 Fa (the n dense rows of F), qdd = acc,
  * and Minv = M^-1 (the block of Gw, Eq. (21)). */
 static void pa_model_blocks(int n, int nx, const pa_real L[], const pa_real acc[], pa_real qdd[],
@@ -62,9 +71,7 @@ static void pa_model_blocks(int n, int nx, const pa_real L[], const pa_real acc[
     int i;
     pa_cholesky_solve(n, L, nx, Fa);         /* Fa = d qdd / dx */
     for (i = 0; i < n; ++i) qdd[i] = acc[i];
-    for (i = 0; i < n * n; ++i) Minv[i] = 0;
-    for (i = 0; i < n; ++i) Minv[i * n + i] = 1;
-    pa_cholesky_solve(n, L, n, Minv);
+    pa_model_inverse(n, L, Minv);
 }
 
 /* Eq. (21): Gw = [[0, 0], [M^-1, 0], [0, I]] (nx x nw, nw = n + p), L factorised; Minv is
@@ -73,9 +80,7 @@ static void pa_model_noise_input(int n, int nx, int nw, const pa_real L[], pa_re
                                  pa_real Gw[])
 {
     int i, j;
-    for (i = 0; i < n * n; ++i) Minv[i] = 0;
-    for (i = 0; i < n; ++i) Minv[i * n + i] = 1;
-    pa_cholesky_solve(n, L, n, Minv);
+    pa_model_inverse(n, L, Minv);
     for (i = 0; i < nx * nw; ++i) Gw[i] = 0;
     for (i = 0; i < n; ++i)
         for (j = 0; j < n; ++j) Gw[(n + i) * nw + j] = Minv[i * n + j];

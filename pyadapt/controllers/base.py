@@ -141,6 +141,13 @@ def parameter_scale(theta0, enabled: bool):
     return np.maximum(np.abs(theta0), floor) ** 2
 
 
+def check_count(name, value, minimum):
+    """An integer config field (a number of samples) >= minimum, as the C init checks it."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
 def gate_fields(cfg, n):
     """(y_min, y_max, y_jump, y_stuck, reinit_after) of a controller config, checked like the
     C init."""
@@ -151,10 +158,7 @@ def gate_fields(cfg, n):
             raise ValueError(f"{key} must be finite, got {list(v)}")
     if np.any(y_min > y_max):
         raise ValueError(f"y_min must not exceed y_max, got {list(y_min)} > {list(y_max)}")
-    if isinstance(cfg.reinit_after, bool) or not isinstance(cfg.reinit_after, int) \
-            or cfg.reinit_after < 1:
-        raise ValueError(f"reinit_after must be an integer >= 1, got {cfg.reinit_after!r}")
-    return y_min, y_max, y_jump, y_stuck, int(cfg.reinit_after)
+    return y_min, y_max, y_jump, y_stuck, check_count("reinit_after", cfg.reinit_after, 1)
 
 
 def check_theta0(theta0, lower, upper, physical=None):

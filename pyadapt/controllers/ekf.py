@@ -35,8 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pyadapt.controllers.base import (Controller, check_theta0, parameter_scale, per_item, renamed_keys,
-                         servo_acceleration)
+from pyadapt.controllers.base import (Controller, check_count, check_theta0, parameter_scale,
+                                     per_item, renamed_keys, servo_acceleration)
 from pyadapt.model import chol_solve, cholesky
 from pyadapt.status import PA_OK, PA_WARN_COVARIANCE
 
@@ -86,9 +86,7 @@ class EKF(Controller):
         check_theta0(self.theta0, self.lower, self.upper, model.physical)
         if not np.isfinite(config.gate_chi2):
             raise ValueError(f"gate_chi2 must be finite, got {config.gate_chi2!r}")
-        every = config.pd_check_every
-        if isinstance(every, bool) or not isinstance(every, int) or every < 0:
-            raise ValueError(f"pd_check_every must be an integer >= 0, got {every!r}")
+        check_count("pd_check_every", config.pd_check_every, 0)
         self.guarded = True
         self.theta_at = 2 * n
         self.cov_events = self.cov_run = 0
@@ -196,16 +194,16 @@ class EKF(Controller):
         P finite with a positive diagonal (csrc/pa_ekf.h gives the reason)."""
         P, every = self._split(self.z)[1], self.cfg.pd_check_every
         if every > 1 and self.steps % every != 0:
-            if np.all(np.isfinite(P)) and np.all(np.diag(P) > 0):
-                self.cov_run = 0
-                return status
+            ok = np.all(np.isfinite(P)) and np.all(np.diag(P) > 0)
         else:
             try:
                 cholesky(P)
-                self.cov_run = 0
-                return status
+                ok = True
             except np.linalg.LinAlgError:
-                pass
+                ok = False
+        if ok:
+            self.cov_run = 0
+            return status
         self.cov_events += 1
         self.cov_run += 1
         if self.cov_run > self.reinit_after:

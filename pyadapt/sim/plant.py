@@ -46,13 +46,12 @@ class RigidPlant:
         """qdd at s under T (what a full-state baseline that needs it measures)."""
         return self.model.forward_dynamics(s[:self.n], s[self.n:], T, self.theta)
 
-    def rhs(self, T):
-        n, model, theta = self.n, self.model, self.theta
-        return lambda _t, s: np.concatenate(
-            [s[n:], model.forward_dynamics(s[:n], s[n:], T, theta)])
-
     def advance(self, s, T, Ts):
-        rhs, h = self.rhs(T), Ts / self.substeps
+        n, h = self.n, Ts / self.substeps
+
+        def rhs(_t, x):
+            return np.concatenate([x[n:], self.acceleration(x, T)])
+
         for _ in range(self.substeps):
             s = rk4_step(rhs, 0.0, s, h)
         return s
