@@ -82,26 +82,30 @@ static int ekf_deriv(const void *vc, const pa_inputs *in, const pa_real T[], con
  * rows A, R_d = R / Ts (the per-sample variance of the intensity R) and nu = y_A - q_hat_A:
  *   update   S = P_AA + R_d,  W = S^-1 P_A: (= K^T),  x+ = x + W^T nu,  P+ = P - P_:A W
  *   predict  x' = x+ + Ts f(x+, T),  P' = Phi P+ Phi^T + Ts Gw Q Gw^T,  Phi = I + Ts F
- * with the structure of F (ekf_deriv): Phi's rows are e_a + Ts e_(N+a) for a < N, e_a + Ts Fa
- * for the velocity rows and e_a for theta, so Phi P+ Phi^T costs O(N NX^2). */
+ * The prediction is expanded as P' = P+ + Ts (F P+ + (F P+)^T) + Ts^2 F P+ F^T + Ts Gw Q Gw^T:
+ * with the structure of F (ekf_deriv) F P+ has P+'s velocity rows as its position rows, the
+ * N dense rows Fa P+ and zero rows for theta, and F P+ F^T is zero outside the (q, qd) blocks,
+ * so one product Fa P+ (N NX^2) and Fa P+ Fa^T (N^2 NX) carry all of it. Only the upper
+ * triangle is formed (every read below the row being written is of P+), then mirrored. */
 static int ekf_discrete(const void *vc, const pa_inputs *in, const pa_real T[],
                         const pa_real z[], pa_real out[])
 {
     const PA_FN(ekf_config) *cfg = &((const PA_FN(ekf) *)vc)->cfg;
-    const pa_real h = cfg->Ts;
+    const pa_real h = cfg->Ts, h2 = cfg->Ts * cfg->Ts;
+    const pa_real *Pz = z + PA_NX;
     pa_real *x = out, *P = out + PA_NX;
     pa_real S[PA_N * PA_N], W[PA_N * PA_NX], nu[PA_N], qdd[PA_N], Fa[PA_N * PA_NX];
-    pa_real Minv[PA_N * PA_N], MQ[PA_N * PA_N], A[PA_NX * PA_NX], FA[PA_N * PA_NX];
-    int idx[PA_N], m = 0, a, b, i;
+    pa_real Minv[PA_N * PA_N], MQ[PA_N * PA_N], FP[PA_N * PA_NX], V[PA_N * PA_N];
+    int idx[PA_N], m = 0, a, b, i, j;
     memcpy(out, z, sizeof(pa_real) * PA_EKF_NZ);
     for (i = 0; i < PA_N; ++i)
         if (in->accept[i]) idx[m++] = i;
     if (m > 0) {                                                /* measurement update */
         for (a = 0; a < m; ++a) {
-            for (b = 0; b < m; ++b) S[a * m + b] = P[idx[a] * PA_NX + idx[b]];
+            for (b = 0; b < m; ++b) S[a * m + b] = Pz[idx[a] * PA_NX + idx[b]];
             S[a * m + a] += cfg->R[idx[a]] / h;
             nu[a] = in->y[idx[a]] - x[idx[a]];
-            memcpy(W + a * PA_NX, P + idx[a] * PA_NX, sizeof(pa_real) * PA_NX);
+            memcpy(W + a * PA_NX, Pz + idx[a] * PA_NX, sizeof(pa_real) * PA_NX);
         }
         if (pa_cholesky(m, S) != 0) return -1;
         pa_cholesky_solve(m, S, PA_NX, W);                      /* W = S^-1 P_A: */
@@ -112,45 +116,49 @@ static int ekf_discrete(const void *vc, const pa_inputs *in, const pa_real T[],
             x[b] += s;
         }
         for (a = 0; a < PA_NX; ++a)                             /* P+ = P - P_:A W (upper) */
-            for (b = a; b < PA_NX; ++b) {
-                pa_real s = PA_R(0.0);
-                for (i = 0; i < m; ++i) s += z[PA_NX + a * PA_NX + idx[i]] * W[i * PA_NX + b];
-                P[a * PA_NX + b] = z[PA_NX + a * PA_NX + b] - s;
+            for (i = 0; i < m; ++i) {
+                const pa_real w = Pz[a * PA_NX + idx[i]];
+                for (b = a; b < PA_NX; ++b) P[a * PA_NX + b] -= w * W[i * PA_NX + b];
             }
         for (a = 0; a < PA_NX; ++a)
             for (b = a + 1; b < PA_NX; ++b) P[b * PA_NX + a] = P[a * PA_NX + b];
     }
     PA_EKF_MODEL(x, T, qdd, Fa, Minv);                          /* Eqs. (18), (19), (21) */
     if (!all_finite(x + PA_N, PA_N) || !all_finite(qdd, PA_N)) return -1;
-    /* A = Phi P+: rows a < N: P+[a] + h P+[N + a]; velocity rows: P+[a] + h Fa P+; theta: P+ */
-    for (i = 0; i < PA_N; ++i)
-        for (b = 0; b < PA_NX; ++b) FA[i * PA_NX + b] = dot(PA_NX, Fa + i * PA_NX, P + b * PA_NX);
-    for (a = 0; a < PA_NX; ++a)
-        for (b = 0; b < PA_NX; ++b) {
-            pa_real v = P[a * PA_NX + b];
-            if (a < PA_N) v += h * P[(PA_N + a) * PA_NX + b];
-            else if (a < 2 * PA_N) v += h * FA[(a - PA_N) * PA_NX + b];
-            A[a * PA_NX + b] = v;
-        }
-    /* P' = A Phi^T: column b < N: A[:, b] + h A[:, N + b]; velocity: A[:, b] + h A Fa^T */
-    for (a = 0; a < PA_NX; ++a)
-        for (i = 0; i < PA_N; ++i) FA[i * PA_NX + a] = dot(PA_NX, Fa + i * PA_NX, A + a * PA_NX);
+    for (i = 0; i < PA_N; ++i)                                  /* FP = Fa P+ */
+        for (b = 0; b < PA_NX; ++b) FP[i * PA_NX + b] = dot(PA_NX, Fa + i * PA_NX, P + b * PA_NX);
+    for (i = 0; i < PA_N; ++i)                                  /* V = Fa P+ Fa^T (upper) */
+        for (j = i; j < PA_N; ++j) V[i * PA_N + j] = dot(PA_NX, FP + i * PA_NX, Fa + j * PA_NX);
     for (i = 0; i < PA_N; ++i)                                  /* M^-1 Q1 */
         for (b = 0; b < PA_N; ++b) MQ[i * PA_N + b] = Minv[i * PA_N + b] * cfg->Q1[b];
-    for (a = 0; a < PA_NX; ++a)
-        for (b = 0; b < PA_NX; ++b) {
-            pa_real v = A[a * PA_NX + b];
-            if (b < PA_N) v += h * A[a * PA_NX + PA_N + b];
-            else if (b < 2 * PA_N) v += h * FA[(b - PA_N) * PA_NX + a];
-            if (a >= PA_N && a < 2 * PA_N && b >= PA_N && b < 2 * PA_N) {
-                pa_real g = PA_R(0.0);                          /* Ts M^-1 Q1 M^-T */
+    for (a = 0; a < 2 * PA_N; ++a) {
+        pa_real *row = P + a * PA_NX;
+        /* + Ts (F P+)[a][b]: P+[N + a][b] for position rows, FP[a - N][b] for velocity rows */
+        const pa_real *fp = a < PA_N ? P + (PA_N + a) * PA_NX : FP + (a - PA_N) * PA_NX;
+        for (b = a; b < PA_NX; ++b) row[b] += h * fp[b];
+        /* + Ts (F P+)^T[a][b] = Ts (F P+)[b][a] for b < 2N (zero for theta columns) */
+        for (b = a; b < PA_N; ++b) row[b] += h * P[(PA_N + b) * PA_NX + a];
+        for (b = a > PA_N ? a : PA_N; b < 2 * PA_N; ++b) row[b] += h * FP[(b - PA_N) * PA_NX + a];
+        /* + Ts^2 (F P+ F^T)[a][b]: P+[N + a][N + b], FP[j][N + a], FP[i][N + b], V[i][j] */
+        for (b = a; b < 2 * PA_N; ++b) {
+            pa_real g;
+            if (a < PA_N)
+                g = b < PA_N ? P[(PA_N + a) * PA_NX + PA_N + b] : FP[(b - PA_N) * PA_NX + PA_N + a];
+            else
+                g = V[(a - PA_N) * PA_N + (b - PA_N)];
+            row[b] += h2 * g;
+        }
+        if (a >= PA_N)                                          /* + Ts M^-1 Q1 M^-T */
+            for (b = a; b < 2 * PA_N; ++b) {
+                pa_real g = PA_R(0.0);
                 for (i = 0; i < PA_N; ++i)
                     g += MQ[(a - PA_N) * PA_N + i] * Minv[(b - PA_N) * PA_N + i];
-                v += h * g;
+                row[b] += h * g;
             }
-            if (a == b && a >= 2 * PA_N) v += h * cfg->Q2[a - 2 * PA_N];   /* Ts Q2 */
-            P[a * PA_NX + b] = v;
-        }
+    }
+    for (a = 2 * PA_N; a < PA_NX; ++a) P[a * PA_NX + a] += h * cfg->Q2[a - 2 * PA_N];   /* Ts Q2 */
+    for (a = 0; a < PA_NX; ++a)
+        for (b = a + 1; b < PA_NX; ++b) P[b * PA_NX + a] = P[a * PA_NX + b];
     for (i = 0; i < PA_N; ++i) {                                /* x' = x+ + Ts f(x+, T) */
         x[i] += h * x[PA_N + i];
         x[PA_N + i] += h * qdd[i];
