@@ -1,31 +1,31 @@
 /* pa_lee_khalil.h — Lee-Khalil adaptive output feedback, Eqs. (9)-(12) (included by
  * pa_control_impl.h after pa_step.h). z = [e_hat, edot_hat, theta_hat], e = q - q_d. */
 
-/* The law's results in one buffer of PA_LAW_SIZE: T^s, then Y (N x P), then lambda. */
-#define LK_Y(law) ((law) + PA_N)
-#define LK_LAMBDA(law) ((law)[PA_N + PA_N * PA_P])
+/* The law's results in one buffer of PA_LAW_SIZE: T^s, then Y^T (edot + lambda e) (P), then
+ * lambda. */
+#define LK_YTW(law) ((law) + PA_N)
+#define LK_LAMBDA(law) ((law)[PA_N + PA_P])
 
-/* Eq. (9) with the observer's estimates into law: T^s, and the regressor and lambda that
- * Eq. (10) reuses. */
+/* Eq. (9) with the observer's estimates into law: T^s, and the regressor product and lambda
+ * that Eq. (10) uses. Both products of Y(q_hat, qdot_r, qd_d, qdd_d) come from one kernel. */
 static void lk_law(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_real z[],
                    pa_real law[])
 {
     const pa_real *e = z, *edot = z + PA_N, *theta = z + 2 * PA_N;
-    pa_real q_hat[PA_N], qdot_r[PA_N], known[PA_N], norm2 = PA_R(0.0), lam;
-    pa_real *T = law, *Y = LK_Y(law);
-    int i, j;
+    pa_real q_hat[PA_N], qdot_r[PA_N], w[PA_N], norm2 = PA_R(0.0), lam;
+    pa_real *T = law;
+    int i;
     for (i = 0; i < PA_N; ++i) norm2 += e[i] * e[i];
     lam = cfg->lambda0 / (PA_R(1.0) + PA_SQRT(norm2));        /* lambda = lambda0/(1 + |e|) */
     for (i = 0; i < PA_N; ++i) {
         q_hat[i] = in->q_d[i] + e[i];
         qdot_r[i] = in->qd_d[i] + edot[i] - lam * e[i];       /* qdot_r = qdot - lambda e */
+        w[i] = edot[i] + lam * e[i];
     }
-    PA_REGRESSOR(q_hat, qdot_r, in->qd_d, in->qdd_d, Y);      /* M qdd_d + C(q, qdot_r) qd_d + G */
-    PA_REGRESSOR_OFFSET(q_hat, qdot_r, in->qd_d, in->qdd_d, known);  /* 0 unless listed */
+    /* Y theta (+ tau0) = M qdd_d + C(q, qdot_r) qd_d + G, and Y^T w */
+    PA_REGRESSOR_PRODUCTS(q_hat, qdot_r, in->qd_d, in->qdd_d, theta, w, T, LK_YTW(law));
     for (i = 0; i < PA_N; ++i) {
-        pa_real s = known[i];
-        for (j = 0; j < PA_P; ++j) s += Y[i * PA_P + j] * theta[j];
-        T[i] = s - cfg->kv[i] * edot[i] - cfg->kp[i] * e[i];
+        T[i] -= cfg->kv[i] * edot[i] + cfg->kp[i] * e[i];
         if (T[i] > cfg->saturation[i]) T[i] = cfg->saturation[i];          /* T^s */
         if (T[i] < -cfg->saturation[i]) T[i] = -cfg->saturation[i];
     }
@@ -41,15 +41,12 @@ static int lk_rates(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_r
     const pa_real *e = z, *edot = z + PA_N, *theta = z + 2 * PA_N;
     pa_real own[PA_LAW_SIZE], q_hat[PA_N], qdot_hat[PA_N], qdd_hat[PA_N];
     const pa_real *law = in->law_at == z ? in->law : own;   /* lk_torque's law at this state */
-    const pa_real *Tsat = law, *Y = LK_Y(law);
-    pa_real lam;
+    const pa_real *Tsat = law, *ytw = LK_YTW(law);
     int i, j;
     if (law == own) lk_law(cfg, in, z, own);
-    lam = LK_LAMBDA(law);
     for (j = 0; j < PA_P; ++j) {                               /* Eq. (10) */
-        pa_real phi = PA_R(0.0), rate;
-        for (i = 0; i < PA_N; ++i) phi -= Y[i * PA_P + j] * (edot[i] + lam * e[i]);
-        rate = cfg->gamma[j] * phi;
+        const pa_real phi = -ytw[j];                           /* -Y^T (edot + lambda e) */
+        pa_real rate = cfg->gamma[j] * phi;
         if (theta[j] >= cfg->upper[j] && phi > 0)
             rate = cfg->gamma[j] * (PA_R(1.0) + (cfg->upper[j] - theta[j]) / cfg->delta) * phi;
         if (theta[j] <= cfg->lower[j] && phi < 0)

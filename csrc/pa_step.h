@@ -80,9 +80,10 @@ static pa_real clamp(pa_real x, pa_real lo, pa_real hi)
     return x < lo ? lo : (x > hi ? hi : x);
 }
 
-/* What the control law leaves for the state update at the same state (Lee-Khalil: T^s, its
- * regressor and lambda), so the torque and the first evaluation of the step share one law. */
-#define PA_LAW_SIZE (PA_N * PA_P + PA_N + 1)
+/* What the control law leaves for the state update at the same state (Lee-Khalil: T^s, the
+ * product Y^T (edot + lambda e) and lambda), so the torque and the first evaluation of the step
+ * share one law. */
+#define PA_LAW_SIZE (PA_N + PA_P + 1)
 
 /* Reference and (gated) measurement held over one sample. */
 typedef struct {
@@ -311,12 +312,7 @@ static int forward_dynamics(const pa_real q[], const pa_real qd[], const pa_real
 static void computed_torque(const pa_real q[], const pa_real qd[], const pa_real theta[],
                             const pa_real v[], pa_real T[])
 {
-    pa_real M[PA_N * PA_N];
-    int i, j;
-    PA_MASS_MATRIX(q, theta, M);
-    PA_BIAS(q, qd, theta, T);
-    for (i = 0; i < PA_N; ++i)
-        for (j = 0; j < PA_N; ++j) T[i] += M[i * PA_N + j] * v[j];
+    PA_MODEL_TORQUE(q, qd, v, theta, T);    /* one kernel: for serial robots the RNEA at theta */
 }
 
 /* Gravity hold: G(y_last, theta_good), saturated; zero if not finite. */

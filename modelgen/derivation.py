@@ -66,6 +66,20 @@ class Derivation:
         return self.dr_dq.row_join(self.dr_dqd).row_join(self.Y_ekf)
 
     @property
+    def w(self):
+        """The weights of Y^T w."""
+        return tuple(sp.Symbol(f"w_{i}") for i in range(self.n))
+
+    def model_torque_forms(self):
+        """{form: M a + C(q, qd) qd + G(q) at theta} (the computed torque of Eq. (13))."""
+        return {"dense": self.M * sp.Matrix(self.a) + self.bias}
+
+    def regressor_forms(self):
+        """{form: (Y theta + Y0, Y^T w)}: here the products of the dense regressor."""
+        return {"dense": (self.Y * sp.Matrix(self.theta) + self.Y0,
+                          self.Y.T * sp.Matrix(self.w))}
+
+    @property
     def Mdot(self):
         return sum((self.M.diff(qi) * qdi for qi, qdi in zip(self.q, self.qd)),
                    sp.zeros(self.n, self.n))

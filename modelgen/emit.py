@@ -47,12 +47,15 @@ class Kernel:
     doc: tuple = ()
 
 
+# (No argument may be named like the work arrays of the CasADi printer, `w` and `u`: they would
+# shadow it. tests/modelgen/test_emit.py checks.)
 # Array sizes by argument name, in the header's macros (N joints, P parameters, NX = 2N + P,
 # NW = N + P); matrices are row-major.
 ARRAY_SHAPES = {"q": ("N",), "qd": ("N",), "v": ("N",), "a": ("N",), "qdd": ("N",),
                 "tau": ("N",), "theta": ("P",), "x": ("NX",), "M": ("N", "N"), "C": ("N", "N"),
                 "g": ("N",), "h": ("N",), "Y": ("N", "P"), "tau0": ("N",), "f": ("NX",),
-                "F": ("NX", "NX"), "Gw": ("NX", "NW"), "Fa": ("N", "NX"), "Minv": ("N", "N")}
+                "F": ("NX", "NX"), "Gw": ("NX", "NW"), "Fa": ("N", "NX"), "Minv": ("N", "N"),
+                "weights": ("N",), "phi": ("P",)}
 
 # The one list of model kernels: definitions (ModelEmitter.source, in this order), prototypes
 # (ModelEmitter.header), model.json's "kernels" (and through it the benchmark harness) and the
@@ -69,6 +72,15 @@ KERNELS = (
     Kernel("regressor_offset", ("q", "qd", "v", "a"), ("tau0",),
            ("/* tau0 = M a + C v + G - Y theta: the share of link quantities that are numbers in a",
             " * `parameters = [list]` spec (identically zero otherwise) */")),
+    Kernel("regressor_products", ("q", "qd", "v", "a", "theta", "weights"), ("tau", "phi"),
+           ("/* The adaptive laws' two products of the regressor, without forming it:",
+            " * tau = Y(q, qd, v, a) theta + tau0 = M a + C(q, qd) v + G (+ friction)",
+            " * and phi = Y^T weights (P) */")),
+    Kernel("regressor_transpose", ("q", "qd", "v", "a", "weights"), ("phi",),
+           ("/* phi = Y(q, qd, v, a)^T weights (P), without forming Y */",)),
+    Kernel("model_torque", ("q", "qd", "a", "theta"), ("tau",),
+           ("/* tau = M(q) a + C(q, qd) qd + G(q) + friction(qd) at theta: the computed",
+            " * torque of Eq. (13) */")),
     Kernel("inverse_dynamics", ("q", "qd", "qdd"), ("tau",),
            ("/* Inverse dynamics at the spec's true parameters (numbers folded into the code) */",)),
     Kernel("ekf_f", ("x", "tau"), ("f",),
@@ -158,6 +170,7 @@ class ModelEmitter:
         self.NAME = self.name.upper()
         self.real = f"{self.name}_real"
         self.ops = {}
+        self.forms = {}   # kernel -> the form chosen by operation count (model.json "forms")
 
     # --- helpers -------------------------------------------------------------------------
     def _block(self, pr, early, late=(), late_symbols=()):
@@ -272,6 +285,52 @@ class ModelEmitter:
         pr = self._printer({"q": (d.q, 0), "qd": (d.qd, 0), "v": (d.v, 0), "a": (d.a, 0)})
         b = self._block(pr, self._matrix_assignments("tau0", d.Y0))
         return self._function("regressor_offset", b.early_lines, ops=pr.ops)
+
+    def _cheapest(self, kernel, groups, forms):
+        """(printer, block) of the form with the fewest operations, forms = {name: assignments};
+        the choice is recorded in model.json's "forms"."""
+        best = None
+        for form, assignments in forms.items():
+            pr = self._printer(groups)
+            b = self._block(pr, assignments)
+            if best is None or pr.ops < best[1].ops:
+                best = (form, pr, b)
+        self.forms[kernel] = best[0]
+        return best[1], best[2]
+
+    def _regressor_kernel(self, kernel, groups, outputs):
+        """A kernel of the regressor's products, `outputs` = [(array, index into the form)]."""
+        forms = {form: [x for array, k in outputs
+                        for x in self._matrix_assignments(array, exprs[k])]
+                 for form, exprs in self.d.regressor_forms().items()}
+        pr, b = self._cheapest(kernel, groups, forms)
+        return self._function(kernel, b.early_lines, ops=pr.ops)
+
+    def regressor_products(self):
+        """tau = Y theta + tau0 and phi = Y^T weights in one block (Lee-Khalil's law and its
+        adaptation), in the cheaper of the derivation's forms: for serial robots straight from
+        the regressor's torque graph (modelgen.rnea), or from the dense Y."""
+        d = self.d
+        groups = {"q": (d.q, 0), "qd": (d.qd, 0), "v": (d.v, 0), "a": (d.a, 0),
+                  "theta": (d.theta, 0), "weights": (d.w, 0)}
+        return self._regressor_kernel("regressor_products", groups, [("tau", 0), ("phi", 1)])
+
+    def regressor_transpose(self):
+        """phi = Y^T weights alone (Craig's adaptation law needs no Y theta)."""
+        d = self.d
+        groups = {"q": (d.q, 0), "qd": (d.qd, 0), "v": (d.v, 0), "a": (d.a, 0),
+                  "weights": (d.w, 0)}
+        return self._regressor_kernel("regressor_transpose", groups, [("phi", 1)])
+
+    def model_torque(self):
+        """M a + C qd + G (+ friction) at theta, in the cheaper form: for serial robots one
+        RNEA pass, or M a + h."""
+        d = self.d
+        groups = {"q": (d.q, 0), "qd": (d.qd, 0), "a": (d.a, 0), "theta": (d.theta, 0)}
+        forms = {form: self._matrix_assignments("tau", expr)
+                 for form, expr in d.model_torque_forms().items()}
+        pr, b = self._cheapest("model_torque", groups, forms)
+        return self._function("model_torque", b.early_lines, ops=pr.ops)
 
     def inverse_dynamics(self):
         """Eq. (1): tau = M qdd + C qd + G (+ friction) at the spec's true parameters, numbers
@@ -431,7 +490,7 @@ def stamp(spec: Spec, ops: int, what: str) -> str:
             f" */\n")
 
 
-def model_json(spec: Spec, deriv: Derivation, ops: dict) -> str:
+def model_json(spec: Spec, deriv: Derivation, ops: dict, forms: dict) -> str:
     data = {
         "name": spec.name,
         "description": spec.description,
@@ -444,6 +503,7 @@ def model_json(spec: Spec, deriv: Derivation, ops: dict) -> str:
                         "bounds": list(p.bounds)} for p in spec.parameters],
         "torque_limit": list(spec.torque_limit) if spec.torque_limit else None,
         "ops": dict(ops),
+        "forms": dict(forms),
         "kernels": kernels_json(deriv.n, deriv.p),
     }
     pset = spec.parameter_set
@@ -486,7 +546,7 @@ def render(spec: Spec, deriv: Derivation | None = None) -> dict:
                                          "configurations (header)") + defaults_header(gains),
         f"{spec.name}_defaults.c": stamp(spec, total, f"{spec.name} default controller "
                                          "configurations") + defaults_source(gains, spec),
-        "model.json": model_json(spec, deriv, em.ops),
+        "model.json": model_json(spec, deriv, em.ops, em.forms),
         "CMakeLists.txt": cmake_lists(spec),
         "Makefile": makefile(spec),
     }

@@ -192,11 +192,10 @@ typedef {r} pa_real;
 #define PA_NW {N}_NW
 #define PA_FN(x) {nm}_##x
 #define PA_MASS_MATRIX {nm}_mass_matrix
-#define PA_CORIOLIS {nm}_coriolis_matrix
 #define PA_GRAVITY {nm}_gravity
-#define PA_BIAS {nm}_bias
-#define PA_REGRESSOR {nm}_regressor
-#define PA_REGRESSOR_OFFSET {nm}_regressor_offset
+#define PA_REGRESSOR_PRODUCTS {nm}_regressor_products
+#define PA_REGRESSOR_TRANSPOSE {nm}_regressor_transpose
+#define PA_MODEL_TORQUE {nm}_model_torque
 #define PA_EKF_F {nm}_ekf_f
 #define PA_EKF_MODEL {nm}_ekf_model
 {_physical_block(spec)}#include "pa_linalg.h"

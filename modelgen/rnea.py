@@ -18,6 +18,8 @@ From it, by automatic differentiation on the graph:
   C(q, qd) = 1/2 (Mdot + K - K^T),  K = d(M qd)/dq       (Christoffel form, Mdot = C + C^T)
   C(q, qd) v = 1/2 (d(M v)/dq qd + d(M qd)/dq v - grad_q(qd^T M v))
   Y(q, qd, v, a) = d/dtheta [M a + C(q, qd) v + G + friction(qd)]     (Slotine-Li regressor)
+  Y theta + Y0 and Y^T w = grad_theta(w^T Y theta) straight from that graph (the laws' products,
+  without forming the N x P matrix), and RNEA(q, qd, a; theta) = M a + C qd + G + friction
   J = d r / d[q, qd, theta],  r = RNEA(q, qd, a) (the EKF residual of Eq. 19)
 """
 from __future__ import annotations
@@ -224,6 +226,10 @@ class SerialDerivation:
     Y_ekf: cs.SX
     inverse_dynamics: cs.SX   # at the true parameters (numbers folded), in (q, qd, a)
     Mdot: cs.SX           # dM/dt along qd (by AD)
+    w: tuple              # the weights of Y^T w
+    model_torque: cs.SX   # RNEA(q, qd, a; theta) = M a + C qd + G + friction
+    regressor_torque: cs.SX      # Y theta + Y0 = M a + C v + G + friction, in (q, qd, v, a, theta)
+    regressor_transpose: cs.SX   # Y^T w (P), in (q, qd, v, a, w)
     backend = "casadi"
 
     @property
@@ -237,6 +243,17 @@ class SerialDerivation:
     @property
     def ekf_J(self):
         return cs.horzcat(self.dr_dq, self.dr_dqd, self.Y_ekf)
+
+    def model_torque_forms(self):
+        """{form: M a + C qd + G + friction at theta}: one RNEA pass, or M a + h."""
+        return {"rnea": self.model_torque, "dense": cs.mtimes(self.M, _sx(self.a)) + self.bias}
+
+    def regressor_forms(self):
+        """{form: (Y theta + Y0, Y^T w)}: from the regressor's torque graph (Y^T w by reverse
+        mode), or the products of the dense Y; the emitter keeps the cheaper."""
+        th, w = _sx(self.theta), _sx(self.w)
+        return {"graph": (self.regressor_torque, self.regressor_transpose),
+                "dense": (cs.mtimes(self.Y, th) + self.Y0, cs.mtimes(self.Y.T, w))}
 
 
 def _symbols(prefix, names):
@@ -253,6 +270,7 @@ def derive_serial(spec) -> SerialDerivation:
     v = _symbols("v_", names)
     a = _symbols("a_", names)
     tau = _symbols("tau_", names)
+    w = _symbols("w_", names)
     theta = tuple(cs.SX.sym(p.name) for p in spec.parameters)
     params, extras = pset.link_values(theta)
     qv, qdv, vv, av = _sx(q), _sx(qd), _sx(v), _sx(a)
@@ -294,10 +312,13 @@ def derive_serial(spec) -> SerialDerivation:
     Y_ekf = cs.jacobian(r, th)
     true_params, true_extras = pset.link_values([p.true for p in spec.parameters])
     tid = _sx(rnea(chain, q, list(qd), list(a), true_params, gravity=True, extras=true_extras))
+    # Y^T w: tau_reg is linear in theta, so the gradient of w^T tau_reg (reverse mode on the graph)
+    Yt_w = cs.gradient(cs.dot(_sx(w), tau_reg), th)
     out = dict(M=M, C=C, G=G, Y=Y, Y0=Y0, bias=bias, friction=friction, dr_dq=dr_dq,
-               dr_dqd=dr_dqd, Y_ekf=Y_ekf, inverse_dynamics=tid, Mdot=Mdot)
+               dr_dqd=dr_dqd, Y_ekf=Y_ekf, inverse_dynamics=tid, Mdot=Mdot, model_torque=r,
+               regressor_torque=tau_reg, regressor_transpose=Yt_w)
     out = {k: cs.cse(val) for k, val in out.items()}
-    return SerialDerivation(spec=spec, q=q, qd=qd, v=v, a=a, theta=theta, tau=tau, **out)
+    return SerialDerivation(spec=spec, q=q, qd=qd, v=v, a=a, theta=theta, tau=tau, w=w, **out)
 
 
 def standard_regressor_function(chain: Chain, extra_columns):

@@ -196,15 +196,31 @@ class ModelKernels:
     def ekf_noise_input(self, x):
         return self._call("ekf_noise_input", (self.nx, self.nw), x)
 
+    def regressor_products(self, q, qd, v, a, theta, w):
+        """(Y theta + tau0, Y^T w) of Y = Y(q, qd, v, a), without forming Y."""
+        return self._call_many("regressor_products", ((self.n,), (self.p,)),
+                               q, qd, v, a, theta, w)
+
+    def regressor_transpose(self, q, qd, v, a, w):
+        """Y(q, qd, v, a)^T w, without forming Y."""
+        return self._call("regressor_transpose", (self.p,), q, qd, v, a, w)
+
+    def model_torque(self, q, qd, a, theta):
+        """M a + C qd + G (+ friction) at theta."""
+        return self._call("model_torque", (self.n,), q, qd, a, theta)
+
     def ekf_model(self, x, tau):
         """(qdd, Fa, M^-1) from the EKF step's kernel: f = [qd, qdd, 0], Fa = d qdd / dx are
         the rows n..2n-1 of F (n x nx), M^-1 the non-constant block of Gw."""
-        outs = [np.zeros(s, dtype=self.dtype) for s in ((self.n,), (self.n, self.nx),
-                                                          (self.n, self.n))]
-        keep = [self._in(x), self._in(tau)]
-        getattr(self.lib, f"{self.name}_ekf_model")(
-            keep[0][1], keep[1][1], *(self.ffi.cast(self.ctype, self.ffi.from_buffer(o))
-                                      for o in outs))
+        return self._call_many("ekf_model", ((self.n,), (self.n, self.nx), (self.n, self.n)),
+                               x, tau)
+
+    def _call_many(self, kernel, shapes, *inputs):
+        outs = [np.zeros(s, dtype=self.dtype) for s in shapes]
+        keep = [self._in(a) for a in inputs]
+        getattr(self.lib, f"{self.name}_{kernel}")(
+            *(ptr for _, ptr in keep), *(self.ffi.cast(self.ctype, self.ffi.from_buffer(o))
+                                        for o in outs))
         return tuple(o.astype(np.float64) for o in outs)
 
 

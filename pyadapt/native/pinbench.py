@@ -19,6 +19,12 @@ ratios). Counterparts:
     coriolis_matrix   computeCoriolisMatrix
     regressor         computeJointTorqueRegressor (10 standard parameters per link; ours is
                       the spec's parameter set, e.g. the base parameters)
+    regressor_products, regressor_transpose
+                      computeJointTorqueRegressor: the laws' products Y theta + tau0, Y^T w
+                      (or Y^T w alone) without forming Y; Pinocchio's count leaves out the
+                      products of its Y
+    model_torque      rnea: M a + C qd + G at theta (the computed torque), against rnea on
+                      the model's own inertias (theta = the true parameters)
     ekf_model         computeABADerivatives + computeJointTorqueRegressor: ekf_model returns
                       the forward dynamics, its derivatives in q and qd, M^-1 and the theta
                       columns -M^-1 Y; Pinocchio's count leaves out the product M^-1 Y
@@ -48,6 +54,9 @@ COUNTERPARTS = {
     "mass_matrix": ("crba",),
     "coriolis_matrix": ("coriolis",),
     "regressor": ("regressor",),
+    "regressor_products": ("regressor",),
+    "regressor_transpose": ("regressor",),
+    "model_torque": ("rnea",),
     "ekf_model": ("aba_derivatives", "regressor"),
 }
 PINOCCHIO_NAMES = {"rnea": "rnea", "crba": "crba", "coriolis": "computeCoriolisMatrix",
@@ -233,7 +242,7 @@ def kernel_inputs(robot, kernel, theta, states, generated=GENERATED) -> np.ndarr
     for j, (is_input, name) in enumerate(args):
         if not is_input:
             continue
-        values = {"q": q, "qd": v, "v": v, "qdd": a, "a": a, "tau": tau,
+        values = {"q": q, "qd": v, "v": v, "qdd": a, "a": a, "tau": tau, "weights": tau,
                   "theta": np.tile(theta, (count, 1)),
                   "x": np.hstack([q, v, np.tile(theta, (count, 1))])}.get(name)
         if values is None:

@@ -17,8 +17,17 @@ GENERATED = REPO_ROOT / "generated"
 STRICT = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-Wdouble-promotion",
           "-Wfloat-equal"]
 KERNELS = ["mass_matrix", "coriolis_matrix", "gravity", "bias", "regressor", "regressor_offset",
-           "inverse_dynamics",
+           "regressor_products", "regressor_transpose", "model_torque", "inverse_dynamics",
            "ekf_f", "ekf_jacobian", "ekf_noise_input"]
+
+# the kernels that only combine others: their reference from the Python model's dense pieces
+COMPOSED = {
+    "regressor_products": lambda m, q, qd, v, a, th, w: np.concatenate(
+        [m.regressor(q, qd, v, a) @ th + m.regressor_offset(q, qd, v, a),
+         m.regressor(q, qd, v, a).T @ w]),
+    "regressor_transpose": lambda m, q, qd, v, a, w: m.regressor(q, qd, v, a).T @ w,
+    "model_torque": lambda m, q, qd, a, th: m.mass_matrix(q, th) @ a + m.bias(q, qd, th),
+}
 
 
 @pytest.mark.parametrize("name,real", slow_when([(r, x) for r in BUNDLED for x in ("double", "float")],
@@ -40,9 +49,11 @@ def _kernel_args(model, rng):
         if np.linalg.eigvalsh(model.mass_matrix(q, th)).min() > 0:
             break
     x = np.concatenate([q, qd, th])
-    tau = rng.normal(0, 3, model.n)
+    tau, w = rng.normal(0, 3, (2, model.n))
     return {"mass_matrix": (q, th), "coriolis_matrix": (q, qd, th), "gravity": (q, th),
             "bias": (q, qd, th), "regressor": (q, qd, v, a), "regressor_offset": (q, qd, v, a),
+            "regressor_products": (q, qd, v, a, th, w), "regressor_transpose": (q, qd, v, a, w),
+            "model_torque": (q, qd, a, th),
             "inverse_dynamics": (q, qd, a), "ekf_f": (x, tau),
             "ekf_jacobian": (x, tau), "ekf_noise_input": (x,)}
 
@@ -60,8 +71,10 @@ def test_c_matches_symbolic_model(name, real, tol):
         if real == "float":  # compare at the float-rounded inputs
             args = {k: tuple(np.float32(a).astype(float) for a in v) for k, v in args.items()}
         for k in KERNELS:
-            ref = getattr(model, k)(*args[k])
+            ref = COMPOSED[k](model, *args[k]) if k in COMPOSED else getattr(model, k)(*args[k])
             out = getattr(kernels, k)(*args[k])
+            if isinstance(out, tuple):
+                out = np.concatenate(out)
             assert out.shape == ref.shape
             err = np.abs(out - ref).max() / max(1.0, np.abs(ref).max())
             worst[k] = max(worst[k], err)
@@ -85,6 +98,17 @@ def test_combined_ekf_model_kernel_matches(name):
         # the rest of the reference is the constant structure the kernel leaves out
         assert np.array_equal(f_ref[:n], args[0][n:2 * n]) and not f_ref[2 * n:].any()
         assert np.array_equal(F_ref[:n], np.eye(n, 2 * n + model.p, n)) and not F_ref[2 * n:].any()
+
+
+def test_no_kernel_argument_shadows_the_printers_work_arrays():
+    """The CasADi printer's temporaries live in local arrays `w` and `u`; a kernel argument of
+    that name would be shadowed inside the kernel (a wrong result, no compiler error)."""
+    from modelgen.emit import ARRAY_SHAPES, KERNELS as TABLE
+    args = {a for k in TABLE for a in k.inputs + k.outputs}
+    assert args <= set(ARRAY_SHAPES)
+    assert not args & {"w", "u"}
+    source = (GENERATED / "panda" / "panda_model.c").read_text()
+    assert "panda_real w[" in source and "panda_real u[" in source   # the names are still these
 
 
 def test_kernels_return_nan_when_mass_matrix_not_positive_definite():
