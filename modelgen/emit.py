@@ -288,14 +288,15 @@ class ModelEmitter:
 
     def _cheapest(self, kernel, groups, forms):
         """(printer, block) of the form with the fewest operations, forms = {name: assignments};
-        the choice is recorded in model.json's "forms"."""
-        best = None
+        the choice and every form's count go to model.json's "forms"."""
+        best, counts = None, {}
         for form, assignments in forms.items():
             pr = self._printer(groups)
             b = self._block(pr, assignments)
+            counts[form] = pr.ops
             if best is None or pr.ops < best[1].ops:
                 best = (form, pr, b)
-        self.forms[kernel] = best[0]
+        self.forms[kernel] = {"chosen": best[0], "ops": counts}
         return best[1], best[2]
 
     def _regressor_kernel(self, kernel, groups, outputs):

@@ -100,6 +100,38 @@ def test_combined_ekf_model_kernel_matches(name):
         assert np.array_equal(F_ref[:n], np.eye(n, 2 * n + model.p, n)) and not F_ref[2 * n:].any()
 
 
+@pytest.mark.parametrize("name", ["planar2", "arm3", "ur5"])
+def test_each_kernel_of_two_forms_keeps_the_cheaper_and_the_forms_agree(name):
+    """model.json records, for the kernels with two forms, each form's operation count and the
+    cheaper one as chosen (its count is the kernel's); both forms compute the same numbers."""
+    import casadi as cs
+    from modelgen.specs import load_spec
+    from modelgen.rnea import derive_serial
+
+    meta = json.loads((GENERATED / name / "model.json").read_text())
+    assert set(meta["forms"]) == {"regressor_products", "regressor_transpose", "model_torque"}
+    for kernel, rec in meta["forms"].items():
+        assert rec["ops"][rec["chosen"]] == min(rec["ops"].values()) == meta["ops"][kernel]
+        assert set(rec["ops"]) == ({"dense"} if name == "planar2" else
+                                   {"rnea", "dense"} if kernel == "model_torque" else
+                                   {"graph", "dense"})
+    if name == "planar2":
+        return
+    d = derive_serial(load_spec(ROBOTS_DIR / f"{name}.toml"))
+    syms = [cs.vertcat(*s) for s in (d.q, d.qd, d.v, d.a, d.theta, d.w)]
+    rng = np.random.default_rng(5)
+    vals = [rng.normal(0, 1, d.n) for _ in range(4)] + [
+        np.array([p.true for p in d.spec.parameters]), rng.normal(0, 1, d.n)]
+    ev = lambda e: np.array(cs.Function("f", syms, [cs.densify(e)])(*vals)).ravel()  # noqa: E731
+    forms = d.regressor_forms()
+    for k in (0, 1):
+        a, b = ev(forms["graph"][k]), ev(forms["dense"][k])
+        assert np.abs(a - b).max() <= 1e-12 * max(1.0, np.abs(b).max())
+    mt = d.model_torque_forms()
+    a, b = ev(mt["rnea"]), ev(mt["dense"])
+    assert np.abs(a - b).max() <= 1e-12 * max(1.0, np.abs(b).max())
+
+
 def test_no_kernel_argument_shadows_the_printers_work_arrays():
     """The CasADi printer's temporaries live in local arrays `w` and `u`; a kernel argument of
     that name would be shadowed inside the kernel (a wrong result, no compiler error)."""
