@@ -1,13 +1,11 @@
 /* pa_lee_khalil.h — Lee-Khalil adaptive output feedback, Eqs. (9)-(12) (included by
  * pa_control_impl.h after pa_step.h). z = [e_hat, edot_hat, theta_hat], e = q - q_d. */
 
-/* The law's results in one buffer of PA_LAW_SIZE: T^s, then Y^T (edot + lambda e) (P), then
- * lambda. */
+/* The law's results in one buffer of PA_LAW_SIZE: T^s, then Y^T (edot + lambda e) (P). */
 #define LK_YTW(law) ((law) + PA_N)
-#define LK_LAMBDA(law) ((law)[PA_N + PA_P])
 
-/* Eq. (9) with the observer's estimates into law: T^s, and the regressor product and lambda
- * that Eq. (10) uses. Both products of Y(q_hat, qdot_r, qd_d, qdd_d) come from one kernel. */
+/* Eq. (9) with the observer's estimates into law: T^s, and the regressor product that
+ * Eq. (10) uses. Both products of Y(q_hat, qdot_r, qd_d, qdd_d) come from one kernel. */
 static void lk_law(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_real z[],
                    pa_real law[])
 {
@@ -29,7 +27,6 @@ static void lk_law(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_re
         if (T[i] > cfg->saturation[i]) T[i] = cfg->saturation[i];          /* T^s */
         if (T[i] < -cfg->saturation[i]) T[i] = -cfg->saturation[i];
     }
-    LK_LAMBDA(law) = lam;
 }
 
 /* theta' of Eq. (10) (projected; zero when frozen) into dtheta, and the observer's input
@@ -96,7 +93,8 @@ static int lk_discrete(const void *vc, const pa_inputs *in, const pa_real T[],
     return 0;
 }
 
-/* Eq. (9); T^s, Y and lambda are left in in->law for the step's first evaluation at z. */
+/* Eq. (9); T^s and Y^T (edot + lambda e) are left in in->law for the step's first evaluation
+ * at z. */
 static void lk_torque(const void *vc, pa_inputs *in, const pa_real z[], pa_real T[])
 {
     lk_law(&((const PA_FN(lk) *)vc)->cfg, in, z, in->law);

@@ -83,7 +83,7 @@ static pa_real clamp(pa_real x, pa_real lo, pa_real hi)
 /* What the control law leaves for the state update at the same state (Lee-Khalil: T^s, the
  * product Y^T (edot + lambda e) and lambda), so the torque and the first evaluation of the step
  * share one law. */
-#define PA_LAW_SIZE (PA_N + PA_P + 1)
+#define PA_LAW_SIZE (PA_N + PA_P)
 
 /* Reference and (gated) measurement held over one sample. */
 typedef struct {
