@@ -11,6 +11,14 @@ static void ekf_torque(const void *vc, pa_inputs *in, const pa_real z[], pa_real
     computed_torque(q, qd, theta, v, T);                      /* Eq. (13) */
 }
 
+/* P's lower triangle := its upper one (the Riccati kernels form only the upper triangle). */
+static void mirror_upper(pa_real P[])
+{
+    int a, b;
+    for (a = 0; a < PA_NX; ++a)
+        for (b = a + 1; b < PA_NX; ++b) P[b * PA_NX + a] = P[a * PA_NX + b];
+}
+
 /* Eqs. (25)-(26) on z = [x_hat, P], from the blocks of f, F and Gw that depend on x (PA_EKF_MODEL:
  * qdd, Fa = d qdd / dx (N x NX) and M^-1; nothing constant is formed):
  *   f = [qd, qdd, 0],  F = [[0, I, 0], [Fa], [0, 0, 0]],  Gw Q Gw^T = blockdiag(0, M^-1 Q1 M^-T, Q2)
@@ -72,8 +80,7 @@ static int ekf_deriv(const void *vc, const pa_inputs *in, const pa_real T[], con
                     row[b] += MQ[(a - PA_N) * PA_N + i] * Minv[(b - PA_N) * PA_N + i];
         if (a >= 2 * PA_N) row[a] += cfg->Q2[a - 2 * PA_N];     /* Q2 block */
     }
-    for (a = 0; a < PA_NX; ++a)
-        for (b = a + 1; b < PA_NX; ++b) dP[b * PA_NX + a] = dP[a * PA_NX + b];
+    mirror_upper(dP);
     return 0;
 }
 
@@ -120,8 +127,7 @@ static int ekf_discrete(const void *vc, const pa_inputs *in, const pa_real T[],
                 const pa_real w = Pz[a * PA_NX + idx[i]];
                 for (b = a; b < PA_NX; ++b) P[a * PA_NX + b] -= w * W[i * PA_NX + b];
             }
-        for (a = 0; a < PA_NX; ++a)
-            for (b = a + 1; b < PA_NX; ++b) P[b * PA_NX + a] = P[a * PA_NX + b];
+        mirror_upper(P);
     }
     PA_EKF_MODEL(x, T, qdd, Fa, Minv);                          /* Eqs. (18), (19), (21) */
     if (!all_finite(x + PA_N, PA_N) || !all_finite(qdd, PA_N)) return -1;
@@ -157,8 +163,7 @@ static int ekf_discrete(const void *vc, const pa_inputs *in, const pa_real T[],
             }
     }
     for (a = 2 * PA_N; a < PA_NX; ++a) P[a * PA_NX + a] += h * cfg->Q2[a - 2 * PA_N];   /* Ts Q2 */
-    for (a = 0; a < PA_NX; ++a)
-        for (b = a + 1; b < PA_NX; ++b) P[b * PA_NX + a] = P[a * PA_NX + b];
+    mirror_upper(P);
     for (i = 0; i < PA_N; ++i) {                                /* x' = x+ + Ts f(x+, T) */
         x[i] += h * x[PA_N + i];
         x[PA_N + i] += h * qdd[i];

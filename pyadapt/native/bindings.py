@@ -155,15 +155,7 @@ class ModelKernels:
         return arr, self.ffi.cast(self.ctype, self.ffi.from_buffer(arr))
 
     def _call(self, kernel, shape, *inputs):
-        keep, ptrs = [], []
-        for a in inputs:
-            arr, ptr = self._in(a)
-            keep.append(arr)
-            ptrs.append(ptr)
-        out = np.zeros(shape, dtype=self.dtype)
-        getattr(self.lib, f"{self.name}_{kernel}")(*ptrs, self.ffi.cast(
-            self.ctype, self.ffi.from_buffer(out)))
-        return out.astype(np.float64)
+        return self._call_many(kernel, (shape,), *inputs)[0]
 
     def mass_matrix(self, q, theta):
         return self._call("mass_matrix", (self.n, self.n), q, theta)
@@ -216,6 +208,7 @@ class ModelKernels:
                                x, tau)
 
     def _call_many(self, kernel, shapes, *inputs):
+        """Call a kernel on the inputs; one new array per output shape, as float64."""
         outs = [np.zeros(s, dtype=self.dtype) for s in shapes]
         keep = [self._in(a) for a in inputs]
         getattr(self.lib, f"{self.name}_{kernel}")(
