@@ -151,7 +151,7 @@ static void craig_update(const void *vc, pa_real z[])
 static const pa_ops craig_ops = {PA_CR_NZ, 2 * PA_N, craig_torque, craig_deriv, craig_discrete,
                                  craig_predict,
                                  position_reinit_joint, position_follow_reference,
-                                 craig_restart, craig_update, 0, 1};
+                                 craig_restart, craig_update, 0, 1, 1};
 
 int PA_FN(craig_init)(PA_FN(craig) *c, const PA_FN(craig_config) *cfg)
 {

@@ -255,7 +255,7 @@ static void ekf_update(const void *vc, pa_real z[])
 static const pa_ops ekf_ops = {PA_EKF_NZ, 2 * PA_N, ekf_torque, ekf_deriv, ekf_discrete,
                                craig_predict,
                                ekf_reinit_joint, ekf_follow_reference, ekf_restart, ekf_update,
-                               ekf_gate, 0};
+                               ekf_gate, 0, 0};
 
 /* Between the full checks of pd_check_every: P finite with a positive diagonal (O(NX^2)).
  * In exact arithmetic the update removes only the accepted rows' information (S > 0) and the

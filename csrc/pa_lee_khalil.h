@@ -148,7 +148,8 @@ static void lk_update(const void *vc, pa_real z[])
 }
 
 static const pa_ops lk_ops = {PA_LK_NZ, 2 * PA_N, lk_torque, lk_deriv, lk_discrete, lk_predict,
-                              lk_reinit_joint, lk_follow_reference, lk_restart, lk_update, 0, 1};
+                              lk_reinit_joint, lk_follow_reference, lk_restart, lk_update, 0, 1,
+                              1};
 
 int PA_FN(lk_init)(PA_FN(lk) *c, const PA_FN(lk_config) *cfg)
 {

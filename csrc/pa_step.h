@@ -8,9 +8,12 @@
  *  2. Measurement gate, per joint i: y_i is accepted when it is finite, inside [y_min_i, y_max_i]
  *     (when y_min_i < y_max_i), within y_jump_i of the controller's predicted position
  *     (when y_jump_i > 0) and not stuck (when y_stuck_i > 0: a reading that has not changed by
- *     a single bit while the reference moved by more than y_stuck_i since it last changed;
+ *     a single bit while the reference moved by more than y_stuck_i since the reading was last
+ *     explained: by a change, or by the reference coming towards it from further than y_stuck_i;
  *     found stuck after accepted samples, the joint is re-anchored where the reference took it:
- *     position := the frozen reading + the reference's motion since then, velocity := qd_d);
+ *     position := the frozen reading + the reference's motion since then, velocity := qd_d;
+ *     when that reading moves again, finite and in range, the joint restarts from it at once,
+ *     even beyond y_jump: the arm drifted while it was blind; counted in recoveries);
  *     the EKF adds a chi-square gate on the accepted rows. A rejected
  *     joint's measurement is replaced by the prediction (zero innovation: the observer runs on
  *     its model), and the adaptation is frozen for the sample: the estimate is not updated by
@@ -22,7 +25,9 @@
  *     kept), so the observer does not absorb the accumulated error in one high-gain sample
  *     (the EKF does not: its covariance grew over the run, and its gain already trusts y).
  *  3. Torque. T_k = saturate(law(z_k, y_k, r_k)) at the actuator limits, held over the sample.
- *     If it is not finite, the gravity hold is returned instead.
+ *     If it is not finite, the gravity hold is returned instead. If the limits clip it, the
+ *     adaptation of Lee-Khalil and Craig (laws that assume the law's torque is applied) is
+ *     frozen for the sample; the EKF's model takes the applied torque and keeps estimating.
  *  4. State. z_{k+1} = discrete_update(RK4 step of length Ts of dz/dt = derivative(z, y_k, r_k,
  *     T_k)), y_k, r_k and T_k held; with integrator = PA_INTEGRATOR_DISCRETE the controller's
  *     discrete step (one model evaluation) replaces the RK4 step. If a stage fails (estimated
@@ -30,7 +35,8 @@
  *     2 y_jump from its measurement (the step blew up: e.g. an EKF gain grown during a dropout
  *     beyond RK4's stability region), the step is retried with the adaptation frozen (theta kept); if that
  *     fails too, the observer is re-initialised from the measurement: positions from the
- *     accepted samples (else the last accepted ones), velocities from the reference, theta from
+ *     accepted samples, a rejected joint's from its prediction (else, not finite or out of
+ *     range, its last accepted sample), velocities from the reference, theta from
  *     the last good parameters (the theta at the start of the last normal step; the initial
  *     estimate theta0 after more than reinit_after consecutive failures), the EKF covariance from
  *     P0. Status PA_ERR_STATE; the torque is T_k of item 3.
@@ -57,22 +63,28 @@ static int all_finite(const pa_real v[], int n)
     return 1;
 }
 
-/* Component-wise saturation at +-limit; a limit <= 0 means none. */
-static void saturate(pa_real T[], const pa_real limit[])
+/* Component-wise saturation at +-limit; a limit <= 0 means none. Returns 1 if it clipped. */
+static int saturate(pa_real T[], const pa_real limit[])
 {
-    int i;
+    int i, clipped = 0;
     for (i = 0; i < PA_N; ++i) {
         if (limit[i] > 0) {
-            if (T[i] > limit[i]) T[i] = limit[i];
-            if (T[i] < -limit[i]) T[i] = -limit[i];
+            if (T[i] > limit[i]) { T[i] = limit[i]; clipped = 1; }
+            if (T[i] < -limit[i]) { T[i] = -limit[i]; clipped = 1; }
         }
     }
+    return clipped;
 }
 
 static void zero(pa_real v[], int n)
 {
     int i;
     for (i = 0; i < n; ++i) v[i] = PA_R(0.0);
+}
+
+static pa_real magnitude(pa_real x)
+{
+    return x < 0 ? -x : x;
 }
 
 static pa_real clamp(pa_real x, pa_real lo, pa_real hi)
@@ -138,6 +150,8 @@ typedef struct {
                 const int accept[]);
     /* 1: the first accepted sample after rejections re-syncs the joint (reinit_joint) */
     int resync;
+    /* 1: the adaptation law assumes the law's torque is applied: frozen when it saturates */
+    int law_torque;
 } pa_ops;
 
 /* sum_k x[k] y[k] with four partial sums (instruction-level parallelism for the long rows of
@@ -336,6 +350,7 @@ static void guard_reset(PA_FN(guard) *g, const pa_real y0[], const pa_real theta
     for (i = 0; i < PA_N; ++i) {
         g->y_last[i] = y0 != 0 ? y0[i] : PA_R(0.0);
         g->reject_run[i] = 0;
+        g->stuck[i] = 0;
         g->y_raw[i] = (pa_real)NAN;                             /* the first sample "changes" */
         g->ref_at_change[i] = PA_R(0.0);
     }
@@ -418,8 +433,15 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
             && !(y[i] > g->y_raw[i]);
         int stuck = 0;
         if (same) {
-            const pa_real moved = q_d[i] - g->ref_at_change[i];
-            stuck = cm->y_stuck[i] > 0 && (moved > cm->y_stuck[i] || -moved > cm->y_stuck[i]);
+            /* a reference still coming towards the reading from further than y_stuck explains
+             * it (a joint waiting for the reference after a large error); otherwise the
+             * reading is stuck once the reference has moved y_stuck */
+            const pa_real dist = magnitude(q_d[i] - y[i]);
+            if (dist < magnitude(g->ref_at_change[i] - y[i]) && dist > cm->y_stuck[i])
+                g->ref_at_change[i] = q_d[i];
+            else
+                stuck = cm->y_stuck[i] > 0
+                    && magnitude(q_d[i] - g->ref_at_change[i]) > cm->y_stuck[i];
         } else {
             g->ref_at_change[i] = q_d[i];
         }
@@ -429,6 +451,14 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
              * fitted a stopped joint; re-anchor the joint where the reference took it */
             yhat[i] = y[i] + (q_d[i] - g->ref_at_change[i]);
             ops->follow_reference(ctx, &in, z, i, yhat[i]);
+            g->stuck[i] = 1;
+        }
+        if (!same && g->stuck[i] && isfinite(y[i]) && in_range(cm, i, y[i])) {
+            /* a stuck reading that moves again is live: the joint restarts from it (the blind
+             * flight since it froze may have taken the arm beyond the jump gate) */
+            ops->reinit_joint(ctx, &in, z, i, y[i]);
+            yhat[i] = y[i];
+            g->recoveries++;
         }
         accept[i] = isfinite(y[i]) && in_range(cm, i, y[i]) && !stuck
             && !(cm->y_jump[i] > 0 && !(y[i] - yhat[i] <= cm->y_jump[i]
@@ -454,6 +484,7 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
         }
         if (accept[i]) {
             g->reject_run[i] = 0;
+            g->stuck[i] = 0;
             g->y_last[i] = y[i];
             yuse[i] = y[i];
         } else {
@@ -465,7 +496,7 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
         in.frozen = 1;
     }
     ops->torque(ctx, &in, z, tau);                               /* 3. torque */
-    saturate(tau, cm->torque_limit);
+    if (saturate(tau, cm->torque_limit) && ops->law_torque) in.frozen = 1;  /* not applied */
     ok = all_finite(tau, PA_N);
     if (!ok) hold_torque(cm, g, tau);
     memcpy(theta_start, z + ops->theta_at, sizeof theta_start);
@@ -473,7 +504,7 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
         && consistent(ctx, ops, cm, &in, znew, y)) {
         ops->update(ctx, znew);                                  /* 4. normal step */
         memcpy(z, znew, sizeof(pa_real) * (size_t)ops->nz);
-        if (!in.frozen) memcpy(g->theta_good, theta_start, sizeof theta_start);
+        if (!rejected) memcpy(g->theta_good, theta_start, sizeof theta_start);
         g->fail_run = 0;
         return rejected ? PA_WARN_OUTLIER : PA_OK;
     }
@@ -488,7 +519,9 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
     }
     if (g->fail_run > (unsigned long)cm->reinit_after) memcpy(g->theta_good, cm->theta0,
                                                               sizeof g->theta_good);
-    for (i = 0; i < PA_N; ++i) yhat[i] = accept[i] ? y[i] : g->y_last[i];
+    for (i = 0; i < PA_N; ++i)   /* a blind joint: its prediction (y_last is as old as the run) */
+        if (accept[i] || !isfinite(yhat[i]) || !in_range(cm, i, yhat[i]))
+            yhat[i] = accept[i] ? y[i] : g->y_last[i];
     ops->restart(ctx, &in, z, yhat, g->theta_good);              /* re-initialise */
     g->recoveries++;
     return PA_ERR_STATE;

@@ -67,6 +67,7 @@ typedef struct {{
     {r} y_raw[{n}];             /* the previous raw sample (stuck-sensor check) */
     {r} ref_at_change[{n}];     /* q_d when y_i last changed */
     unsigned long reject_run[{n}];  /* consecutive rejected samples per joint */
+    int stuck[{n}];             /* 1: froze while trusted, not accepted since */
     unsigned long fail_run;     /* consecutive steps whose state update failed */
     unsigned long outliers;     /* samples with a rejected joint (PA_WARN_OUTLIER) */
     unsigned long recoveries;   /* re-initialisations from the measurement */

@@ -25,6 +25,7 @@ typedef struct {
     arm3_real y_raw[3];             /* the previous raw sample (stuck-sensor check) */
     arm3_real ref_at_change[3];     /* q_d when y_i last changed */
     unsigned long reject_run[3];  /* consecutive rejected samples per joint */
+    int stuck[3];             /* 1: froze while trusted, not accepted since */
     unsigned long fail_run;     /* consecutive steps whose state update failed */
     unsigned long outliers;     /* samples with a rejected joint (PA_WARN_OUTLIER) */
     unsigned long recoveries;   /* re-initialisations from the measurement */

@@ -25,6 +25,7 @@ typedef struct {
     planar2_real y_raw[2];             /* the previous raw sample (stuck-sensor check) */
     planar2_real ref_at_change[2];     /* q_d when y_i last changed */
     unsigned long reject_run[2];  /* consecutive rejected samples per joint */
+    int stuck[2];             /* 1: froze while trusted, not accepted since */
     unsigned long fail_run;     /* consecutive steps whose state update failed */
     unsigned long outliers;     /* samples with a rejected joint (PA_WARN_OUTLIER) */
     unsigned long recoveries;   /* re-initialisations from the measurement */

@@ -25,6 +25,7 @@ typedef struct {
     scara4_real y_raw[4];             /* the previous raw sample (stuck-sensor check) */
     scara4_real ref_at_change[4];     /* q_d when y_i last changed */
     unsigned long reject_run[4];  /* consecutive rejected samples per joint */
+    int stuck[4];             /* 1: froze while trusted, not accepted since */
     unsigned long fail_run;     /* consecutive steps whose state update failed */
     unsigned long outliers;     /* samples with a rejected joint (PA_WARN_OUTLIER) */
     unsigned long recoveries;   /* re-initialisations from the measurement */

@@ -25,6 +25,7 @@ typedef struct {
     so101_real y_raw[5];             /* the previous raw sample (stuck-sensor check) */
     so101_real ref_at_change[5];     /* q_d when y_i last changed */
     unsigned long reject_run[5];  /* consecutive rejected samples per joint */
+    int stuck[5];             /* 1: froze while trusted, not accepted since */
     unsigned long fail_run;     /* consecutive steps whose state update failed */
     unsigned long outliers;     /* samples with a rejected joint (PA_WARN_OUTLIER) */
     unsigned long recoveries;   /* re-initialisations from the measurement */

@@ -29,20 +29,25 @@ Fault rules of the output-feedback controllers (``guarded_step``; status codes i
    (saturated; zero if not finite), the state untouched.
 2. Measurement gate per joint: finite, inside [y_min, y_max] (when y_min < y_max), within y_jump
    of the predicted position (when y_jump > 0), not stuck (when y_stuck > 0: unchanged to the
-   bit while the reference moved by more than y_stuck since the reading last changed; found
-   stuck after accepted samples, the joint is re-anchored where the reference took it:
-   ``follow_reference``); the EKF
+   bit while the reference moved by more than y_stuck since the reading was last explained, by
+   a change or by the reference coming towards it from further than y_stuck; found stuck after
+   accepted samples, the joint is re-anchored where the reference took it:
+   ``follow_reference``; when that reading moves again the joint restarts from it at once,
+   even beyond y_jump, a recovery); the EKF
    adds a chi-square innovation gate. A
    rejected joint's y is replaced by the prediction and the adaptation is frozen for the sample
    (PA_WARN_OUTLIER). After more than ``reinit_after`` rejections in a row of a finite, in-range
    sample, that joint's position estimate is re-initialised from it (a recovery). Lee-Khalil
    and Craig re-sync a joint (position estimate := y) at its first accepted sample after
    rejections, so their observers never absorb a blind run's drift in one sample.
-3. T_k from the gated measurement; the gravity hold if it is not finite.
+3. T_k from the gated measurement; the gravity hold if it is not finite. If the actuator limit
+   clips it, the adaptation of the laws that assume their torque is applied (``law_torque``:
+   Lee-Khalil, Craig) is frozen for the sample.
 4. If the RK4 step fails (estimated M not positive definite, a non-finite value, or the new
    position estimate of an accepted joint more than 2 y_jump from its measurement: the step blew
    up) it is retried with the adaptation frozen; if that fails too the state is re-initialised: positions from the
-   accepted samples (else the last accepted), velocities from the reference, theta = the last
+   accepted samples, a rejected joint's from its prediction (else, not finite or out of range,
+   the last accepted), velocities from the reference, theta = the last
    good parameters (theta at the start of the last normal step; theta0 after more than
    ``reinit_after`` failures in a row), the EKF's P = P0 (PA_ERR_STATE, a recovery).
 
@@ -204,6 +209,8 @@ class Controller:
 
     guarded = False              # the output-feedback controllers: the fault rules above
     resync = True                # re-sync a joint at its first accepted sample after rejections
+    law_torque = True            # the adaptation assumes the law's torque is applied: frozen
+                                 # on a sample whose torque saturates
     theta_at = 0                 # offset of theta in z (guarded controllers)
 
     def __init__(self, model):
@@ -280,6 +287,7 @@ class Controller:
         self.y_last = np.zeros(self.n) if y0 is None else np.array(y0, float)
         self.theta_good = np.array(self.theta0, float)
         self.reject_run = np.zeros(self.n, dtype=int)
+        self.stuck = np.zeros(self.n, dtype=bool)   # froze while trusted, not accepted since
         self.y_raw = np.full(self.n, np.nan)       # the first sample counts as a change
         self.ref_at_change = np.zeros(self.n)
         self.fail_run = 0
@@ -352,8 +360,14 @@ class Controller:
         finite = np.isfinite(y)
         in_range = ~ranged | ((y >= self.y_min) & (y <= self.y_max))
         same = finite & (y == self.y_raw)              # unchanged to the bit (NaN: a change)
-        self.ref_at_change = np.where(same, self.ref_at_change, ref.q)
-        stuck = same & (self.y_stuck > 0) & (np.abs(ref.q - self.ref_at_change) > self.y_stuck)
+        # a reference still coming towards the reading from further than y_stuck explains it
+        # (a joint waiting for the reference after a large error); otherwise the reading is
+        # stuck once the reference has moved y_stuck since the reading was last explained
+        dist = np.abs(ref.q - y)
+        waiting = same & (dist < np.abs(self.ref_at_change - y)) & (dist > self.y_stuck)
+        stuck = same & ~waiting & (self.y_stuck > 0) & (
+            np.abs(ref.q - self.ref_at_change) > self.y_stuck)
+        self.ref_at_change = np.where(same & ~waiting, self.ref_at_change, ref.q)
         self.y_raw = y.copy()
         # a reading found stuck while it was being accepted: since it froze the observer has
         # fitted a stopped joint, so the joint is re-anchored where the reference took it
@@ -361,6 +375,13 @@ class Controller:
         for i in np.nonzero(froze)[0]:
             yhat[i] = y[i] + (ref.q[i] - self.ref_at_change[i])
             self.follow_reference(z, i, yhat[i], ref)
+        self.stuck |= froze
+        # a stuck reading that moves again is live: the joint restarts from it (the blind
+        # flight since it froze may have taken the arm beyond the jump gate)
+        for i in np.nonzero(~same & self.stuck & finite & in_range)[0]:
+            self.reinit_joint(z, i, y[i], ref)
+            yhat[i] = y[i]
+            self.recoveries += 1
         accept = finite & in_range & ~stuck & ~((self.y_jump > 0)
                                                 & ~(np.abs(y - yhat) <= self.y_jump))
         if not self.gate(z, y, yhat, accept, Ts):
@@ -382,6 +403,7 @@ class Controller:
                 yhat[i] = y[i]
             if accept[i]:
                 self.reject_run[i] = 0
+                self.stuck[i] = False
                 self.y_last[i] = y[i]
                 yuse[i] = y[i]
             else:
@@ -389,7 +411,11 @@ class Controller:
         if rejected:
             self.outliers += 1
         meas = Measurement(yuse, accept=accept, frozen=rejected)
-        T = saturate(self.torque(z, meas, ref), self.torque_limit)
+        T_law = self.torque(z, meas, ref)
+        T = saturate(T_law, self.torque_limit)
+        if (self.law_torque and self.torque_limit is not None
+                and np.any(np.abs(T_law) > self.torque_limit)):
+            meas.frozen = True            # the law's torque was not applied
         ok = bool(np.all(np.isfinite(T)))
         if not ok:
             T = self.hold_torque()
@@ -410,7 +436,10 @@ class Controller:
             return T, PA_ERR_STATE
         if self.fail_run > self.reinit_after:
             self.theta_good = np.array(self.theta0, float)
-        ypos = np.where(accept, y, self.y_last)
+        # a blind joint restarts at its prediction if finite and in range (its last accepted
+        # measurement is as old as the blind run)
+        plausible = np.isfinite(yhat) & (~ranged | ((yhat >= self.y_min) & (yhat <= self.y_max)))
+        ypos = np.where(accept, y, np.where(plausible, yhat, self.y_last))
         self.z = self.restart(z, ypos, ref, self.theta_good.copy())
         self.recoveries += 1
         return T, PA_ERR_STATE

@@ -153,6 +153,7 @@ class EKF(Controller):
         return np.concatenate([self.keep_physical(x), (0.5 * (P + P.T)).ravel()])
 
     resync = False   # its covariance grew over the rejections: the gain already trusts y
+    law_torque = False   # its model takes the applied (saturated) torque
 
     def _reset_covariance(self, z, r):
         """State r's row and column of P (a view into z) := zero, P0_r on the diagonal."""

@@ -3,6 +3,7 @@ robots with friction, rotor inertia, a prismatic joint and every parameter mode,
 sensor faults; config and reset validation; the gates; no latching."""
 from __future__ import annotations
 
+import copy
 import dataclasses
 from pathlib import Path
 
@@ -163,6 +164,42 @@ def test_a_failed_stage_never_latches(controller):
     np.testing.assert_allclose(native.z, ctrl.z, rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.parametrize("controller", ["lee-khalil", "craig", "ekf"])
+def test_a_restart_puts_a_blind_joint_at_its_prediction(controller):
+    """Joint 1 has been blind for 40 samples while its reference moved 0.08 rad when a stage
+    fails and the state is re-initialised: the seen joint restarts from its measurement, the
+    blind one from its prediction (its last accepted measurement is as old as the blind
+    run). Python and C alike."""
+    model = load_robot("planar2")
+    ctrl = _controller(model, controller, reinit_after=1000)
+    native = NativeController(model, ctrl, 2e-3)
+    for c in (ctrl, native):
+        c.reset(np.zeros(2), Reference(np.zeros(2), np.zeros(2), np.zeros(2)))
+    Ts, v = 2e-3, 1.0
+
+    def ref(k):
+        return Reference(np.array([0.0, v * k * Ts]), np.array([0.0, v]), np.zeros(2))
+
+    for k in range(60):                       # joint 1 seen for 20 samples, then blind
+        y = ref(k).q.copy()
+        if k >= 20:
+            y[1] = np.nan
+        for c in (ctrl, native):
+            c.step(Measurement(y), ref(k), Ts)
+    yhat = ctrl.predict(ctrl.z.copy(), ref(60))
+    assert abs(yhat[1] - ctrl.y_last[1]) > 0.03
+    ctrl.z[4:6] = -50.0                       # M(theta_hat) indefinite: the step fails
+    native.c.z[4] = native.c.z[5] = -50.0
+    y = np.array([0.01, np.nan])
+    for c in (ctrl, native):
+        c.step(Measurement(y), ref(60), Ts)
+        assert c.last_status == st.PA_ERR_STATE
+    np.testing.assert_allclose(native.z, ctrl.z, rtol=1e-9, atol=1e-12)
+    after = ctrl.predict(ctrl.z.copy(), ref(60))
+    assert after[0] == pytest.approx(0.01, abs=1e-12)
+    assert after[1] == pytest.approx(yhat[1], abs=1e-12)
+
+
 def test_outliers_never_move_the_estimates_out_of_bounds():
     """+1000 rad and +1 rad samples: rejected (PA_WARN_OUTLIER), theta_hat unchanged by them and
     inside its bounds; the EKF's estimate no longer explodes."""
@@ -314,6 +351,115 @@ def test_a_stuck_reading_re_anchors_the_joint_where_the_reference_took_it(kind):
     assert i == 0 and pos == pytest.approx(frozen + q_now - q_change, abs=1e-12)
     # found once the reference had moved y_stuck since the freeze, not later
     assert GATE["y_stuck"] < abs(q_now - q_change) < GATE["y_stuck"] + 0.1 * w * Ts
+
+
+def _sine_ref(k, Ts=2e-3, w=2.0):
+    t = k * Ts
+    return Reference(np.array([0.1 * np.sin(w * t), 0.0]), np.array([0.1 * w * np.cos(w * t), 0.0]),
+                     np.array([-0.1 * w * w * np.sin(w * t), 0.0]))
+
+
+def _both(model, kind, **extra):
+    """A Python controller and its C twin, reset at rest on the reference's start."""
+    ctrl = _controller(model, kind, **extra)
+    native = NativeController(model, ctrl, 2e-3)
+    for c in (ctrl, native):
+        c.reset(np.zeros(2), _sine_ref(0))
+    return ctrl, native
+
+
+def _counters(c):
+    return c.counters if isinstance(c, NativeController) else {"recoveries": c.recoveries}
+
+
+@pytest.mark.parametrize("kind", ["lee-khalil", "craig", "ekf"])
+def test_a_stuck_reading_that_moves_again_restarts_the_joint_from_it(kind):
+    """Joint 0's sensor freezes, is found stuck, and comes back 0.8 rad from the blind estimate
+    (beyond the 0.5 rad jump gate: the arm drifted while it was blind). The first moving
+    reading is taken at once: the joint restarts from it (a recovery) and the step is PA_OK.
+    The same 0.8 rad jump with no stuck run before it is rejected. Python and C alike."""
+    model = load_robot("planar2")
+    extra = dict(GATE, **({"gate_chi2": 100.0} if kind == "ekf" else {}))
+    ctrl, native = _both(model, kind, **extra)
+    frozen = None
+    for k in range(150):                   # frozen from sample 50, found stuck near 100
+        ref = _sine_ref(k)
+        y = ref.q.copy()
+        if k >= 50:
+            frozen = y[0] if frozen is None else frozen
+            y[0] = frozen
+        for c in (ctrl, native):
+            c.step(Measurement(y), ref, 2e-3)
+    assert ctrl.last_status == native.last_status == st.PA_WARN_OUTLIER
+    ref = _sine_ref(150)
+    y = np.array([ctrl.predict(ctrl.z.copy(), ref)[0] + 0.8, ref.q[1]])
+    before = [_counters(c)["recoveries"] for c in (ctrl, native)]
+    for c in (ctrl, native):
+        c.step(Measurement(y), ref, 2e-3)
+        assert c.last_status == st.PA_OK
+    assert [_counters(c)["recoveries"] for c in (ctrl, native)] == [b + 1 for b in before]
+    np.testing.assert_allclose(native.z, ctrl.z, rtol=1e-9, atol=1e-12)
+    assert abs(ctrl.predict(ctrl.z.copy(), _sine_ref(151))[0] - y[0]) < 0.02
+    # the same jump from a live sensor is an outlier
+    ctrl, native = _both(model, kind, **extra)
+    for k in range(150):
+        for c in (ctrl, native):
+            c.step(Measurement(_sine_ref(k).q), _sine_ref(k), 2e-3)
+    ref = _sine_ref(150)
+    for c in (ctrl, native):
+        c.step(Measurement(ref.q + np.array([0.8, 0.0])), ref, 2e-3)
+        assert c.last_status == st.PA_WARN_OUTLIER
+
+
+@pytest.mark.parametrize("kind", ["lee-khalil", "craig", "ekf"])
+def test_a_joint_waiting_for_an_approaching_reference_is_not_stuck(kind):
+    """An arm at rest 0.1 rad from the reference, which comes towards it: the unchanged
+    reading is explained while the reference is still further than y_stuck away, so nothing
+    is rejected. From there the reference moves on y_stuck (to the reading) with the reading
+    unchanged: then it is stuck. Python and C alike."""
+    model = load_robot("planar2")
+    ctrl, native = _both(model, kind, **GATE)
+    y = np.array([0.1, 0.0])
+    for c in (ctrl, native):
+        c.reset(y, Reference(np.zeros(2), np.zeros(2), np.zeros(2)))
+    v, Ts = 0.2, 2e-3                      # the reference ramps from 0 towards 0.1 rad
+    statuses = {"py": [], "c": []}
+    for k in range(1, 700):
+        ref = Reference(np.array([v * k * Ts, 0.0]), np.array([v, 0.0]), np.zeros(2))
+        for key, c in (("py", ctrl), ("c", native)):
+            c.step(Measurement(y), ref, Ts)
+            statuses[key].append(c.last_status)
+    assert statuses["py"] == statuses["c"]
+    at = int(round(0.1 / (v * Ts)))         # the sample the reference reaches the reading
+    assert set(statuses["py"][:at - 3]) == {st.PA_OK}
+    assert st.PA_WARN_OUTLIER in statuses["py"][at - 3:at + 2]
+
+
+@pytest.mark.parametrize("kind", ["lee-khalil", "craig"])
+def test_a_saturated_torque_freezes_the_adaptation(kind):
+    """Lee-Khalil's and Craig's adaptation laws assume that the law's torque is applied: on a
+    sample whose torque is clipped at the actuator limit theta_hat does not move, and it does
+    with the limit lifted. The EKF, whose model takes the applied torque, keeps estimating.
+    Python and C alike."""
+    model = load_robot("planar2")
+    moved = {}
+    for limit in (1e-3, None):
+        m = copy.copy(model)
+        m.torque_limit = None if limit is None else np.full(2, limit)
+        ctrl = _controller(m, kind)
+        native = NativeController(m, ctrl, 2e-3)
+        ref0 = Reference(np.zeros(2), np.zeros(2), np.zeros(2))
+        for c in (ctrl, native):
+            c.reset(np.zeros(2), ref0)
+        theta0 = ctrl.z[ctrl.theta_at:].copy()
+        ref = Reference(np.array([0.3, -0.2]), np.array([0.5, 0.5]), np.array([1.0, 1.0]))
+        for _ in range(5):
+            for c in (ctrl, native):
+                c.step(Measurement(np.array([0.01, -0.01])), ref, 2e-3)
+        np.testing.assert_allclose(native.z, ctrl.z, rtol=1e-9, atol=1e-12)
+        moved[limit] = np.abs(ctrl.z[ctrl.theta_at:] - theta0).max()
+    assert moved[1e-3] == 0.0 and moved[None] > 1e-9
+    assert not _controller(model, "ekf").law_torque
 
 
 @pytest.mark.parametrize("controller", ["lee-khalil", "craig", "ekf"])
