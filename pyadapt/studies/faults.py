@@ -28,7 +28,8 @@ arm's workspace; the table counts the episodes within and beyond that horizon ap
 
 The runs use the C core (`simulate(backend="c")`) with the gate settings of `guard_params`:
 the experiment file's gains plus a position gate (range: the reference's span +- 1 rad; jump:
-0.5 rad from the prediction; stuck: no change while the reference moved 0.005 rad),
+0.5 rad from the prediction; stuck: no change while the reference moved 4 encoder steps, or
+0.005 rad for a sensor without quantisation),
 re-initialisation after 2.5 s of consecutive rejections (longer
 than the longest fault, so that a jump is never mistaken for a move) and, for the EKF, an
 innovation gate of chi2 = 100.
@@ -56,9 +57,11 @@ SETTLE = 2.0         # s after the fault: tracking error back within 2x the clea
 WINDOW = 1.0         # s: length of the error window
 FLOOR_LSB = 2        # error floor in encoder steps
 JUMP_GATE = 0.5      # rad (m): largest accepted |y - prediction|
-STUCK_GATE = 0.005    # rad (m): reference motion that must change an honest reading (>= 3
-                      # steps of a 12-bit encoder; 0.02 let a 0.2 s stuck sensor go unseen
-                      # while the arm drifted 0.09 rad: 689 of 768 episodes recovered, 697 now)
+STUCK_GATE = 0.005   # rad (m): reference motion that must change an honest reading (0.02 let
+                     # a 0.2 s stuck sensor go unseen while the arm drifted 0.09 rad)
+STUCK_LSB = 4        # ... for a quantised sensor: that many encoder steps (0.005 rad was 200
+                     # steps of ur5's 18-bit encoder: 25 ms unseen while the law pushed the arm;
+                     # 8 steps lost 9 episodes to false alarms in recoveries)
 RANGE_MARGIN = 1.0   # rad (m) beyond the reference's span
 REINIT_SECONDS = 2.5
 CHI2_GATE = 100.0
@@ -98,9 +101,11 @@ def guard_params(exp, model):
 
     t = np.linspace(0.0, exp.duration, 2001)
     q_d = make_trajectory(exp.trajectory, model.n).evaluate(t)[0]
+    sensor = exp.make_sensor()
+    stuck = STUCK_LSB * sensor.lsb if sensor.kind == "quantize" else STUCK_GATE
     return {"y_min": (q_d.min(axis=0) - RANGE_MARGIN).tolist(),
             "y_max": (q_d.max(axis=0) + RANGE_MARGIN).tolist(),
-            "y_jump": JUMP_GATE, "y_stuck": STUCK_GATE,
+            "y_jump": JUMP_GATE, "y_stuck": stuck,
             "reinit_after": int(math.ceil(REINIT_SECONDS / exp.Ts)),
             **({"gate_chi2": CHI2_GATE} if exp.controller == "ekf" else {})}
 
