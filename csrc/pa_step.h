@@ -9,11 +9,13 @@
  *     (when y_min_i < y_max_i), within y_jump_i of the controller's predicted position
  *     (when y_jump_i > 0) and not stuck (when y_stuck_i > 0: a reading that has not changed by
  *     a single bit while the reference moved by more than y_stuck_i since the reading was last
- *     explained: by a change, or by the reference coming towards it from further than y_stuck_i;
+ *     explained: by a change, or by the reference coming towards it from further than y_stuck_i
+ *     (for at most reinit_after unchanged samples);
  *     found stuck after accepted samples, the joint is re-anchored where the reference took it:
  *     position := the frozen reading + the reference's motion since then, velocity := qd_d;
- *     when that reading moves again, finite and in range, the joint restarts from it at once,
- *     even beyond y_jump: the arm drifted while it was blind; counted in recoveries);
+ *     when that reading moves again, finite, in range and within y_jump of the previous
+ *     sample, the joint restarts from it, even beyond y_jump of the prediction: the arm drifted
+ *     while it was blind; counted in recoveries);
  *     the EKF adds a chi-square gate on the accepted rows. A rejected
  *     joint's measurement is replaced by the prediction (zero innovation: the observer runs on
  *     its model), and the adaptation is frozen for the sample: the estimate is not updated by
@@ -351,6 +353,7 @@ static void guard_reset(PA_FN(guard) *g, const pa_real y0[], const pa_real theta
         g->y_last[i] = y0 != 0 ? y0[i] : PA_R(0.0);
         g->reject_run[i] = 0;
         g->stuck[i] = 0;
+        g->same_run[i] = 0;
         g->y_raw[i] = (pa_real)NAN;                             /* the first sample "changes" */
         g->ref_at_change[i] = PA_R(0.0);
     }
@@ -416,7 +419,7 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
 {
     pa_inputs in;
     pa_real yuse[PA_N], yhat[PA_N], znew[PA_EKF_NZ], theta_start[PA_P], law[PA_LAW_SIZE];
-    int accept[PA_N];
+    int accept[PA_N], unchanged[PA_N];
     int i, rejected = 0, ok;
     in.y = yuse; in.q_d = q_d; in.qd_d = qd_d; in.qdd_d = qdd_d;
     in.accept = accept; in.frozen = 0;
@@ -431,19 +434,25 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
         /* y_i unchanged to the bit (-Wfloat-equal: two comparisons; NaN counts as a change) */
         const int same = isfinite(y[i]) && isfinite(g->y_raw[i]) && !(y[i] < g->y_raw[i])
             && !(y[i] > g->y_raw[i]);
+        const pa_real previous = g->y_raw[i];
         int stuck = 0;
+        unchanged[i] = same;
         if (same) {
             /* a reference still coming towards the reading from further than y_stuck explains
-             * it (a joint waiting for the reference after a large error); otherwise the
-             * reading is stuck once the reference has moved y_stuck */
+             * it (a joint waiting for the reference after a large error; for at most
+             * reinit_after samples); otherwise the reading is stuck once the reference has
+             * moved y_stuck */
             const pa_real dist = magnitude(q_d[i] - y[i]);
-            if (dist < magnitude(g->ref_at_change[i] - y[i]) && dist > cm->y_stuck[i])
+            g->same_run[i]++;
+            if (dist < magnitude(g->ref_at_change[i] - y[i]) && dist > cm->y_stuck[i]
+                && g->same_run[i] <= (unsigned long)cm->reinit_after)
                 g->ref_at_change[i] = q_d[i];
             else
                 stuck = cm->y_stuck[i] > 0
                     && magnitude(q_d[i] - g->ref_at_change[i]) > cm->y_stuck[i];
         } else {
             g->ref_at_change[i] = q_d[i];
+            g->same_run[i] = 0;
         }
         g->y_raw[i] = y[i];
         if (stuck && g->reject_run[i] == 0) {
@@ -453,11 +462,14 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
             ops->follow_reference(ctx, &in, z, i, yhat[i]);
             g->stuck[i] = 1;
         }
-        if (!same && g->stuck[i] && isfinite(y[i]) && in_range(cm, i, y[i])) {
-            /* a stuck reading that moves again is live: the joint restarts from it (the blind
-             * flight since it froze may have taken the arm beyond the jump gate) */
+        if (!same && g->stuck[i] && isfinite(y[i]) && in_range(cm, i, y[i])
+            && !(cm->y_jump[i] > 0 && !(magnitude(y[i] - previous) <= cm->y_jump[i]))) {
+            /* a stuck reading that moves again, consistently (within y_jump of the previous
+             * sample: one garbage word is not enough), is live: the joint restarts from it, even
+             * beyond the jump gate (the arm may have drifted that far while it was blind) */
             ops->reinit_joint(ctx, &in, z, i, y[i]);
             yhat[i] = y[i];
+            g->stuck[i] = 0;
             g->recoveries++;
         }
         accept[i] = isfinite(y[i]) && in_range(cm, i, y[i]) && !stuck
@@ -484,7 +496,7 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
         }
         if (accept[i]) {
             g->reject_run[i] = 0;
-            g->stuck[i] = 0;
+            if (!unchanged[i]) g->stuck[i] = 0;      /* a frozen reading taken stays suspect */
             g->y_last[i] = y[i];
             yuse[i] = y[i];
         } else {

@@ -65,9 +65,10 @@ typedef struct {{
     {r} y_last[{n}];            /* last accepted measurement (the gravity hold position) */
     {r} theta_good[{p}];        /* theta at the start of the last normal step */
     {r} y_raw[{n}];             /* the previous raw sample (stuck-sensor check) */
-    {r} ref_at_change[{n}];     /* q_d when y_i last changed */
+    {r} ref_at_change[{n}];     /* q_d when y_i was last explained (changed, or waited for) */
     unsigned long reject_run[{n}];  /* consecutive rejected samples per joint */
-    int stuck[{n}];             /* 1: froze while trusted, not accepted since */
+    unsigned long same_run[{n}];    /* consecutive samples with y_i unchanged */
+    int stuck[{n}];             /* 1: froze while trusted, not live since */
     unsigned long fail_run;     /* consecutive steps whose state update failed */
     unsigned long outliers;     /* samples with a rejected joint (PA_WARN_OUTLIER) */
     unsigned long recoveries;   /* re-initialisations from the measurement */

@@ -23,9 +23,10 @@ typedef struct {
     arm3_real y_last[3];            /* last accepted measurement (the gravity hold position) */
     arm3_real theta_good[14];        /* theta at the start of the last normal step */
     arm3_real y_raw[3];             /* the previous raw sample (stuck-sensor check) */
-    arm3_real ref_at_change[3];     /* q_d when y_i last changed */
+    arm3_real ref_at_change[3];     /* q_d when y_i was last explained (changed, or waited for) */
     unsigned long reject_run[3];  /* consecutive rejected samples per joint */
-    int stuck[3];             /* 1: froze while trusted, not accepted since */
+    unsigned long same_run[3];    /* consecutive samples with y_i unchanged */
+    int stuck[3];             /* 1: froze while trusted, not live since */
     unsigned long fail_run;     /* consecutive steps whose state update failed */
     unsigned long outliers;     /* samples with a rejected joint (PA_WARN_OUTLIER) */
     unsigned long recoveries;   /* re-initialisations from the measurement */

@@ -23,9 +23,10 @@ typedef struct {
     carleton_real y_last[2];            /* last accepted measurement (the gravity hold position) */
     carleton_real theta_good[3];        /* theta at the start of the last normal step */
     carleton_real y_raw[2];             /* the previous raw sample (stuck-sensor check) */
-    carleton_real ref_at_change[2];     /* q_d when y_i last changed */
+    carleton_real ref_at_change[2];     /* q_d when y_i was last explained (changed, or waited for) */
     unsigned long reject_run[2];  /* consecutive rejected samples per joint */
-    int stuck[2];             /* 1: froze while trusted, not accepted since */
+    unsigned long same_run[2];    /* consecutive samples with y_i unchanged */
+    int stuck[2];             /* 1: froze while trusted, not live since */
     unsigned long fail_run;     /* consecutive steps whose state update failed */
     unsigned long outliers;     /* samples with a rejected joint (PA_WARN_OUTLIER) */
     unsigned long recoveries;   /* re-initialisations from the measurement */

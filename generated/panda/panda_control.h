@@ -23,9 +23,10 @@ typedef struct {
     panda_real y_last[7];            /* last accepted measurement (the gravity hold position) */
     panda_real theta_good[43];        /* theta at the start of the last normal step */
     panda_real y_raw[7];             /* the previous raw sample (stuck-sensor check) */
-    panda_real ref_at_change[7];     /* q_d when y_i last changed */
+    panda_real ref_at_change[7];     /* q_d when y_i was last explained (changed, or waited for) */
     unsigned long reject_run[7];  /* consecutive rejected samples per joint */
-    int stuck[7];             /* 1: froze while trusted, not accepted since */
+    unsigned long same_run[7];    /* consecutive samples with y_i unchanged */
+    int stuck[7];             /* 1: froze while trusted, not live since */
     unsigned long fail_run;     /* consecutive steps whose state update failed */
     unsigned long outliers;     /* samples with a rejected joint (PA_WARN_OUTLIER) */
     unsigned long recoveries;   /* re-initialisations from the measurement */

@@ -23,9 +23,10 @@ typedef struct {
     scara4_real y_last[4];            /* last accepted measurement (the gravity hold position) */
     scara4_real theta_good[19];        /* theta at the start of the last normal step */
     scara4_real y_raw[4];             /* the previous raw sample (stuck-sensor check) */
-    scara4_real ref_at_change[4];     /* q_d when y_i last changed */
+    scara4_real ref_at_change[4];     /* q_d when y_i was last explained (changed, or waited for) */
     unsigned long reject_run[4];  /* consecutive rejected samples per joint */
-    int stuck[4];             /* 1: froze while trusted, not accepted since */
+    unsigned long same_run[4];    /* consecutive samples with y_i unchanged */
+    int stuck[4];             /* 1: froze while trusted, not live since */
     unsigned long fail_run;     /* consecutive steps whose state update failed */
     unsigned long outliers;     /* samples with a rejected joint (PA_WARN_OUTLIER) */
     unsigned long recoveries;   /* re-initialisations from the measurement */

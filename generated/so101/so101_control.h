@@ -23,9 +23,10 @@ typedef struct {
     so101_real y_last[5];            /* last accepted measurement (the gravity hold position) */
     so101_real theta_good[31];        /* theta at the start of the last normal step */
     so101_real y_raw[5];             /* the previous raw sample (stuck-sensor check) */
-    so101_real ref_at_change[5];     /* q_d when y_i last changed */
+    so101_real ref_at_change[5];     /* q_d when y_i was last explained (changed, or waited for) */
     unsigned long reject_run[5];  /* consecutive rejected samples per joint */
-    int stuck[5];             /* 1: froze while trusted, not accepted since */
+    unsigned long same_run[5];    /* consecutive samples with y_i unchanged */
+    int stuck[5];             /* 1: froze while trusted, not live since */
     unsigned long fail_run;     /* consecutive steps whose state update failed */
     unsigned long outliers;     /* samples with a rejected joint (PA_WARN_OUTLIER) */
     unsigned long recoveries;   /* re-initialisations from the measurement */

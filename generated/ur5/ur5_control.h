@@ -23,9 +23,10 @@ typedef struct {
     ur5_real y_last[6];            /* last accepted measurement (the gravity hold position) */
     ur5_real theta_good[36];        /* theta at the start of the last normal step */
     ur5_real y_raw[6];             /* the previous raw sample (stuck-sensor check) */
-    ur5_real ref_at_change[6];     /* q_d when y_i last changed */
+    ur5_real ref_at_change[6];     /* q_d when y_i was last explained (changed, or waited for) */
     unsigned long reject_run[6];  /* consecutive rejected samples per joint */
-    int stuck[6];             /* 1: froze while trusted, not accepted since */
+    unsigned long same_run[6];    /* consecutive samples with y_i unchanged */
+    int stuck[6];             /* 1: froze while trusted, not live since */
     unsigned long fail_run;     /* consecutive steps whose state update failed */
     unsigned long outliers;     /* samples with a rejected joint (PA_WARN_OUTLIER) */
     unsigned long recoveries;   /* re-initialisations from the measurement */

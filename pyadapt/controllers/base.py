@@ -30,10 +30,11 @@ Fault rules of the output-feedback controllers (``guarded_step``; status codes i
 2. Measurement gate per joint: finite, inside [y_min, y_max] (when y_min < y_max), within y_jump
    of the predicted position (when y_jump > 0), not stuck (when y_stuck > 0: unchanged to the
    bit while the reference moved by more than y_stuck since the reading was last explained, by
-   a change or by the reference coming towards it from further than y_stuck; found stuck after
-   accepted samples, the joint is re-anchored where the reference took it:
-   ``follow_reference``; when that reading moves again the joint restarts from it at once,
-   even beyond y_jump, a recovery); the EKF
+   a change or by the reference coming towards it from further than y_stuck, for at most
+   reinit_after unchanged samples; found stuck after accepted samples, the joint is re-anchored
+   where the reference took it: ``follow_reference``; when that reading moves again, finite,
+   in range and within y_jump of the previous sample, the joint restarts from it even beyond
+   y_jump of the prediction, a recovery); the EKF
    adds a chi-square innovation gate. A
    rejected joint's y is replaced by the prediction and the adaptation is frozen for the sample
    (PA_WARN_OUTLIER). After more than ``reinit_after`` rejections in a row of a finite, in-range
@@ -287,7 +288,8 @@ class Controller:
         self.y_last = np.zeros(self.n) if y0 is None else np.array(y0, float)
         self.theta_good = np.array(self.theta0, float)
         self.reject_run = np.zeros(self.n, dtype=int)
-        self.stuck = np.zeros(self.n, dtype=bool)   # froze while trusted, not accepted since
+        self.stuck = np.zeros(self.n, dtype=bool)   # froze while trusted, not live since
+        self.same_run = np.zeros(self.n, dtype=int)  # consecutive samples with y_i unchanged
         self.y_raw = np.full(self.n, np.nan)       # the first sample counts as a change
         self.ref_at_change = np.zeros(self.n)
         self.fail_run = 0
@@ -361,14 +363,17 @@ class Controller:
         in_range = ~ranged | ((y >= self.y_min) & (y <= self.y_max))
         same = finite & (y == self.y_raw)              # unchanged to the bit (NaN: a change)
         # a reference still coming towards the reading from further than y_stuck explains it
-        # (a joint waiting for the reference after a large error); otherwise the reading is
-        # stuck once the reference has moved y_stuck since the reading was last explained
+        # (a joint waiting for the reference after a large error; for at most reinit_after
+        # samples); otherwise the reading is stuck once the reference has moved y_stuck since
+        # the reading was last explained
+        self.same_run = np.where(same, self.same_run + 1, 0)
         dist = np.abs(ref.q - y)
-        waiting = same & (dist < np.abs(self.ref_at_change - y)) & (dist > self.y_stuck)
+        waiting = same & (dist < np.abs(self.ref_at_change - y)) & (dist > self.y_stuck) & (
+            self.same_run <= self.reinit_after)
         stuck = same & ~waiting & (self.y_stuck > 0) & (
             np.abs(ref.q - self.ref_at_change) > self.y_stuck)
         self.ref_at_change = np.where(same & ~waiting, self.ref_at_change, ref.q)
-        self.y_raw = y.copy()
+        previous, self.y_raw = self.y_raw, y.copy()
         # a reading found stuck while it was being accepted: since it froze the observer has
         # fitted a stopped joint, so the joint is re-anchored where the reference took it
         froze = stuck & (self.reject_run == 0)
@@ -376,11 +381,14 @@ class Controller:
             yhat[i] = y[i] + (ref.q[i] - self.ref_at_change[i])
             self.follow_reference(z, i, yhat[i], ref)
         self.stuck |= froze
-        # a stuck reading that moves again is live: the joint restarts from it (the blind
-        # flight since it froze may have taken the arm beyond the jump gate)
-        for i in np.nonzero(~same & self.stuck & finite & in_range)[0]:
+        # a stuck reading that moves again, consistently (within y_jump of the previous sample:
+        # one garbage word is not enough), is live: the joint restarts from it, even beyond the
+        # jump gate (the arm may have drifted that far while it was blind)
+        consistent = ~((self.y_jump > 0) & ~(np.abs(y - previous) <= self.y_jump))
+        for i in np.nonzero(~same & self.stuck & finite & in_range & consistent)[0]:
             self.reinit_joint(z, i, y[i], ref)
             yhat[i] = y[i]
+            self.stuck[i] = False
             self.recoveries += 1
         accept = finite & in_range & ~stuck & ~((self.y_jump > 0)
                                                 & ~(np.abs(y - yhat) <= self.y_jump))
@@ -403,7 +411,8 @@ class Controller:
                 yhat[i] = y[i]
             if accept[i]:
                 self.reject_run[i] = 0
-                self.stuck[i] = False
+                if not same[i]:
+                    self.stuck[i] = False      # a frozen reading taken stays suspect
                 self.y_last[i] = y[i]
                 yuse[i] = y[i]
             else:

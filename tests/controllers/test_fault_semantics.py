@@ -372,17 +372,10 @@ def _counters(c):
     return c.counters if isinstance(c, NativeController) else {"recoveries": c.recoveries}
 
 
-@pytest.mark.parametrize("kind", ["lee-khalil", "craig", "ekf"])
-def test_a_stuck_reading_that_moves_again_restarts_the_joint_from_it(kind):
-    """Joint 0's sensor freezes, is found stuck, and comes back 0.8 rad from the blind estimate
-    (beyond the 0.5 rad jump gate: the arm drifted while it was blind). The first moving
-    reading is taken at once: the joint restarts from it (a recovery) and the step is PA_OK.
-    The same 0.8 rad jump with no stuck run before it is rejected. Python and C alike."""
-    model = load_robot("planar2")
-    extra = dict(GATE, **({"gate_chi2": 100.0} if kind == "ekf" else {}))
-    ctrl, native = _both(model, kind, **extra)
+def _freeze_joint0(ctrl, native, samples=150):
+    """Joint 0's reading frozen from sample 50 on (found stuck near sample 100)."""
     frozen = None
-    for k in range(150):                   # frozen from sample 50, found stuck near 100
+    for k in range(samples):
         ref = _sine_ref(k)
         y = ref.q.copy()
         if k >= 50:
@@ -390,16 +383,46 @@ def test_a_stuck_reading_that_moves_again_restarts_the_joint_from_it(kind):
             y[0] = frozen
         for c in (ctrl, native):
             c.step(Measurement(y), ref, 2e-3)
+    return frozen
+
+
+@pytest.mark.parametrize("kind", ["lee-khalil", "craig", "ekf"])
+def test_a_stuck_reading_that_moves_again_restarts_the_joint_from_it(kind):
+    """Joint 0's sensor freezes, is found stuck, and comes back 0.8 rad from the blind estimate
+    (beyond the 0.5 rad jump gate: the arm drifted while it was blind). The first live sample
+    is still an outlier (it jumped from the frozen value); the second, consistent with the first,
+    restarts the joint from it (one recovery) and the step is PA_OK. A single garbage word after
+    the freeze restarts nothing, and the same 0.8 rad jump from a sensor that was never stuck is
+    an outlier. Python and C alike."""
+    model = load_robot("planar2")
+    extra = dict(GATE, **({"gate_chi2": 100.0} if kind == "ekf" else {}))
+    ctrl, native = _both(model, kind, **extra)
+    _freeze_joint0(ctrl, native)
     assert ctrl.last_status == native.last_status == st.PA_WARN_OUTLIER
-    ref = _sine_ref(150)
-    y = np.array([ctrl.predict(ctrl.z.copy(), ref)[0] + 0.8, ref.q[1]])
+    assert ctrl.stuck[0] and native.c.guard.stuck[0] == 1
     before = [_counters(c)["recoveries"] for c in (ctrl, native)]
-    for c in (ctrl, native):
-        c.step(Measurement(y), ref, 2e-3)
-        assert c.last_status == st.PA_OK
+    offset = ctrl.predict(ctrl.z.copy(), _sine_ref(150))[0] + 0.8 - _sine_ref(150).q[0]
+    for k, status in ((150, st.PA_WARN_OUTLIER), (151, st.PA_OK)):
+        ref = _sine_ref(k)
+        y = np.array([ref.q[0] + offset, ref.q[1]])
+        for c in (ctrl, native):
+            c.step(Measurement(y), ref, 2e-3)
+            assert c.last_status == status
     assert [_counters(c)["recoveries"] for c in (ctrl, native)] == [b + 1 for b in before]
+    assert not ctrl.stuck[0] and native.c.guard.stuck[0] == 0
     np.testing.assert_allclose(native.z, ctrl.z, rtol=1e-9, atol=1e-12)
-    assert abs(ctrl.predict(ctrl.z.copy(), _sine_ref(151))[0] - y[0]) < 0.02
+    assert abs(ctrl.predict(ctrl.z.copy(), _sine_ref(152))[0] - y[0]) < 0.02
+    # one garbage word after the freeze, then the frozen value again: no restart
+    ctrl, native = _both(model, kind, **extra)
+    frozen = _freeze_joint0(ctrl, native)
+    before = [_counters(c)["recoveries"] for c in (ctrl, native)]
+    for k, y0 in ((150, 3.0), (151, frozen), (152, frozen)):
+        for c in (ctrl, native):
+            c.step(Measurement(np.array([y0, _sine_ref(k).q[1]])), _sine_ref(k), 2e-3)
+            assert k > 150 or c.last_status == st.PA_WARN_OUTLIER
+        assert abs(ctrl.predict(ctrl.z.copy(), _sine_ref(k))[0] - frozen) < 0.2
+    assert [_counters(c)["recoveries"] for c in (ctrl, native)] == before
+    np.testing.assert_allclose(native.z, ctrl.z, rtol=1e-9, atol=1e-12)
     # the same jump from a live sensor is an outlier
     ctrl, native = _both(model, kind, **extra)
     for k in range(150):
@@ -418,7 +441,7 @@ def test_a_joint_waiting_for_an_approaching_reference_is_not_stuck(kind):
     is rejected. From there the reference moves on y_stuck (to the reading) with the reading
     unchanged: then it is stuck. Python and C alike."""
     model = load_robot("planar2")
-    ctrl, native = _both(model, kind, **GATE)
+    ctrl, native = _both(model, kind, **dict(GATE, reinit_after=1000))   # no bound here
     y = np.array([0.1, 0.0])
     for c in (ctrl, native):
         c.reset(y, Reference(np.zeros(2), np.zeros(2), np.zeros(2)))
@@ -433,6 +456,28 @@ def test_a_joint_waiting_for_an_approaching_reference_is_not_stuck(kind):
     at = int(round(0.1 / (v * Ts)))         # the sample the reference reaches the reading
     assert set(statuses["py"][:at - 3]) == {st.PA_OK}
     assert st.PA_WARN_OUTLIER in statuses["py"][at - 3:at + 2]
+
+
+@pytest.mark.parametrize("kind", ["lee-khalil", "craig", "ekf"])
+def test_waiting_explains_a_frozen_reading_for_at_most_reinit_after_samples(kind):
+    """The reference creeps towards a reading that never changes and never arrives: after
+    reinit_after samples of waiting the reading is found stuck all the same (a frozen sensor is
+    not hidden for good by a slow reference). Python and C alike."""
+    model = load_robot("planar2")
+    ctrl, native = _both(model, kind, **GATE)
+    y = np.array([0.3, 0.0])
+    for c in (ctrl, native):
+        c.reset(y, Reference(np.zeros(2), np.zeros(2), np.zeros(2)))
+    statuses = {"py": [], "c": []}
+    for k in range(1, 200):                # 1e-3 rad per sample, from 0 towards 0.3 rad
+        ref = Reference(np.array([1e-3 * k, 0.0]), np.array([0.5, 0.0]), np.zeros(2))
+        for key, c in (("py", ctrl), ("c", native)):
+            c.step(Measurement(y), ref, 2e-3)
+            statuses[key].append(c.last_status)
+    assert statuses["py"] == statuses["c"]
+    first = statuses["py"].index(st.PA_WARN_OUTLIER)     # sample first + 1
+    # waiting ends after reinit_after unchanged samples; then the reference moves y_stuck
+    assert GATE["reinit_after"] <= first <= GATE["reinit_after"] + GATE["y_stuck"] / 1e-3 + 1
 
 
 @pytest.mark.parametrize("kind", ["lee-khalil", "craig"])
@@ -459,7 +504,25 @@ def test_a_saturated_torque_freezes_the_adaptation(kind):
         np.testing.assert_allclose(native.z, ctrl.z, rtol=1e-9, atol=1e-12)
         moved[limit] = np.abs(ctrl.z[ctrl.theta_at:] - theta0).max()
     assert moved[1e-3] == 0.0 and moved[None] > 1e-9
-    assert not _controller(model, "ekf").law_torque
+
+
+def test_the_ekf_keeps_estimating_under_a_clipped_torque():
+    """The EKF's model takes the applied torque, so clipping does not freeze it: theta_hat
+    moves over samples whose torque is clipped, the same in Python and C."""
+    model = copy.copy(load_robot("planar2"))
+    model.torque_limit = np.full(2, 1e-3)
+    ctrl = _controller(model, "ekf")
+    native = NativeController(model, ctrl, 2e-3)
+    for c in (ctrl, native):
+        c.reset(np.zeros(2), Reference(np.zeros(2), np.zeros(2), np.zeros(2)))
+    theta0 = ctrl.z[4:6].copy()
+    ref = Reference(np.array([0.3, -0.2]), np.array([0.5, 0.5]), np.array([1.0, 1.0]))
+    for k in range(5):
+        for c in (ctrl, native):
+            tau = c.step(Measurement(np.array([0.01, -0.01]) * (k + 1)), ref, 2e-3)
+            assert np.all(np.abs(tau) == 1e-3)             # clipped at every sample
+    np.testing.assert_allclose(native.z, ctrl.z, rtol=1e-9, atol=1e-12)
+    assert np.abs(ctrl.z[4:6] - theta0).max() > 1e-9
 
 
 @pytest.mark.parametrize("controller", ["lee-khalil", "craig", "ekf"])
