@@ -94,9 +94,9 @@ static pa_real clamp(pa_real x, pa_real lo, pa_real hi)
     return x < lo ? lo : (x > hi ? hi : x);
 }
 
-/* What the control law leaves for the state update at the same state (Lee-Khalil: T^s, the
- * product Y^T (edot + lambda e) and lambda), so the torque and the first evaluation of the step
- * share one law. */
+/* What the control law leaves for the state update at the same state (Lee-Khalil: T^s and the
+ * product Y^T (edot + lambda e)), so the torque and the first evaluation of the step share one
+ * law. */
 #define PA_LAW_SIZE (PA_N + PA_P)
 
 /* Reference and (gated) measurement held over one sample. */
@@ -236,7 +236,7 @@ static void expm4(pa_real X[16])
     int i, j, k, t, s = 0;
     for (i = 0; i < 4; ++i) {
         pa_real r = PA_R(0.0);
-        for (j = 0; j < 4; ++j) r += X[i * 4 + j] < 0 ? -X[i * 4 + j] : X[i * 4 + j];
+        for (j = 0; j < 4; ++j) r += magnitude(X[i * 4 + j]);
         if (r > norm) norm = r;
     }
     while (norm > PA_R(0.5) && s < 60) {

@@ -294,6 +294,10 @@ class Controller:
         self.ref_at_change = np.zeros(self.n)
         self.fail_run = 0
 
+    def _in_range(self, v):
+        """Per joint: v inside [y_min, y_max] (always, where y_min == y_max: no range)."""
+        return ~(self.y_min < self.y_max) | ((v >= self.y_min) & (v <= self.y_max))
+
     def predict(self, z, ref) -> np.ndarray:
         """The position estimate at this sample (what the gate compares y with)."""
         return np.array(z[:self.n])
@@ -358,9 +362,8 @@ class Controller:
             return self.hold_torque(), PA_ERR_INPUT
         z = self.z.copy()
         yhat = self.predict(z, ref)
-        ranged = self.y_min < self.y_max
         finite = np.isfinite(y)
-        in_range = ~ranged | ((y >= self.y_min) & (y <= self.y_max))
+        in_range = self._in_range(y)
         same = finite & (y == self.y_raw)              # unchanged to the bit (NaN: a change)
         # a reference still coming towards the reading from further than y_stuck explains it
         # (a joint waiting for the reference after a large error; for at most reinit_after
@@ -447,7 +450,7 @@ class Controller:
             self.theta_good = np.array(self.theta0, float)
         # a blind joint restarts at its prediction if finite and in range (its last accepted
         # measurement is as old as the blind run)
-        plausible = np.isfinite(yhat) & (~ranged | ((yhat >= self.y_min) & (yhat <= self.y_max)))
+        plausible = np.isfinite(yhat) & self._in_range(yhat)
         ypos = np.where(accept, y, np.where(plausible, yhat, self.y_last))
         self.z = self.restart(z, ypos, ref, self.theta_good.copy())
         self.recoveries += 1
