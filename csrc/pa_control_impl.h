@@ -5,7 +5,7 @@
  *   PA_RINT(x)                         of the robot
  *   PA_N, PA_P, PA_NX, PA_NW           dimensions (compile-time)
  *   PA_FN(x)                           name prefix: PA_FN(lk_step) -> <name>_lk_step
- *   PA_MASS_MATRIX ... PA_EKF_MODEL    the robot's model kernels
+ *   PA_GRAVITY ... PA_EKF_MODEL        the robot's model kernels
  * and including pa_linalg.h. The structs are declared in the generated <name>_control.h.
  *
  * One file per concern, each readable top to bottom:

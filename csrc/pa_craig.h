@@ -49,14 +49,13 @@ static int craig_adaptation(const PA_FN(craig_config) *cfg, const pa_inputs *in,
                             const pa_real z[], const pa_real qdd[], pa_real dtheta[])
 {
     const pa_real *q = craig_position(cfg, in, z), *qd = z + PA_N, *theta = z + 2 * PA_N;
-    pa_real E1[PA_N], M[PA_N * PA_N], ytw[PA_P];
+    pa_real E1[PA_N], ytw[PA_P];
     int i, j;
     for (i = 0; i < PA_N; ++i)
         E1[i] = (in->qd_d[i] - qd[i]) + cfg->psi[i] * (in->q_d[i] - q[i]);
-    PA_MASS_MATRIX(q, theta, M);
-    if (pa_cholesky(PA_N, M) != 0) return -1;
-    pa_cholesky_solve(PA_N, M, 1, E1);                          /* M^-1 E1 */
-    PA_REGRESSOR_TRANSPOSE(q, qd, qd, qdd, E1, ytw);            /* Y(q, qd, qdd)^T M^-1 E1 */
+    /* Y(q, qd, qdd)^T M^-1 E1 in one kernel; NaN when M is not positive definite */
+    PA_REGRESSOR_TRANSPOSE_MINV(q, qd, qdd, theta, E1, ytw);
+    if (!all_finite(ytw, PA_P)) return -1;
     for (j = 0; j < PA_P; ++j)                                 /* Eq. (15) */
         dtheta[j] = in->frozen ? PA_R(0.0) : cfg->gamma[j] * ytw[j];
     return 0;

@@ -1,27 +1,33 @@
 /* pa_lee_khalil.h — Lee-Khalil adaptive output feedback, Eqs. (9)-(12) (included by
  * pa_control_impl.h after pa_step.h). z = [e_hat, edot_hat, theta_hat], e = q - q_d. */
 
-/* The law's results in one buffer of PA_LAW_SIZE: T^s, then Y^T (edot + lambda e) (P). */
+/* The law's results in one buffer of PA_LAW_SIZE: T^s, Y^T (edot + lambda e) (P), then M and
+ * h = C qdot_hat + G + friction at (q_hat, qdot_hat) for the observer's model. */
 #define LK_YTW(law) ((law) + PA_N)
+#define LK_M(law) ((law) + PA_N + PA_P)
+#define LK_H(law) ((law) + PA_N + PA_P + PA_N * PA_N)
 
-/* Eq. (9) with the observer's estimates into law: T^s, and the regressor product that
- * Eq. (10) uses. Both products of Y(q_hat, qdot_r, qd_d, qdd_d) come from one kernel. */
+/* Eq. (9) with the observer's estimates into law: T^s, the regressor product that Eq. (10)
+ * uses and the model of Eq. (12) at q_hat. Both products of Y(q_hat, qdot_r, qd_d, qdd_d), M
+ * and h come from one kernel (one evaluation of sin/cos and the kinematics at q_hat). */
 static void lk_law(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_real z[],
                    pa_real law[])
 {
     const pa_real *e = z, *edot = z + PA_N, *theta = z + 2 * PA_N;
-    pa_real q_hat[PA_N], qdot_r[PA_N], w[PA_N], norm2 = PA_R(0.0), lam;
+    pa_real q_hat[PA_N], qdot_r[PA_N], qdot_hat[PA_N], w[PA_N], norm2 = PA_R(0.0), lam;
     pa_real *T = law;
     int i;
     for (i = 0; i < PA_N; ++i) norm2 += e[i] * e[i];
     lam = cfg->lambda0 / (PA_R(1.0) + PA_SQRT(norm2));        /* lambda = lambda0/(1 + |e|) */
     for (i = 0; i < PA_N; ++i) {
         q_hat[i] = in->q_d[i] + e[i];
-        qdot_r[i] = in->qd_d[i] + edot[i] - lam * e[i];       /* qdot_r = qdot - lambda e */
+        qdot_hat[i] = in->qd_d[i] + edot[i];
+        qdot_r[i] = qdot_hat[i] - lam * e[i];                  /* qdot_r = qdot - lambda e */
         w[i] = edot[i] + lam * e[i];
     }
-    /* Y theta (+ tau0) = M qdd_d + C(q, qdot_r) qd_d + G, and Y^T w */
-    PA_REGRESSOR_PRODUCTS(q_hat, qdot_r, in->qd_d, in->qdd_d, theta, w, T, LK_YTW(law));
+    /* Y theta (+ tau0) = M qdd_d + C(q, qdot_r) qd_d + G, Y^T w, M(q_hat), h(q_hat, qdot_hat) */
+    PA_PRODUCTS_DYNAMICS(q_hat, qdot_r, in->qd_d, in->qdd_d, theta, w, qdot_hat, T, LK_YTW(law),
+                         LK_M(law), LK_H(law));
     for (i = 0; i < PA_N; ++i) {
         T[i] -= cfg->kv[i] * edot[i] + cfg->kp[i] * e[i];
         if (T[i] > cfg->saturation[i]) T[i] = cfg->saturation[i];          /* T^s */
@@ -30,15 +36,15 @@ static void lk_law(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_re
 }
 
 /* theta' of Eq. (10) (projected; zero when frozen) into dtheta, and the observer's input
- * u = qdd_hat - qdd_d of Eq. (12): the estimated forward dynamics under T^s of Eq. (9) at the
- * observer's own state (not the held torque: in sampled mode they differ). */
+ * u = qdd_hat - qdd_d of Eq. (12): the estimated forward dynamics M^-1 (T^s - h) under T^s of
+ * Eq. (9) at the observer's own state (not the held torque: in sampled mode they differ). */
 static int lk_rates(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_real z[],
                     pa_real dtheta[], pa_real u[])
 {
-    const pa_real *e = z, *edot = z + PA_N, *theta = z + 2 * PA_N;
-    pa_real own[PA_LAW_SIZE], q_hat[PA_N], qdot_hat[PA_N], qdd_hat[PA_N];
+    const pa_real *theta = z + 2 * PA_N;
+    pa_real own[PA_LAW_SIZE], L[PA_N * PA_N], qdd_hat[PA_N];
     const pa_real *law = in->law_at == z ? in->law : own;   /* lk_torque's law at this state */
-    const pa_real *Tsat = law, *ytw = LK_YTW(law);
+    const pa_real *Tsat = law, *ytw = LK_YTW(law), *h = LK_H(law);
     int i, j;
     if (law == own) lk_law(cfg, in, z, own);
     for (j = 0; j < PA_P; ++j) {                               /* Eq. (10) */
@@ -50,11 +56,11 @@ static int lk_rates(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_r
             rate = cfg->gamma[j] * (PA_R(1.0) + (theta[j] - cfg->lower[j]) / cfg->delta) * phi;
         dtheta[j] = in->frozen ? PA_R(0.0) : rate;
     }
-    for (i = 0; i < PA_N; ++i) {
-        q_hat[i] = in->q_d[i] + e[i];
-        qdot_hat[i] = in->qd_d[i] + edot[i];
-    }
-    if (forward_dynamics(q_hat, qdot_hat, theta, Tsat, qdd_hat) != 0) return -1;
+    memcpy(L, LK_M(law), sizeof L);
+    for (i = 0; i < PA_N; ++i) qdd_hat[i] = Tsat[i] - h[i];
+    if (pa_cholesky(PA_N, L) != 0) return -1;                  /* M(q_hat) not positive definite */
+    pa_cholesky_solve(PA_N, L, 1, qdd_hat);
+    if (!all_finite(qdd_hat, PA_N)) return -1;
     for (i = 0; i < PA_N; ++i) u[i] = qdd_hat[i] - in->qdd_d[i];
     return 0;
 }

@@ -94,10 +94,10 @@ static pa_real clamp(pa_real x, pa_real lo, pa_real hi)
     return x < lo ? lo : (x > hi ? hi : x);
 }
 
-/* What the control law leaves for the state update at the same state (Lee-Khalil: T^s and the
- * product Y^T (edot + lambda e)), so the torque and the first evaluation of the step share one
- * law. */
-#define PA_LAW_SIZE (PA_N + PA_P)
+/* What the control law leaves for the state update at the same state (Lee-Khalil: T^s, the
+ * product Y^T (edot + lambda e), and M and h of its observer's model), so the torque and the
+ * first evaluation of the step share one law. */
+#define PA_LAW_SIZE (PA_N + PA_P + PA_N * PA_N + PA_N)
 
 /* Reference and (gated) measurement held over one sample. */
 typedef struct {

@@ -23,28 +23,98 @@ def sx_key(s) -> str:
 
 class CasadiBlock:
     """Assignments `target = expr` (SX scalars) printed as C; same interface as emit.Block:
-    `early_lines`, `late_lines` (the late part is a separate scope evaluated after the values
-    named by `late_symbols` are known)."""
+    `early_lines`, `late_lines` (the late part is evaluated after the values named by
+    `late_symbols` are known). Early and late share one scope and one common-subexpression
+    graph, so the late part reuses what the early part computed (sin/cos of q, the RNEA's
+    kinematics): early_lines open the scope and late_lines close it."""
 
     def __init__(self, printer, real: str, early: list, late: list = (), late_symbols=()):
         self.printer = printer
         self.real = real
-        self.early_lines = self._lines(early, "w") if early else []
-        self.late_lines = self._lines(list(late), "u") if late else []
+        late = list(late)
+        if late:
+            self.early_lines, self.late_lines = self._shared(early, late, late_symbols)
+        else:
+            self.early_lines = self._lines(early, "w") if early else []
+            self.late_lines = []
 
-    def _lines(self, assignments, wname):
-        targets = [t for t, _ in assignments]
+    @staticmethod
+    def _function(assignments, live):
         exprs = cs.densify(cs.cse(cs.vertcat(*[cs.SX(e) for _, e in assignments])))
         symbols = cs.symvar(exprs)
-        fn = cs.Function("k", symbols, [exprs], {"live_variables": True})
+        return cs.Function("k", symbols, [exprs], {"live_variables": live}), symbols
+
+    def _lines(self, assignments, wname):
+        fn, symbols = self._function(assignments, True)
+        order = range(fn.n_instructions())
+        body, size = self._print(fn, order, [t for t, _ in assignments], symbols, wname,
+                                 lambda slot: slot)
+        return self._scope(wname, max(fn.sz_w(), 1)) + body + ["    }"]
+
+    def _scope(self, wname, size):
+        return ["    {", f"        {self.real} {wname}[{size}];"]
+
+    def _shared(self, early, late, late_symbols):
+        """One graph for early + late: every instruction that depends on a late symbol moves
+        after the early ones; work-vector slots are then re-assigned for that order (a slot is
+        reused once its last reader has run), so the scope stays as small as CasADi's own."""
+        ne = len(early)
+        assignments = early + late
+        fn, symbols = self._function(assignments, False)
+        late_names = {sx_key(s) for s in late_symbols}
+        late_inputs = {i for i, s in enumerate(symbols) if sx_key(s) in late_names}
+        late_slots, first, second = set(), [], []
+        for k in range(fn.n_instructions()):
+            op, out, arg = fn.instruction_id(k), fn.instruction_output(k), fn.instruction_input(k)
+            if op == cs.OP_OUTPUT:
+                is_late = out[1] >= ne
+                if not is_late and arg[0] in late_slots:
+                    raise ValueError("an early output depends on a late symbol")
+            else:
+                if op == cs.OP_INPUT:
+                    is_late = arg[0] in late_inputs
+                else:
+                    is_late = any(a in late_slots for a in _reads(op, arg))
+                if is_late:
+                    late_slots.add(out[0])
+            (second if is_late else first).append(k)
+        order = first + second
+        last = {}
+        for pos, k in enumerate(order):
+            op, arg = fn.instruction_id(k), fn.instruction_input(k)
+            for a in (arg[:1] if op == cs.OP_OUTPUT else _reads(op, arg)):
+                last[a] = pos
+        reg, free, size = {}, [], 0
+        for pos, k in enumerate(order):
+            op, out, arg = fn.instruction_id(k), fn.instruction_output(k), fn.instruction_input(k)
+            reads = arg[:1] if op == cs.OP_OUTPUT else _reads(op, arg)
+            for a in dict.fromkeys(reads):
+                if last[a] == pos:
+                    free.append(reg[a])
+            if op != cs.OP_OUTPUT:
+                if free:
+                    reg[out[0]] = free.pop()
+                else:
+                    reg[out[0]] = size
+                    size += 1
+                if out[0] not in last:          # never read: its slot is free again
+                    free.append(reg[out[0]])
+        targets = [t for t, _ in assignments]
+        body, _ = self._print(fn, order, targets, symbols, "w", reg.__getitem__)
+        return (self._scope("w", max(size, 1)) + body[:len(first)],
+                body[len(first):] + ["    }"])
+
+    def _print(self, fn, order, targets, symbols, wname, slot):
+        """(lines, size) of the instructions in `order`, work slots renamed by `slot`."""
         pr = self.printer
         R, macro = self.real, pr.macro
         inputs = [pr.symbol_map[sx_key(s)] for s in symbols]
         body = []
         ops = 0
+
         def wv(k):
-            return f"{wname}[{k}]"
-        for k in range(fn.n_instructions()):
+            return f"{wname}[{slot(k)}]"
+        for k in order:
             op = fn.instruction_id(k)
             out = fn.instruction_output(k)
             arg = fn.instruction_input(k)
@@ -85,6 +155,13 @@ class CasadiBlock:
             else:
                 raise NotImplementedError(f"CasADi operation {op} has no C translation")
         pr.ops += ops
-        size = max(fn.sz_w(), 1)
-        return ["    {", f"        {R} {wname}[{size}];"] + [f"        {line}" for line in body] + \
-            ["    }"]
+        return [f"        {line}" for line in body], ops
+
+
+def _reads(op, arg):
+    """The work slots an instruction reads (none for constants and inputs)."""
+    if op in (cs.OP_CONST, cs.OP_INPUT):
+        return []
+    if op in _BINARY:
+        return [arg[0], arg[1]]
+    return [arg[0]]

@@ -47,15 +47,15 @@ class Kernel:
     doc: tuple = ()
 
 
-# (No argument may be named like the work arrays of the CasADi printer, `w` and `u`: they would
-# shadow it. tests/modelgen/test_emit.py checks.)
+# (No argument may be named like the work array of the CasADi printer, `w`: it would shadow
+# it. tests/modelgen/test_emit.py checks.)
 # Array sizes by argument name, in the header's macros (N joints, P parameters, NX = 2N + P,
 # NW = N + P); matrices are row-major.
 ARRAY_SHAPES = {"q": ("N",), "qd": ("N",), "v": ("N",), "a": ("N",), "qdd": ("N",),
                 "tau": ("N",), "theta": ("P",), "x": ("NX",), "M": ("N", "N"), "C": ("N", "N"),
                 "g": ("N",), "h": ("N",), "Y": ("N", "P"), "tau0": ("N",), "f": ("NX",),
                 "F": ("NX", "NX"), "Gw": ("NX", "NW"), "Fa": ("N", "NX"), "Minv": ("N", "N"),
-                "weights": ("N",), "phi": ("P",)}
+                "weights": ("N",), "phi": ("P",), "qd_model": ("N",)}
 
 # The one list of model kernels: definitions (ModelEmitter.source, in this order), prototypes
 # (ModelEmitter.header), model.json's "kernels" (and through it the benchmark harness) and the
@@ -78,6 +78,14 @@ KERNELS = (
             " * and phi = Y^T weights (P) */")),
     Kernel("regressor_transpose", ("q", "qd", "v", "a", "weights"), ("phi",),
            ("/* phi = Y(q, qd, v, a)^T weights (P), without forming Y */",)),
+    Kernel("products_dynamics", ("q", "qd", "v", "a", "theta", "weights", "qd_model"),
+           ("tau", "phi", "M", "h"),
+           ("/* Lee-Khalil's law and its observer's model at one q in one kernel (sin/cos and the",
+            " * kinematics computed once): regressor_products' tau and phi, M(q, theta) and",
+            " * h = bias(q, qd_model, theta) */")),
+    Kernel("regressor_transpose_minv", ("q", "qd", "a", "theta", "weights"), ("phi",),
+           ("/* phi = Y(q, qd, qd, a)^T M(q, theta)^-1 weights (Craig's Eq. 15) with one shared",
+            " * evaluation at q; all NaN if M is not positive definite there */",)),
     Kernel("model_torque", ("q", "qd", "a", "theta"), ("tau",),
            ("/* tau = M(q) a + C(q, qd) qd + G(q) + friction(qd) at theta: the computed",
             " * torque of Eq. (13) */")),
@@ -322,6 +330,67 @@ class ModelEmitter:
         groups = {"q": (d.q, 0), "qd": (d.qd, 0), "v": (d.v, 0), "a": (d.a, 0),
                   "weights": (d.w, 0)}
         return self._regressor_kernel("regressor_transpose", groups, [("phi", 1)])
+
+    def _substitute(self, expr, old, new):
+        """expr with the symbols `old` replaced by `new` (either backend)."""
+        if self.d.backend == "casadi":
+            import casadi as cs
+            return cs.substitute(expr, cs.vertcat(*old), cs.vertcat(*new))
+        return expr.xreplace(dict(zip(old, new)))
+
+    def _fresh(self, prefix):
+        """n new joint symbols (either backend), e.g. a second velocity argument."""
+        if self.d.backend == "casadi":
+            import casadi as cs
+            return tuple(cs.SX.sym(f"{prefix}{i}") for i in range(self.d.n))
+        return tuple(sp.Symbol(f"{prefix}{i}", real=True) for i in range(self.d.n))
+
+    def products_dynamics(self):
+        """regressor_products' two products and the model Lee-Khalil's observer integrates,
+        M(q) and h(q, qd_model), in one block: the law and the forward dynamics of every RK4
+        stage are at the same q (pyadapt's csrc/pa_lee_khalil.h), so their sin/cos and link
+        kinematics are computed once. The regressor part takes the cheaper form."""
+        d = self.d
+        qm = self._fresh("qdm_")
+        groups = {"q": (d.q, 0), "qd": (d.qd, 0), "v": (d.v, 0), "a": (d.a, 0),
+                  "theta": (d.theta, 0), "weights": (d.w, 0), "qd_model": (qm, 0)}
+        dynamics = (self._matrix_assignments("M", d.M, triangle="upper")
+                    + self._matrix_assignments("h", self._substitute(d.bias, d.qd, qm)))
+        forms = {form: self._matrix_assignments("tau", exprs[0])
+                 + self._matrix_assignments("phi", exprs[1]) + dynamics
+                 for form, exprs in d.regressor_forms().items()}
+        pr, b = self._cheapest("products_dynamics", groups, forms)
+        body = b.early_lines + self._symmetric_copy("M", d.n)
+        return self._function("products_dynamics", body, ops=pr.ops)
+
+    def regressor_transpose_minv(self):
+        """Craig's adaptation product Y(q, qd, qd, a)^T M^-1 weights: M(q) into L (early), the
+        solve, then Y^T at the solved weights (late) in the same common-subexpression graph,
+        so the regressor reuses M's sin/cos and kinematics. The cheaper regressor form."""
+        d, r, N = self.d, self.real, self.NAME
+        n = d.n
+        groups = {"q": (d.q, 0), "qd": (d.qd, 0), "a": (d.a, 0), "theta": (d.theta, 0)}
+        early = self._matrix_assignments("L", d.M, triangle="lower")
+        extra = cholesky_ops(n) + cholesky_solve_ops(n, 1)
+        best, counts = None, {}
+        for form, exprs in d.regressor_forms().items():
+            pr = CPrinter(self.name, {**_arg_map(groups),
+                                      **{_key(s): f"wm[{i}]" for i, s in enumerate(d.w)}})
+            late = self._matrix_assignments("phi", self._substitute(exprs[1], d.v, d.qd))
+            b = self._block(pr, early, late, late_symbols=d.w)
+            counts[form] = pr.ops + extra
+            if best is None or pr.ops < best[1].ops:
+                best = (form, pr, b)
+        self.forms["regressor_transpose_minv"] = {"chosen": best[0], "ops": counts}
+        pr, b = best[1], best[2]
+        body = [f"    {r} L[{N}_N * {N}_N];", f"    {r} wm[{N}_N];"]
+        body += b.early_lines
+        body += [f"    wm[{i}] = weights[{i}];" for i in range(n)]
+        body += [f"    if (pa_model_solve({N}_N, L, wm) != 0) {{   /* wm = M^-1 weights */",
+                 f"        pa_model_nan(phi, {N}_P);",
+                 "        return;", "    }"]
+        body += b.late_lines
+        return self._function("regressor_transpose_minv", body, ops=pr.ops, extra_ops=extra)
 
     def model_torque(self):
         """M a + C qd + G (+ friction) at theta, in the cheaper form: for serial robots one

@@ -193,10 +193,9 @@ typedef {r} pa_real;
 #define PA_NX {N}_NX
 #define PA_NW {N}_NW
 #define PA_FN(x) {nm}_##x
-#define PA_MASS_MATRIX {nm}_mass_matrix
 #define PA_GRAVITY {nm}_gravity
-#define PA_REGRESSOR_PRODUCTS {nm}_regressor_products
-#define PA_REGRESSOR_TRANSPOSE {nm}_regressor_transpose
+#define PA_PRODUCTS_DYNAMICS {nm}_products_dynamics
+#define PA_REGRESSOR_TRANSPOSE_MINV {nm}_regressor_transpose_minv
 #define PA_MODEL_TORQUE {nm}_model_torque
 #define PA_EKF_F {nm}_ekf_f
 #define PA_EKF_MODEL {nm}_ekf_model

@@ -197,6 +197,16 @@ class ModelKernels:
         """Y(q, qd, v, a)^T w, without forming Y."""
         return self._call("regressor_transpose", (self.p,), q, qd, v, a, w)
 
+    def products_dynamics(self, q, qd, v, a, theta, w, qd_model):
+        """(Y theta + tau0, Y^T w, M(q, theta), bias(q, qd_model, theta)) of one kernel."""
+        n = self.n
+        return self._call_many("products_dynamics", ((n,), (self.p,), (n, n), (n,)),
+                               q, qd, v, a, theta, w, qd_model)
+
+    def regressor_transpose_minv(self, q, qd, a, theta, w):
+        """Y(q, qd, qd, a)^T M(q, theta)^-1 w (NaN if M is not positive definite)."""
+        return self._call("regressor_transpose_minv", (self.p,), q, qd, a, theta, w)
+
     def model_torque(self, q, qd, a, theta):
         """M a + C qd + G (+ friction) at theta."""
         return self._call("model_torque", (self.n,), q, qd, a, theta)

@@ -17,8 +17,9 @@ GENERATED = REPO_ROOT / "generated"
 STRICT = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-Wdouble-promotion",
           "-Wfloat-equal"]
 KERNELS = ["mass_matrix", "coriolis_matrix", "gravity", "bias", "regressor", "regressor_offset",
-           "regressor_products", "regressor_transpose", "model_torque", "inverse_dynamics",
-           "ekf_f", "ekf_jacobian", "ekf_noise_input"]
+           "regressor_products", "regressor_transpose", "products_dynamics",
+           "regressor_transpose_minv", "model_torque", "inverse_dynamics", "ekf_f", "ekf_jacobian",
+           "ekf_noise_input"]
 
 # the kernels that only combine others: their reference from the Python model's dense pieces
 COMPOSED = {
@@ -26,6 +27,11 @@ COMPOSED = {
         [m.regressor(q, qd, v, a) @ th + m.regressor_offset(q, qd, v, a),
          m.regressor(q, qd, v, a).T @ w]),
     "regressor_transpose": lambda m, q, qd, v, a, w: m.regressor(q, qd, v, a).T @ w,
+    "products_dynamics": lambda m, q, qd, v, a, th, w, qm: np.concatenate(
+        [m.regressor(q, qd, v, a) @ th + m.regressor_offset(q, qd, v, a),
+         m.regressor(q, qd, v, a).T @ w, m.mass_matrix(q, th).ravel(), m.bias(q, qm, th)]),
+    "regressor_transpose_minv": lambda m, q, qd, a, th, w: m.regressor(q, qd, qd, a).T @ np.linalg.solve(
+        m.mass_matrix(q, th), w),
     "model_torque": lambda m, q, qd, a, th: m.mass_matrix(q, th) @ a + m.bias(q, qd, th),
 }
 
@@ -53,6 +59,7 @@ def _kernel_args(model, rng):
     return {"mass_matrix": (q, th), "coriolis_matrix": (q, qd, th), "gravity": (q, th),
             "bias": (q, qd, th), "regressor": (q, qd, v, a), "regressor_offset": (q, qd, v, a),
             "regressor_products": (q, qd, v, a, th, w), "regressor_transpose": (q, qd, v, a, w),
+            "products_dynamics": (q, qd, v, a, th, w, v), "regressor_transpose_minv": (q, qd, a, th, w),
             "model_torque": (q, qd, a, th),
             "inverse_dynamics": (q, qd, a), "ekf_f": (x, tau),
             "ekf_jacobian": (x, tau), "ekf_noise_input": (x,)}
@@ -74,7 +81,7 @@ def test_c_matches_symbolic_model(name, real, tol):
             ref = COMPOSED[k](model, *args[k]) if k in COMPOSED else getattr(model, k)(*args[k])
             out = getattr(kernels, k)(*args[k])
             if isinstance(out, tuple):
-                out = np.concatenate(out)
+                out = np.concatenate([np.ravel(o) for o in out])
             assert out.shape == ref.shape
             err = np.abs(out - ref).max() / max(1.0, np.abs(ref).max())
             worst[k] = max(worst[k], err)
@@ -109,7 +116,8 @@ def test_each_kernel_of_two_forms_keeps_the_cheaper_and_the_forms_agree(name):
     from modelgen.rnea import derive_serial
 
     meta = json.loads((GENERATED / name / "model.json").read_text())
-    assert set(meta["forms"]) == {"regressor_products", "regressor_transpose", "model_torque"}
+    assert set(meta["forms"]) == {"regressor_products", "regressor_transpose", "products_dynamics",
+                                  "regressor_transpose_minv", "model_torque"}
     for kernel, rec in meta["forms"].items():
         assert rec["ops"][rec["chosen"]] == min(rec["ops"].values()) == meta["ops"][kernel]
         assert set(rec["ops"]) == ({"dense"} if name == "planar2" else
@@ -133,14 +141,14 @@ def test_each_kernel_of_two_forms_keeps_the_cheaper_and_the_forms_agree(name):
 
 
 def test_no_kernel_argument_shadows_the_printers_work_arrays():
-    """The CasADi printer's temporaries live in local arrays `w` and `u`; a kernel argument of
-    that name would be shadowed inside the kernel (a wrong result, no compiler error)."""
+    """The CasADi printer's temporaries live in a local array `w`; a kernel argument of that
+    name would be shadowed inside the kernel (a wrong result, no compiler error)."""
     from modelgen.emit import ARRAY_SHAPES, KERNELS as TABLE
     args = {a for k in TABLE for a in k.inputs + k.outputs}
     assert args <= set(ARRAY_SHAPES)
-    assert not args & {"w", "u"}
+    assert "w" not in args
     source = (GENERATED / "panda" / "panda_model.c").read_text()
-    assert "panda_real w[" in source and "panda_real u[" in source   # the names are still these
+    assert "panda_real w[" in source and "panda_real u[" not in source   # the name is still w
 
 
 def test_kernels_return_nan_when_mass_matrix_not_positive_definite():
@@ -150,6 +158,8 @@ def test_kernels_return_nan_when_mass_matrix_not_positive_definite():
     assert np.isnan(kernels.ekf_jacobian(x, [0.0, 0.0])).all()
     assert np.isnan(kernels.ekf_noise_input(x)).all()
     assert all(np.isnan(out).all() for out in kernels.ekf_model(x, [0.0, 0.0]))
+    assert np.isnan(kernels.regressor_transpose_minv(x[:2], x[2:4], [1.0, 0.0], x[4:],
+                                                     [1.0, 1.0])).all()
 
 
 def test_golden_generated_files_are_current(tmp_path, update_golden):
