@@ -37,7 +37,8 @@ static int craig_input(const PA_FN(craig_config) *cfg, const pa_inputs *in, cons
     int i, blind = 0;
     servo_acceleration(cfg->kp, cfg->kv, in, q, qd, u);
     for (i = 0; i < PA_N; ++i) blind |= !in->accept[i];
-    if (blind && forward_dynamics(q, qd, theta, T, qdd_model) != 0) return -1;
+    if (!blind) return 0;
+    if (forward_dynamics(q, qd, theta, T, qdd_model) != 0) return -1;
     for (i = 0; i < PA_N; ++i)
         if (!in->accept[i]) u[i] = qdd_model[i];
     return 0;

@@ -11,6 +11,16 @@ static void ekf_torque(const void *vc, pa_inputs *in, const pa_real z[], pa_real
     computed_torque(q, qd, theta, v, T);                      /* Eq. (13) */
 }
 
+/* FP = Fa P (N x NX): (Fa P)[i][b] = Fa[i] . P[b] (P symmetric), each a contiguous dot product
+ * with four partial sums (measured: faster than sums of P's rows, which load and store FP at
+ * every term). */
+static void dense_rows_times_P(const pa_real Fa[], const pa_real P[], pa_real FP[])
+{
+    int i, b;
+    for (i = 0; i < PA_N; ++i)
+        for (b = 0; b < PA_NX; ++b) FP[i * PA_NX + b] = dot(PA_NX, Fa + i * PA_NX, P + b * PA_NX);
+}
+
 /* P's lower triangle := its upper one (the Riccati kernels form only the upper triangle). */
 static void mirror_upper(pa_real P[])
 {
@@ -51,9 +61,7 @@ static int ekf_deriv(const void *vc, const pa_inputs *in, const pa_real T[], con
         for (a = 0; a < PA_NX; ++a) dx[a] += P[i * PA_NX + a] * innov[i];
     if (in->frozen)                                             /* adaptation frozen */
         for (a = 2 * PA_N; a < PA_NX; ++a) dx[a] = PA_R(0.0);
-    for (i = 0; i < PA_N; ++i)                                  /* FP = Fa P (rows N..2N of F P) */
-        for (b = 0; b < PA_NX; ++b)                             /* (Fa P)[i][b] = Fa[i] . P[b] */
-            FP[i * PA_NX + b] = dot(PA_NX, Fa + i * PA_NX, P + b * PA_NX);
+    dense_rows_times_P(Fa, P, FP);                              /* rows N..2N of F P */
     for (i = 0; i < PA_N; ++i)                                  /* M^-1 Q1 */
         for (b = 0; b < PA_N; ++b) MQ[i * PA_N + b] = Minv[i * PA_N + b] * cfg->Q1[b];
     for (a = 0; a < PA_NX; ++a) {
@@ -131,8 +139,7 @@ static int ekf_discrete(const void *vc, const pa_inputs *in, const pa_real T[],
     }
     PA_EKF_MODEL(x, T, qdd, Fa, Minv);                          /* Eqs. (18), (19), (21) */
     if (!all_finite(x + PA_N, PA_N) || !all_finite(qdd, PA_N)) return -1;
-    for (i = 0; i < PA_N; ++i)                                  /* FP = Fa P+ */
-        for (b = 0; b < PA_NX; ++b) FP[i * PA_NX + b] = dot(PA_NX, Fa + i * PA_NX, P + b * PA_NX);
+    dense_rows_times_P(Fa, P, FP);                              /* FP = Fa P+ */
     for (i = 0; i < PA_N; ++i)                                  /* V = Fa P+ Fa^T (upper) */
         for (j = i; j < PA_N; ++j) V[i * PA_N + j] = dot(PA_NX, FP + i * PA_NX, Fa + j * PA_NX);
     for (i = 0; i < PA_N; ++i)                                  /* M^-1 Q1 */

@@ -172,22 +172,22 @@ static pa_real dot(int n, const pa_real x[], const pa_real y[])
     return (s0 + s1) + (s2 + s3);
 }
 
-/* Is the symmetric NX x NX matrix A positive definite? Cholesky on a copy (work), with dot.
- * Not pa_cholesky: its loops are the ones the generated kernels' op counts are stated for, and
- * for NX up to ~60 the four partial sums here halve the time of the EKF's check of P. */
+/* Is the symmetric NX x NX matrix A positive definite? Cholesky of A's lower triangle into work
+ * (A is read, not copied), with dot. Not pa_cholesky: its loops are the ones the generated
+ * kernels' op counts are stated for, and for NX up to ~60 the four partial sums here halve the
+ * time of the EKF's check of P. */
 static int positive_definite(const pa_real A[], pa_real work[])
 {
     int i, j;
-    memcpy(work, A, sizeof(pa_real) * PA_NX * PA_NX);
     for (j = 0; j < PA_NX; ++j) {
         pa_real *lj = work + j * PA_NX;
-        const pa_real s = lj[j] - dot(j, lj, lj);
+        const pa_real s = A[j * PA_NX + j] - dot(j, lj, lj);
         pa_real inv;
         if (!(s > 0) || !isfinite(s)) return 0;
         inv = PA_R(1.0) / PA_SQRT(s);
         for (i = j + 1; i < PA_NX; ++i) {
             pa_real *li = work + i * PA_NX;
-            li[j] = (li[j] - dot(j, li, lj)) * inv;
+            li[j] = (A[i * PA_NX + j] - dot(j, li, lj)) * inv;
         }
     }
     return 1;

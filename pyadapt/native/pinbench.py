@@ -23,6 +23,12 @@ ratios). Counterparts:
                       computeJointTorqueRegressor: the laws' products Y theta + tau0, Y^T w
                       (or Y^T w alone) without forming Y; Pinocchio's count leaves out the
                       products of its Y
+    products_dynamics computeJointTorqueRegressor + crba + rnea: Lee-Khalil's fused kernel, the
+                      two products, M and h = C qd + G + friction at one q (rnea with
+                      a = 0 is h); Pinocchio's count leaves out the products of its Y
+    regressor_transpose_minv
+                      computeJointTorqueRegressor + crba: Craig's Y^T M^-1 w; Pinocchio's
+                      count leaves out the Cholesky solve and the product of its Y
     model_torque      rnea: M a + C qd + G at theta (the computed torque), against rnea on
                       the model's own inertias (theta = the true parameters)
     ekf_model         computeABADerivatives + computeJointTorqueRegressor: ekf_model returns
@@ -56,6 +62,8 @@ COUNTERPARTS = {
     "regressor": ("regressor",),
     "regressor_products": ("regressor",),
     "regressor_transpose": ("regressor",),
+    "products_dynamics": ("regressor", "crba", "rnea"),
+    "regressor_transpose_minv": ("regressor", "crba"),
     "model_torque": ("rnea",),
     "ekf_model": ("aba_derivatives", "regressor"),
 }
@@ -242,7 +250,8 @@ def kernel_inputs(robot, kernel, theta, states, generated=GENERATED) -> np.ndarr
     for j, (is_input, name) in enumerate(args):
         if not is_input:
             continue
-        values = {"q": q, "qd": v, "v": v, "qdd": a, "a": a, "tau": tau, "weights": tau,
+        values = {"q": q, "qd": v, "v": v, "qd_model": v, "qdd": a, "a": a, "tau": tau,
+                  "weights": tau,
                   "theta": np.tile(theta, (count, 1)),
                   "x": np.hstack([q, v, np.tile(theta, (count, 1))])}.get(name)
         if values is None:

@@ -92,6 +92,20 @@ def test_python_equals_c_with_friction_rotor_and_a_prismatic_joint(tmp_path, con
     _assert_same(py, c)
 
 
+@pytest.mark.parametrize("fixture", ["lift1", "pend1"])
+@pytest.mark.parametrize("controller", ["lee-khalil", "craig", "ekf"])
+def test_python_equals_c_on_one_joint_robots(fixture, controller):
+    """n = 1: a vertical prismatic joint (rotor inertia, viscous and smooth Coulomb friction,
+    base parameters) and a revolute joint on a tilted axis (standard parameters)."""
+    model = RobotModel(modelgen.derive(modelgen.load_spec(FIXTURES / f"{fixture}.toml")))
+    traj = make_trajectory({"kind": "sines", "y0": [0.1], "amplitude": 0.1}, 1)
+    out = [simulate(model, _controller(model, controller), traj,
+                    PositionSensor("quantize", bits=16), SimConfig(Ts=2e-3, duration=1.0),
+                    backend=backend) for backend in ("python", "c")]
+    assert not out[0].diverged and np.all(out[0].status == st.PA_OK)
+    _assert_same(*out)
+
+
 @pytest.mark.parametrize("robot", ["arm3", "carleton"])
 @pytest.mark.parametrize("controller", ["lee-khalil", "craig", "ekf"])
 def test_python_equals_c_on_bundled_robots_with_friction_and_gravity(robot, controller):

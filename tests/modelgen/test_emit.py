@@ -45,6 +45,21 @@ def test_strict_compile(name, real, tmp_path):
                         "-o", str(tmp_path / (src.stem + ".o"))], check=True)
 
 
+@pytest.mark.parametrize("fixture", ["lift1", "pend1"])
+def test_strict_compile_of_one_joint_robots(fixture, tmp_path):
+    """n = 1 (a vertical prismatic joint with friction; a revolute joint on a tilted axis): the
+    loops over joint pairs are empty and every array has one element, where gcc's
+    maybe-uninitialized analysis differs. Every optimisation level, double and float."""
+    spec = modelgen.load_spec(REPO_ROOT / "tests" / "fixtures" / f"{fixture}.toml")
+    folder = modelgen.build(spec, tmp_path / "gen")
+    for level in ("-O1", "-O2", "-O3", "-Os"):
+        for flags in ([], [f"-D{fixture.upper()}_REAL_FLOAT"]):
+            for src in sorted(folder.glob("*.c")):
+                subprocess.run(["gcc", *STRICT, level, *flags, f"-I{REPO_ROOT / 'csrc'}",
+                                f"-I{folder}", "-c", str(src), "-o", str(tmp_path / "x.o")],
+                               check=True)
+
+
 def _kernel_args(model, rng):
     q = rng.uniform(-np.pi, np.pi, model.n)
     qd, v, a = rng.normal(0, 2, (3, model.n))
