@@ -26,7 +26,8 @@ class CasadiBlock:
     `early_lines`, `late_lines` (the late part is evaluated after the values named by
     `late_symbols` are known). Early and late share one scope and one common-subexpression
     graph, so the late part reuses what the early part computed (sin/cos of q, the RNEA's
-    kinematics): early_lines open the scope and late_lines close it."""
+    kinematics): early_lines open the scope and late_lines close it. The work array is then
+    larger than either part's alone (Panda's ekf_model: 470 values, 3.8 KB in double)."""
 
     def __init__(self, printer, real: str, early: list, late: list = (), late_symbols=()):
         self.printer = printer
@@ -56,8 +57,8 @@ class CasadiBlock:
 
     def _shared(self, early, late, late_symbols):
         """One graph for early + late: every instruction that depends on a late symbol moves
-        after the early ones; work-vector slots are then re-assigned for that order (a slot is
-        reused once its last reader has run), so the scope stays as small as CasADi's own."""
+        after the early ones, and so does every early one only they read; work-vector slots are
+        then re-assigned for that order (a slot is reused once its last reader has run)."""
         ne = len(early)
         assignments = early + late
         fn, symbols = self._function(assignments, False)
@@ -78,6 +79,21 @@ class CasadiBlock:
                 if is_late:
                     late_slots.add(out[0])
             (second if is_late else first).append(k)
+        # an early instruction whose every reader is late moves after the solve too (in the
+        # graph's order), so that it does not hold a slot across the C code in between
+        readers = {}
+        for k in range(fn.n_instructions()):
+            op, arg = fn.instruction_id(k), fn.instruction_input(k)
+            for a in (arg[:1] if op == cs.OP_OUTPUT else _reads(op, arg)):
+                readers.setdefault(a, []).append(k)
+        later = set(second)
+        for k in reversed(first):
+            if fn.instruction_id(k) != cs.OP_OUTPUT:
+                rs = readers.get(fn.instruction_output(k)[0], [])
+                if rs and all(r in later for r in rs):
+                    later.add(k)
+        first = [k for k in first if k not in later]
+        second = sorted(later)
         order = first + second
         last = {}
         for pos, k in enumerate(order):

@@ -339,11 +339,13 @@ class ModelEmitter:
         return expr.xreplace(dict(zip(old, new)))
 
     def _fresh(self, prefix):
-        """n new joint symbols (either backend), e.g. a second velocity argument."""
+        """n new joint symbols (either backend), e.g. a second velocity argument, named
+        `<prefix>.<i>`: no spec name has a dot (specs.common.SYMBOL_RE), so they cannot be a
+        joint's or a parameter's symbol."""
         if self.d.backend == "casadi":
             import casadi as cs
-            return tuple(cs.SX.sym(f"{prefix}{i}") for i in range(self.d.n))
-        return tuple(sp.Symbol(f"{prefix}{i}", real=True) for i in range(self.d.n))
+            return tuple(cs.SX.sym(f"{prefix}.{i}") for i in range(self.d.n))
+        return tuple(sp.Symbol(f"{prefix}.{i}", real=True) for i in range(self.d.n))
 
     def products_dynamics(self):
         """regressor_products' two products and the model Lee-Khalil's observer integrates,
@@ -351,7 +353,7 @@ class ModelEmitter:
         stage are at the same q (pyadapt's csrc/pa_lee_khalil.h), so their sin/cos and link
         kinematics are computed once. The regressor part takes the cheaper form."""
         d = self.d
-        qm = self._fresh("qdm_")
+        qm = self._fresh("qd_model")
         groups = {"q": (d.q, 0), "qd": (d.qd, 0), "v": (d.v, 0), "a": (d.a, 0),
                   "theta": (d.theta, 0), "weights": (d.w, 0), "qd_model": (qm, 0)}
         dynamics = (self._matrix_assignments("M", d.M, triangle="upper")

@@ -266,11 +266,13 @@ def derive_serial(spec) -> SerialDerivation:
     names = spec.joints
     n = len(names)
     q = _symbols("", names)
-    qd = _symbols("qd_", names)
-    v = _symbols("v_", names)
-    a = _symbols("a_", names)
-    tau = _symbols("tau_", names)
-    w = _symbols("w_", names)
+    # the derivation's own symbols carry a dot, which no spec name may (specs.common.SYMBOL_RE):
+    # they cannot collide with a joint or parameter name (the printers key symbols by name)
+    qd = _symbols("qd.", names)
+    v = _symbols("v.", names)
+    a = _symbols("a.", names)
+    tau = _symbols("tau.", names)
+    w = _symbols("w.", names)
     theta = tuple(cs.SX.sym(p.name) for p in spec.parameters)
     params, extras = pset.link_values(theta)
     qv, qdv, vv, av = _sx(q), _sx(qd), _sx(v), _sx(a)

@@ -140,9 +140,9 @@ typedef {r} pa_real;
 class ModelKernels:
     """numpy wrapper of a robot's generated model kernels (same call shapes as RobotModel)."""
 
-    def __init__(self, name: str, real: str = "double"):
+    def __init__(self, name: str, real: str = "double", generated: Path | None = None):
         self.name = name
-        self.ffi, self.lib = load_model_lib(name, real)
+        self.ffi, self.lib = load_model_lib(name, real, generated)
         self.dtype = np.float64 if real == "double" else np.float32
         self.ctype = f"{name}_real *"
         self.n = getattr(self.lib, f"{name.upper()}_N")

@@ -60,6 +60,39 @@ def test_strict_compile_of_one_joint_robots(fixture, tmp_path):
                                check=True)
 
 
+@pytest.mark.parametrize("source,old,new", [
+    ("robots/planar2.toml", "q2", "qdm_1"),
+    ("tests/fixtures/scara_rrpr.toml", '"q2"', '"qdm_1"'),
+    ("tests/fixtures/scara_rrpr.toml", '"q2"', '"w_q1"'),
+    ("tests/fixtures/scara_rrpr.toml", '"q2"', '"qd_q1"')])
+def test_joint_names_like_the_derivations_own_symbols(source, old, new, tmp_path):
+    """The derivation's own symbols (velocities, weights, the fused kernel's second velocity)
+    are keyed by name in the printers: a joint named like one of them must not turn into it
+    (`qdm_1` was the fused kernel's velocity, `qd_q1`/`w_q1` the CasADi velocity/weight of q1)."""
+    import re
+    name = "named"
+    text = (REPO_ROOT / source).read_text()
+    text = re.sub(r'^name = ".*"', f'name = "{name}"', text, count=1, flags=re.M)
+    text = re.sub(rf"\b{re.escape(old)}\b" if old[0] != '"' else re.escape(old), new, text)
+    spec_path = tmp_path / f"{name}.toml"
+    spec_path.write_text(text)
+    spec = modelgen.load_spec(spec_path)
+    modelgen.build(spec, tmp_path / "gen")
+    from pyadapt.model import RobotModel
+    model = RobotModel(modelgen.derive(spec))
+    kernels = ModelKernels(name, generated=tmp_path / "gen")
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        args = _kernel_args(model, rng)
+        q, qd, v, a, th, w, _ = args["products_dynamics"]
+        args["products_dynamics"] = (q, qd, v, a, th, w, rng.normal(0, 2, model.n))
+        for k in ("products_dynamics", "regressor_transpose_minv", "regressor_products"):
+            ref = COMPOSED[k](model, *args[k])
+            out = getattr(kernels, k)(*args[k])
+            out = np.concatenate([np.ravel(o) for o in out]) if isinstance(out, tuple) else out
+            assert np.abs(out - ref).max() <= 1e-12 * max(1.0, np.abs(ref).max()), k
+
+
 def _kernel_args(model, rng):
     q = rng.uniform(-np.pi, np.pi, model.n)
     qd, v, a = rng.normal(0, 2, (3, model.n))
