@@ -30,8 +30,8 @@ _GATE = (
     Field("y_max", "N", "rad or m", "", "0 = off; fault campaign: the reference span + 1", "upper end of the range"),
     Field("y_jump", "N", "rad or m", "", "0 = off; pyadapt gains: 0.5", "largest accepted |y - predicted position| "
           "(<= 0: no check)"),
-    Field("y_stuck", "N", "rad or m", "", "0 = off; pyadapt gains: 0.05", "stuck: y unchanged while q_d moved more "
-          "than this (<= 0: no check)"),
+    Field("y_stuck", "N", "rad or m", "", "0 = off; pyadapt gains: y_jump / 10", "stuck: y unchanged while q_d "
+          "moved more than this and is not coming towards y from further away (<= 0: no check)"),
 )
 _MODEL = (
     Field("torque_limit", "N", "Nm or N", "", "the spec's [limits] torque",

@@ -46,7 +46,7 @@ typedef struct {
     arm3_real y_min[3];         /* plausible measurement range [y_min, y_max] (y_min == y_max: none); unit rad or m; typical 0 = off; fault campaign: the reference span - 1 */
     arm3_real y_max[3];         /* upper end of the range; unit rad or m; typical 0 = off; fault campaign: the reference span + 1 */
     arm3_real y_jump[3];        /* largest accepted |y - predicted position| (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.5 */
-    arm3_real y_stuck[3];       /* stuck: y unchanged while q_d moved more than this (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.05 */
+    arm3_real y_stuck[3];       /* stuck: y unchanged while q_d moved more than this and is not coming towards y from further away (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: y_jump / 10 */
     arm3_real lambda0;          /* lambda = lambda0 / (1 + |e|); valid > 0; typical 0.5 */
     arm3_real epsilon;          /* high-gain observer parameter eps; valid > 0; unit s; typical 1e-3 (planar2, Sec. 3.1), 0.01 (Carleton); >= Ts; arm3_defaults.h */
     arm3_real delta;            /* projection margin delta; valid > 0; unit theta; typical 0.05 */
@@ -81,7 +81,7 @@ typedef struct {
     arm3_real y_min[3];         /* plausible measurement range [y_min, y_max] (y_min == y_max: none); unit rad or m; typical 0 = off; fault campaign: the reference span - 1 */
     arm3_real y_max[3];         /* upper end of the range; unit rad or m; typical 0 = off; fault campaign: the reference span + 1 */
     arm3_real y_jump[3];        /* largest accepted |y - predicted position| (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.5 */
-    arm3_real y_stuck[3];       /* stuck: y unchanged while q_d moved more than this (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.05 */
+    arm3_real y_stuck[3];       /* stuck: y unchanged while q_d moved more than this and is not coming towards y from further away (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: y_jump / 10 */
     arm3_real delta;            /* reset margin delta; valid > 0; unit theta; typical 0.1 */
     arm3_real Ts;               /* sample time; valid > 0; unit s; typical 0.001 (planar2), 0.002 (Carleton) */
     long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init; unit samples; typical 500; 2.5 s / Ts in the fault campaign */
@@ -113,7 +113,7 @@ typedef struct {
     arm3_real y_min[3];         /* plausible measurement range [y_min, y_max] (y_min == y_max: none); unit rad or m; typical 0 = off; fault campaign: the reference span - 1 */
     arm3_real y_max[3];         /* upper end of the range; unit rad or m; typical 0 = off; fault campaign: the reference span + 1 */
     arm3_real y_jump[3];        /* largest accepted |y - predicted position| (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.5 */
-    arm3_real y_stuck[3];       /* stuck: y unchanged while q_d moved more than this (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: 0.05 */
+    arm3_real y_stuck[3];       /* stuck: y unchanged while q_d moved more than this and is not coming towards y from further away (<= 0: no check); unit rad or m; typical 0 = off; pyadapt gains: y_jump / 10 */
     arm3_real gate_chi2;        /* innovation gate nu^T S^-1 nu <= gate_chi2 (<= 0: off); typical 100 (fault campaign); 0: off */
     long pd_check_every;        /* >= 0: P's full Cholesky check every this many samples (<= 1: every sample); between them only P finite with a positive diagonal; unit samples; typical 0 (every sample); 10 for big robots */
     arm3_real Ts;               /* sample time; valid > 0; unit s; typical 0.001 (planar2), 0.002 (Carleton) */
