@@ -48,8 +48,8 @@ class CasadiBlock:
     def _lines(self, assignments, wname):
         fn, symbols = self._function(assignments, True)
         order = range(fn.n_instructions())
-        body, size = self._print(fn, order, [t for t, _ in assignments], symbols, wname,
-                                 lambda slot: slot)
+        body = self._print(fn, order, [t for t, _ in assignments], symbols, wname,
+                           lambda slot: slot)
         return self._scope(wname, max(fn.sz_w(), 1)) + body + ["    }"]
 
     def _scope(self, wname, size):
@@ -84,7 +84,7 @@ class CasadiBlock:
         readers = {}
         for k in range(fn.n_instructions()):
             op, arg = fn.instruction_id(k), fn.instruction_input(k)
-            for a in (arg[:1] if op == cs.OP_OUTPUT else _reads(op, arg)):
+            for a in _reads(op, arg):
                 readers.setdefault(a, []).append(k)
         later = set(second)
         for k in reversed(first):
@@ -98,12 +98,12 @@ class CasadiBlock:
         last = {}
         for pos, k in enumerate(order):
             op, arg = fn.instruction_id(k), fn.instruction_input(k)
-            for a in (arg[:1] if op == cs.OP_OUTPUT else _reads(op, arg)):
+            for a in _reads(op, arg):
                 last[a] = pos
         reg, free, size = {}, [], 0
         for pos, k in enumerate(order):
             op, out, arg = fn.instruction_id(k), fn.instruction_output(k), fn.instruction_input(k)
-            reads = arg[:1] if op == cs.OP_OUTPUT else _reads(op, arg)
+            reads = _reads(op, arg)
             for a in dict.fromkeys(reads):
                 if last[a] == pos:
                     free.append(reg[a])
@@ -116,12 +116,12 @@ class CasadiBlock:
                 if out[0] not in last:          # never read: its slot is free again
                     free.append(reg[out[0]])
         targets = [t for t, _ in assignments]
-        body, _ = self._print(fn, order, targets, symbols, "w", reg.__getitem__)
+        body = self._print(fn, order, targets, symbols, "w", reg.__getitem__)
         return (self._scope("w", max(size, 1)) + body[:len(first)],
                 body[len(first):] + ["    }"])
 
     def _print(self, fn, order, targets, symbols, wname, slot):
-        """(lines, size) of the instructions in `order`, work slots renamed by `slot`."""
+        """The C lines of the instructions in `order`, work slots renamed by `slot`."""
         pr = self.printer
         R, macro = self.real, pr.macro
         inputs = [pr.symbol_map[sx_key(s)] for s in symbols]
@@ -171,11 +171,12 @@ class CasadiBlock:
             else:
                 raise NotImplementedError(f"CasADi operation {op} has no C translation")
         pr.ops += ops
-        return [f"        {line}" for line in body], ops
+        return [f"        {line}" for line in body]
 
 
 def _reads(op, arg):
-    """The work slots an instruction reads (none for constants and inputs)."""
+    """The work slots an instruction reads (none for constants and inputs; an output reads
+    the one slot it copies)."""
     if op in (cs.OP_CONST, cs.OP_INPUT):
         return []
     if op in _BINARY:

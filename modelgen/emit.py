@@ -10,6 +10,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+import casadi as cs
 import sympy as sp
 
 from .version import __version__
@@ -294,14 +295,16 @@ class ModelEmitter:
         b = self._block(pr, self._matrix_assignments("tau0", d.Y0))
         return self._function("regressor_offset", b.early_lines, ops=pr.ops)
 
-    def _cheapest(self, kernel, groups, forms):
-        """(printer, block) of the form with the fewest operations, forms = {name: assignments};
-        the choice and every form's count go to model.json's "forms"."""
+    def _cheapest(self, kernel, groups, forms, late=None, late_symbols=(), extra_ops=0):
+        """(printer, block) of the form with the fewest operations, forms = {name: assignments}
+        (with `late` = {name: late assignments}, after `late_symbols` are known); the choice
+        and every form's count (plus `extra_ops`, the hand-written solve's) go to model.json's
+        "forms"."""
         best, counts = None, {}
         for form, assignments in forms.items():
             pr = self._printer(groups)
-            b = self._block(pr, assignments)
-            counts[form] = pr.ops
+            b = self._block(pr, assignments, late[form] if late else (), late_symbols)
+            counts[form] = pr.ops + extra_ops
             if best is None or pr.ops < best[1].ops:
                 best = (form, pr, b)
         self.forms[kernel] = {"chosen": best[0], "ops": counts}
@@ -334,7 +337,6 @@ class ModelEmitter:
     def _substitute(self, expr, old, new):
         """expr with the symbols `old` replaced by `new` (either backend)."""
         if self.d.backend == "casadi":
-            import casadi as cs
             return cs.substitute(expr, cs.vertcat(*old), cs.vertcat(*new))
         return expr.xreplace(dict(zip(old, new)))
 
@@ -343,7 +345,6 @@ class ModelEmitter:
         `<prefix>.<i>`: no spec name has a dot (specs.common.SYMBOL_RE), so they cannot be a
         joint's or a parameter's symbol."""
         if self.d.backend == "casadi":
-            import casadi as cs
             return tuple(cs.SX.sym(f"{prefix}.{i}") for i in range(self.d.n))
         return tuple(sp.Symbol(f"{prefix}.{i}", real=True) for i in range(self.d.n))
 
@@ -371,20 +372,15 @@ class ModelEmitter:
         so the regressor reuses M's sin/cos and kinematics. The cheaper regressor form."""
         d, r, N = self.d, self.real, self.NAME
         n = d.n
-        groups = {"q": (d.q, 0), "qd": (d.qd, 0), "a": (d.a, 0), "theta": (d.theta, 0)}
+        groups = {"q": (d.q, 0), "qd": (d.qd, 0), "a": (d.a, 0), "theta": (d.theta, 0),
+                  "wm": (d.w, 0)}
         early = self._matrix_assignments("L", d.M, triangle="lower")
         extra = cholesky_ops(n) + cholesky_solve_ops(n, 1)
-        best, counts = None, {}
-        for form, exprs in d.regressor_forms().items():
-            pr = CPrinter(self.name, {**_arg_map(groups),
-                                      **{_key(s): f"wm[{i}]" for i, s in enumerate(d.w)}})
-            late = self._matrix_assignments("phi", self._substitute(exprs[1], d.v, d.qd))
-            b = self._block(pr, early, late, late_symbols=d.w)
-            counts[form] = pr.ops + extra
-            if best is None or pr.ops < best[1].ops:
-                best = (form, pr, b)
-        self.forms["regressor_transpose_minv"] = {"chosen": best[0], "ops": counts}
-        pr, b = best[1], best[2]
+        forms = d.regressor_forms()
+        late = {form: self._matrix_assignments("phi", self._substitute(exprs[1], d.v, d.qd))
+                for form, exprs in forms.items()}
+        pr, b = self._cheapest("regressor_transpose_minv", groups, dict.fromkeys(forms, early),
+                               late, late_symbols=d.w, extra_ops=extra)
         body = [f"    {r} L[{N}_N * {N}_N];", f"    {r} wm[{N}_N];"]
         body += b.early_lines
         body += [f"    wm[{i}] = weights[{i}];" for i in range(n)]
