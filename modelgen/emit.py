@@ -20,6 +20,7 @@ from .cprint import CPrinter, LiteralRangeError
 from .emit_control import control_header, control_source
 from .emit_defaults import defaults_header, defaults_source
 from .gains import model_based_gains
+from . import looped
 from .physical import layout as physical_layout
 from .emit_build import cmake_lists, makefile
 from .derivation import Derivation, derive
@@ -173,13 +174,17 @@ def _used_arrays(lines: list, args: list) -> set:
 
 
 class ModelEmitter:
-    def __init__(self, deriv: Derivation):
+    def __init__(self, deriv: Derivation, looped_forms: dict | None = None):
         self.d = deriv
         self.name = deriv.spec.name
         self.NAME = self.name.upper()
         self.real = f"{self.name}_real"
         self.ops = {}
         self.forms = {}   # kernel -> the form chosen by operation count (model.json "forms")
+        self.looped_forms = looped_forms   # kernel -> bool: force the looped form (or not)
+        self.chain_ops = None   # ops of the chain parameter maps (serial robots)
+        self.chain_functions = []   # their C text with the chain's table
+        self.chain_used = False   # a kernel took the looped form: the chain goes into the file
 
     # --- helpers -------------------------------------------------------------------------
     def _block(self, pr, early, late=(), late_symbols=()):
@@ -189,11 +194,11 @@ class ModelEmitter:
     def _printer(self, groups):
         return CPrinter(self.name, _arg_map(groups))
 
-    def _function(self, kernel, body_lines, extra_ops=0, ops=0):
+    def _function(self, kernel, body_lines, extra_ops=0, ops=0, reads_all=False):
         """The C definition of a KERNELS entry (inputs that the body never reads are cast to
-        void)."""
+        void; reads_all: the body passes every input on)."""
         k = KERNEL[kernel]
-        used = _used_arrays(body_lines, list(k.inputs))
+        used = set(k.inputs) if reads_all else _used_arrays(body_lines, list(k.inputs))
         self.ops[kernel] = ops + extra_ops
         lines = [f"void {self.name}_{kernel}({signature(k, self.real)})", "{"]
         lines += _unused(used, list(k.inputs))
@@ -310,6 +315,81 @@ class ModelEmitter:
         self.forms[kernel] = {"chosen": best[0], "ops": counts}
         return best[1], best[2]
 
+    # --- the looped per-link form (modelgen/looped.py, csrc/pa_chain.h) ------------------
+    def _takes_looped(self, kernel):
+        """Whether `kernel` takes the looped form (by its cheapest straight-line count, or the
+        override); model.json's "forms" records the looped form's count beside the others."""
+        if kernel not in looped.LOOPED or not looped.has_chain(self.d):
+            return False
+        if self.chain_ops is None:
+            self.chain_ops = {}
+            self.chain_functions = self._chain_parameter_functions()
+        entry = self.forms[kernel]
+        straight = entry["ops"][entry["chosen"]]
+        entry["ops"]["looped"] = (looped.loop_ops(kernel, self.d.spec.chain)
+                                  + self.chain_ops["parameters"] + self.chain_ops["transpose"])
+        if not looped.choose(kernel, straight, self.looped_forms):
+            return False
+        entry["chosen"] = "looped"
+        self.chain_used = True
+        return True
+
+    def _chain_parameter_functions(self):
+        """<name>_chain_parameters (theta -> per link the ten joint-frame parameters and the
+        extras ia, fv, fc) and its transpose (d(gpi^T pi + gex^T ex)/d theta: the link
+        products of Y^T w mapped to theta), as C text; their op counts go to chain_ops."""
+        d, r, nm = self.d, self.real, self.name
+        pi, ex = looped.link_parameter_exprs(d)
+        pr = self._printer({"theta": (d.theta, 0)})
+        b = self._block(pr, [(f"pi[{k}]", e) for k, e in enumerate(pi)]
+                        + [(f"ex[{k}]", e) for k, e in enumerate(ex)])
+        self.chain_ops["parameters"] = pr.ops
+        lines = [f"static void {nm}_chain_parameters(const {r} theta[], {r} pi[], {r} ex[])",
+                 "{", *_unused(_used_arrays(b.early_lines, ["theta"]), ["theta"]),
+                 *b.early_lines, "}", ""]
+        gpi = tuple(cs.SX.sym(f"gpi.{k}") for k in range(len(pi)))
+        gex = tuple(cs.SX.sym(f"gex.{k}") for k in range(len(ex)))
+        phi = cs.gradient(cs.dot(cs.vertcat(*gpi, *gex), cs.vertcat(*pi, *ex)),
+                          cs.vertcat(*d.theta))
+        pr = self._printer({"gpi": (gpi, 0), "gex": (gex, 0)})
+        b = self._block(pr, [(f"phi[{j}]", phi[j]) for j in range(d.p)])
+        self.chain_ops["transpose"] = pr.ops
+        args = ["gpi", "gex"]
+        lines += [f"static void {nm}_chain_parameters_transpose(const {r} gpi[], const {r} gex[],"
+                  f" {r} phi[])", "{", *_unused(_used_arrays(b.early_lines, args), args),
+                  *b.early_lines, "}"]
+        return looped.chain_table(nm, self.NAME, d.spec.chain) + [""] + lines
+
+    def _coulomb(self, v):
+        return f"pa_chain_coulomb({v}, {looped.literal(self.NAME, looped.coulomb_scale(self.d))})"
+
+    def _looped_products_dynamics(self):
+        """products_dynamics in the looped per-link form: the same outputs (csrc/pa_chain.h)."""
+        nm, N, r = self.name, self.NAME, self.real
+        return [
+            "    pa_chain_frames fr;",
+            "    pa_chain_motion mo;",
+            f"    {r} pi[10 * {N}_N], ex[3 * {N}_N], gpi[10 * {N}_N], gex[3 * {N}_N];",
+            "    int i;",
+            f"    {nm}_chain_parameters(theta, pi, ex);",
+            f"    pa_chain_kinematics({nm}_chain, q, &fr);",
+            "    /* tau = M a + C(q, qd) v + G: one bilinear pass, its motion kept for Y^T w */",
+            f"    pa_chain_pass({nm}_chain, &fr, pi, {nm}_chain_g0, qd, v, a, tau, &mo);",
+            f"    pa_chain_products({nm}_chain, &fr, &mo, weights, gpi);",
+            f"    pa_chain_mass({nm}_chain, &fr, pi, M);",
+            f"    pa_chain_pass({nm}_chain, &fr, pi, {nm}_chain_g0, qd_model, qd_model, 0, h, 0);",
+            f"    for (i = 0; i < {N}_N; ++i) {{   /* the joint extras: rotor inertia, friction */",
+            f"        const {r} cq = {self._coulomb('qd[i]')};",
+            f"        const {r} cm = {self._coulomb('qd_model[i]')};",
+            "        tau[i] += ex[3 * i] * a[i] + ex[3 * i + 1] * qd[i] + ex[3 * i + 2] * cq;",
+            "        h[i] += ex[3 * i + 1] * qd_model[i] + ex[3 * i + 2] * cm;",
+            f"        M[i * {N}_N + i] += ex[3 * i];",
+            "        gex[3 * i] = weights[i] * a[i];",
+            "        gex[3 * i + 1] = weights[i] * qd[i];",
+            "        gex[3 * i + 2] = weights[i] * cq;",
+            "    }",
+            f"    {nm}_chain_parameters_transpose(gpi, gex, phi);"]
+
     def _regressor_kernel(self, kernel, groups, outputs):
         """A kernel of the regressor's products, `outputs` = [(array, index into the form)]."""
         forms = {form: [x for array, k in outputs
@@ -363,6 +443,10 @@ class ModelEmitter:
                  + self._matrix_assignments("phi", exprs[1]) + dynamics
                  for form, exprs in d.regressor_forms().items()}
         pr, b = self._cheapest("products_dynamics", groups, forms)
+        if self._takes_looped("products_dynamics"):
+            return self._function("products_dynamics", self._looped_products_dynamics(),
+                                  ops=self.forms["products_dynamics"]["ops"]["looped"],
+                                  reads_all=True)
         body = b.early_lines + self._symmetric_copy("M", d.n)
         return self._function("products_dynamics", body, ops=pr.ops)
 
@@ -497,6 +581,8 @@ class ModelEmitter:
             '#include "pa_model.h"   /* factorising, solving, assembly, NaN policy */',
             "",
         ]
+        if self.chain_used:
+            pre += self.chain_functions + [""]
         return "\n".join(pre) + "\n" + "\n\n".join(funcs) + "\n"
 
     def header(self):
@@ -591,10 +677,11 @@ def model_json(spec: Spec, deriv: Derivation, ops: dict, forms: dict) -> str:
     return json.dumps(data, indent=2, sort_keys=False) + "\n"
 
 
-def render(spec: Spec, deriv: Derivation | None = None) -> dict:
-    """All generated files for a spec, as {filename: text}."""
+def render(spec: Spec, deriv: Derivation | None = None, looped_forms: dict | None = None) -> dict:
+    """All generated files for a spec, as {filename: text}; looped_forms (kernel -> bool)
+    overrides the choice of the looped per-link form (modelgen/looped.py)."""
     deriv = deriv or derive(spec)
-    em = ModelEmitter(deriv)
+    em = ModelEmitter(deriv, looped_forms)
     try:
         source = em.source()
     except LiteralRangeError as exc:

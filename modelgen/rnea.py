@@ -133,11 +133,14 @@ def _joint_rotation(axis, c, s):
              for j in range(3)] for i in range(3)]
 
 
+def joint_frame_pi(body, pi):
+    """A body's 10 parameters in its joint frame from those in its link frame (SX/float)."""
+    return [dot(row, pi) for row in body.to_joint] if body.to_joint is not None else list(pi)
+
+
 def body_inertia(body, pi):
     """(m, h, I_O) of a body in its joint frame from its 10 link-frame parameters (SX/float)."""
-    if body.to_joint is not None:
-        pi = [dot(row, pi) for row in body.to_joint]
-    m, hx, hy, hz, ixx, ixy, iyy, ixz, iyz, izz = pi
+    m, hx, hy, hz, ixx, ixy, iyy, ixz, iyz, izz = joint_frame_pi(body, pi)
     return m, [hx, hy, hz], [[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]]
 
 

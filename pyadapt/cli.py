@@ -106,6 +106,15 @@ def cmd_bench(args) -> int:
             march_flags(args.march)
         except ValueError as exc:
             raise ExperimentError("--march", None, str(exc)) from None
+    if args.forms:
+        from pyadapt.studies.bench import FORM_ROBOTS, format_forms_table, run_forms_bench
+        if args.steps < 1000:
+            raise ExperimentError("--steps", None, "need at least 1000 steps")
+        result = run_forms_bench(robots=tuple(args.robot or FORM_ROBOTS),
+                                 steps=min(args.steps, 20_000),
+                                 progress=not (args.no_progress or args.json))
+        print(dumps(result) if args.json else format_forms_table(result))
+        return 0
     if args.serial:
         if args.steps < 1000:
             raise ExperimentError("--steps", None, "need at least 1000 steps")
@@ -214,6 +223,10 @@ def main(argv=None) -> int:
     b.add_argument("--against", choices=["pinocchio"],
                    help="each generated model kernel against its Pinocchio counterpart: "
                         "instructions per call (callgrind) and time per call")
+    b.add_argument("--forms", action="store_true",
+                   help="the looped per-link form against the straight-line one: per serial "
+                        "robot (default: the bundled ones) and kernel, operation counts, the "
+                        "form the rule picks and the step times with each")
     b.add_argument("--serial", action="store_true",
                    help="the serial robots instead: Panda build time, UR5/Panda step times "
                         "(experiment files), UR5 inverse dynamics vs Pinocchio rnea")

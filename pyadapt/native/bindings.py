@@ -297,11 +297,15 @@ class NativeController:
     """A reference controller's C twin: same config, same `reset`/`step` interface, the state
     `z` (same layout as the reference) read from the C struct."""
 
-    def __init__(self, model, controller, Ts, real="double", extra_cflags: tuple = ()):
+    def __init__(self, model, controller, Ts, real="double", extra_cflags: tuple = (),
+                 generated: Path | None = None):
+        """generated: the folder holding generated/<name>/ to build (default: the bundled
+        code for the spec, else a cached build of it)."""
         self.model, self.ref_ctrl, self.Ts, self.real = model, controller, Ts, real
         self.name = controller.name
         self.n = model.n
-        self.ffi, self.lib = load_model_lib(model.name, real, generated=generated_for(model),
+        self.ffi, self.lib = load_model_lib(model.name, real,
+                                            generated=generated or generated_for(model),
                                             extra_cflags=tuple(extra_cflags))
         self.kind, self.cfg = _c_config(self.ffi, model.name, controller, Ts, model.torque_limit)
         self.c = self.ffi.new(f"{model.name}_{self.kind} *")

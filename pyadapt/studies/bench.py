@@ -67,9 +67,10 @@ def _stats(ns):
 
 
 def step_times(robot, controller, real="double", steps=1_000_000, setup=None, bits=12,
-               integrator="rk4", extra_cflags=(), pd_check_every=0):
+               integrator="rk4", extra_cflags=(), pd_check_every=0, generated=None):
     """Per-step C times, replaying the controller's own closed loop (`setup`: paper_setup or
-    experiment_setup; positions quantised to `bits`; pd_check_every: the EKF's)."""
+    experiment_setup; positions quantised to `bits`; pd_check_every: the EKF's; generated:
+    another folder of generated code for the robot, e.g. one kernel in another form)."""
     from pyadapt.controllers.base import Reference
     from pyadapt.native.bindings import NativeController, build_label
 
@@ -79,7 +80,7 @@ def step_times(robot, controller, real="double", steps=1_000_000, setup=None, bi
     rq, rqd, rqdd = traj.evaluate(t)
     ref = np.concatenate([rq, rqd, rqdd], axis=1)
     lsb = PositionSensor("quantize", bits=bits).lsb
-    native = NativeController(model, ctrl, Ts, real, extra_cflags)
+    native = NativeController(model, ctrl, Ts, real, extra_cflags, generated)
     native.reset(rq[0], Reference(rq[0], rqd[0], rqdd[0]))
     done, q, _, _, _, _ = native.simulate(model.theta_true, ref, None, lsb, rq[0], steps, 1,
                                           10.0, log_state=False)
@@ -425,4 +426,79 @@ def format_serial_table(result) -> str:
                   f"| net | {d['generated_net_ns']:.0f} ns | {d['pinocchio_net_ns']:.0f} ns |",
                   f"generated kernel in a C loop: {d['generated_in_c_loop_ns']:.0f} ns per call; "
                   f"max |tau difference| {d['max_abs_difference']:.1e}"]
+    return "\n".join(lines)
+
+
+# --- the looped per-link form (modelgen/looped.py) against the straight-line one ----------
+FORM_ROBOTS = ("arm3", "scara4", "so101", "ur5", "panda")
+FORM_STEPS = {"products_dynamics": "lee-khalil"}   # the step that calls each looped kernel
+
+
+def form_build(model, looped_forms: dict):
+    """A cached build of the robot's generated code with the looped forms given (kernel ->
+    bool); returns the folder holding <name>/."""
+    import hashlib
+
+    import modelgen
+    from modelgen.emit import render
+    from modelgen.version import source_digest
+    from pyadapt.native.bindings import cache_dir
+
+    key = json.dumps(sorted(looped_forms.items())) + model.spec_sha256 + source_digest()
+    out = cache_dir() / "forms" / hashlib.sha256(key.encode()).hexdigest()[:16]
+    if not (out / model.name / "model.json").is_file():
+        out.mkdir(parents=True, exist_ok=True)
+        modelgen.build(model.spec, out, files=render(model.spec, looped_forms=looped_forms))
+    return out
+
+
+def run_forms_bench(robots=FORM_ROBOTS, steps=20_000, repeats=3, progress=True):
+    """Per robot and looped kernel: both forms' operation counts, the form the rule picks, and
+    the median step time of the controller that calls the kernel with each form (both
+    integrators; the median of `repeats` alternating runs, each the median over `steps`)."""
+    from modelgen import looped
+
+    rows = []
+    jobs = [(r, k) for r in robots for k in looped.LOOPED]
+    for robot, kernel in _progress(jobs, progress, "forms"):
+        model = any_setup(robot, FORM_STEPS[kernel])[0]
+        if getattr(model.spec, "chain", None) is None:
+            rows.append({"robot": robot, "kernel": kernel,
+                         "skipped": "not a serial chain: no looped form"})
+            continue
+        folders = {form: form_build(model, {kernel: form == "looped"})
+                   for form in ("straight", "looped")}
+        meta = json.loads((folders["straight"] / model.name / "model.json").read_text())
+        ops = meta["forms"][kernel]["ops"]
+        row = {"robot": robot, "kernel": kernel, "controller": FORM_STEPS[kernel],
+               "straight_ops": min(v for f, v in ops.items() if f != "looped"),
+               "looped_ops": ops["looped"]}
+        row["rule"] = "looped" if looped.choose(kernel, row["straight_ops"]) else "straight"
+        for integ in INTEGRATORS:
+            runs = {form: [] for form in folders}
+            for _ in range(repeats):
+                for form, folder in folders.items():
+                    runs[form].append(step_times(robot, FORM_STEPS[kernel], "double", steps,
+                                                 setup=any_setup, bits=18, integrator=integ,
+                                                 generated=folder)["median_ns"])
+            for form in folders:
+                row[f"{integ}_{form}_ns"] = float(np.median(runs[form]))
+        rows.append(row)
+    return {"forms": rows, "steps": steps, "repeats": repeats}
+
+
+def format_forms_table(result) -> str:
+    lines = ["| robot | kernel (step) | straight ops | looped ops | rule | "
+             + " | ".join(f"{i} straight / looped ns (ratio)" for i in INTEGRATORS) + " |",
+             "|---|---|---:|---:|---|" + "---:|" * len(INTEGRATORS)]
+    for r in result["forms"]:
+        if "skipped" in r:
+            lines.append(f"| {r['robot']} | {r['kernel']} | {r['skipped']} |")
+            continue
+        cells = [f"{r[f'{i}_straight_ns']:.0f} / {r[f'{i}_looped_ns']:.0f} "
+                 f"({r[f'{i}_looped_ns'] / r[f'{i}_straight_ns']:.2f})" for i in INTEGRATORS]
+        lines.append(f"| {r['robot']} | {r['kernel']} ({r['controller']}) | {r['straight_ops']} | "
+                     f"{r['looped_ops']} | {r['rule']} | " + " | ".join(cells) + " |")
+    lines.append(f"(median step time: {result['repeats']} alternating runs of {result['steps']} "
+                 "steps each, 18-bit positions; ratio < 1: the looped form is faster)")
     return "\n".join(lines)

@@ -158,7 +158,8 @@ def test_combined_ekf_model_kernel_matches(name):
 @pytest.mark.parametrize("name", ["planar2", "arm3", "ur5"])
 def test_each_kernel_of_two_forms_keeps_the_cheaper_and_the_forms_agree(name):
     """model.json records, for the kernels with two forms, each form's operation count and the
-    cheaper one as chosen (its count is the kernel's); both forms compute the same numbers."""
+    cheaper one as chosen (its count is the kernel's); both forms compute the same numbers.
+    (Serial robots also record the looped form's count of products_dynamics: test_looped.py.)"""
     import casadi as cs
     from modelgen.specs import load_spec
     from modelgen.rnea import derive_serial
@@ -167,8 +168,10 @@ def test_each_kernel_of_two_forms_keeps_the_cheaper_and_the_forms_agree(name):
     assert set(meta["forms"]) == {"regressor_products", "regressor_transpose", "products_dynamics",
                                   "regressor_transpose_minv", "model_torque"}
     for kernel, rec in meta["forms"].items():
-        assert rec["ops"][rec["chosen"]] == min(rec["ops"].values()) == meta["ops"][kernel]
-        assert set(rec["ops"]) == ({"dense"} if name == "planar2" else
+        straight = {k: v for k, v in rec["ops"].items() if k != "looped"}
+        assert ("looped" in rec["ops"]) == (name != "planar2" and kernel == "products_dynamics")
+        assert rec["ops"][rec["chosen"]] == min(straight.values()) == meta["ops"][kernel]
+        assert set(straight) == ({"dense"} if name == "planar2" else
                                    {"rnea", "dense"} if kernel == "model_torque" else
                                    {"graph", "dense"})
     if name == "planar2":
