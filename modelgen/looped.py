@@ -21,9 +21,11 @@ import numpy as np
 from .rnea import dot, joint_frame_pi
 
 # kernels that have a looped form (csrc/pa_chain.h) and the straight-line operation count above
-# which they take it: measured with the step benchmarks (README "Looped per-link form"), where
-# Panda's products_dynamics (6201) runs faster looped and so101's (5158) and ur5's (4719) slower.
-# Craig's regressor_transpose_minv and the model torque were measured looped too and lost on
+# which they take it, measured with `pyadapt bench --forms` (README "Looped per-link form"): the
+# Lee-Khalil step with so101's 3596 and the Panda's 4399 runs faster straight-line, with the
+# 8-joint test arm's 5683 (tests/fixtures/chain8.toml) faster looped; so101 at 5158 (before the
+# derivation's C v became one derivative of the RNEA) was straight-line at RK4 too.
+# Craig's regressor_transpose_minv and the model torque were measured looped and lost on
 # every bundled robot (Panda's Craig step 36 % slower), so they have no looped form.
 LOOPED_ABOVE_OPS = {"products_dynamics": 5500}
 LOOPED = tuple(LOOPED_ABOVE_OPS)

@@ -15,8 +15,13 @@ geometry never reach the graph) or SX nodes:
 
 From it, by automatic differentiation on the graph:
   M(q) = d tau(q, 0, a; g = 0) / da                   (the unit-acceleration columns)
-  C(q, qd) = 1/2 (Mdot + K - K^T),  K = d(M qd)/dq       (Christoffel form, Mdot = C + C^T)
-  C(q, qd) v = 1/2 (d(M v)/dq qd + d(M qd)/dq v - grad_q(qd^T M v))
+  C(q, qd) = 1/2 dc/dqd,  c(qd) = tau(q, qd, 0; g = 0) without friction: the Christoffel form.
+             c(qd) = Gamma(qd, qd) for the symmetric bilinear Gamma(x, y) = C(q, x) y of the
+             Christoffel symbols, so dc/dqd = 2 C(q, qd) (Mdot = C + C^T); a third fewer
+             operations than 1/2 (Mdot + K - K^T) with K = d(M qd)/dq (5024 -> 3396 on the Panda)
+  C(q, qd) v = 1/2 (dc/dqd) v, one forward-mode derivative of the same pass (the Christoffel
+             formula 1/2 (d(M v)/dq qd + d(M qd)/dq v - grad_q(qd^T M v)) gives the same numbers
+             with 29-45 % more operations in the regressor kernels)
   Y(q, qd, v, a) = d/dtheta [M a + C(q, qd) v + G + friction(qd)]     (Slotine-Li regressor)
   Y theta + Y0 and Y^T w = grad_theta(w^T Y theta) straight from that graph (the laws' products,
   without forming the N x P matrix), and RNEA(q, qd, a; theta) = M a + C qd + G + friction
@@ -294,16 +299,13 @@ def derive_serial(spec) -> SerialDerivation:
         for j in range(i, n):
             M[i, j] = Mfull[i, j]
             M[j, i] = Mfull[i, j]
-    Mqd = cs.substitute(Mx, av, qdv)
-    Mv = cs.substitute(Mx, av, vv)
     G = dyn(zeros, ex=False)
     friction = _sx([add(mul(e.get("fv", 0.0), qd[i]), mul(e.get("fc", 0.0), coulomb(chain, qd[i])))
                     for i, e in enumerate(extras)])
-    K = cs.jacobian(Mqd, qv)
     Mdot = cs.reshape(cs.jtimes(cs.vec(M), qv, qdv), n, n)
-    C = 0.5 * (Mdot + K - K.T)
-    Cv = 0.5 * (cs.jtimes(Mv, qv, qdv) + cs.jtimes(Mqd, qv, vv)
-                - cs.gradient(cs.dot(qdv, Mv), qv))
+    c = dyn(zeros, vel=list(qd), grav=False, ex=False)
+    C = 0.5 * cs.jacobian(c, qdv)
+    Cv = 0.5 * cs.jtimes(c, qdv, vv)
     th = _sx(theta)
     tau_reg = Mx + Cv + G + friction
     Y = cs.jacobian(tau_reg, th)

@@ -21,6 +21,7 @@ from pyadapt.controllers.ekf import EKF, EKFConfig
 from pyadapt.controllers.lee_khalil import LeeKhalil, LeeKhalilConfig
 from pyadapt.sim.measurement import PositionSensor
 from pyadapt.model import load_robot
+from pyadapt.paths import REPO_ROOT
 from pyadapt.trajectories import SquareWave, Warshaw
 
 ROBOTS = ("planar2", "carleton")
@@ -430,7 +431,9 @@ def format_serial_table(result) -> str:
 
 
 # --- the looped per-link form (modelgen/looped.py) against the straight-line one ----------
-FORM_ROBOTS = ("arm3", "scara4", "so101", "ur5", "panda")
+# the bundled serial robots, and two larger test arms of the checkout (8 and 12 joints)
+FORM_ROBOTS = ("arm3", "scara4", "so101", "ur5", "panda",
+               *(str(REPO_ROOT / "tests" / "fixtures" / f"chain{n}.toml") for n in (8, 12)))
 FORM_STEPS = {"products_dynamics": "lee-khalil"}   # the step that calls each looped kernel
 
 
@@ -470,7 +473,7 @@ def run_forms_bench(robots=FORM_ROBOTS, steps=20_000, repeats=3, progress=True):
                    for form in ("straight", "looped")}
         meta = json.loads((folders["straight"] / model.name / "model.json").read_text())
         ops = meta["forms"][kernel]["ops"]
-        row = {"robot": robot, "kernel": kernel, "controller": FORM_STEPS[kernel],
+        row = {"robot": model.name, "kernel": kernel, "controller": FORM_STEPS[kernel],
                "straight_ops": min(v for f, v in ops.items() if f != "looped"),
                "looped_ops": ops["looped"]}
         row["rule"] = "looped" if looped.choose(kernel, row["straight_ops"]) else "straight"

@@ -88,14 +88,17 @@ def test_looped_form_builds_strictly_at_every_level(tmp_path, fixture):
 
 def test_the_rule_picks_by_the_measured_threshold_and_model_json_records_both():
     """Serial robots record the looped form's count beside the straight-line ones; the
-    kernel takes it above the measured threshold (Panda's products_dynamics), and the emitted
-    code follows the choice. Robots without a chain have no looped form."""
+    kernel takes it above the measured threshold, and the emitted code follows the choice.
+    Robots without a chain have no looped form. The bundled arms are below the threshold; the
+    8-joint test arm (tests/fixtures/chain8.toml) is above it."""
     limit = looped.LOOPED_ABOVE_OPS["products_dynamics"]
-    seen = set()
-    for robot in ("arm3", "scara4", "so101", "ur5", "panda", "planar2", "carleton"):
-        meta = json.loads((GENERATED / robot / "model.json").read_text())
+    metas = {robot: (json.loads((GENERATED / robot / "model.json").read_text()),
+                     (GENERATED / robot / f"{robot}_model.c").read_text())
+             for robot in ("arm3", "scara4", "so101", "ur5", "panda", "planar2", "carleton")}
+    files = render(modelgen.load_spec(FIXTURES / "chain8.toml"))
+    metas["chain8"] = (json.loads(files["model.json"]), files["chain8_model.c"])
+    for robot, (meta, source) in metas.items():
         rec = meta["forms"]["products_dynamics"]
-        source = (GENERATED / robot / f"{robot}_model.c").read_text()
         straight = {k: v for k, v in rec["ops"].items() if k != "looped"}
         if robot in ("planar2", "carleton"):
             assert "looped" not in rec["ops"] and "pa_chain" not in source
@@ -103,10 +106,9 @@ def test_the_rule_picks_by_the_measured_threshold_and_model_json_records_both():
         assert rec["ops"]["looped"] > 0
         expect = "looped" if min(straight.values()) > limit else min(straight, key=straight.get)
         assert rec["chosen"] == expect, robot
+        assert (expect == "looped") == (robot == "chain8"), robot
         assert meta["ops"]["products_dynamics"] == rec["ops"][expect]
         assert ("pa_chain_pass" in source) == (expect == "looped")
-        seen.add(expect == "looped")
-    assert seen == {True, False}    # both forms are in use among the bundled robots
 
 
 @pytest.mark.parametrize("integrator", ["rk4", "discrete"])
