@@ -304,7 +304,9 @@ def derive_serial(spec) -> SerialDerivation:
                     for i, e in enumerate(extras)])
     Mdot = cs.reshape(cs.jtimes(cs.vec(M), qv, qdv), n, n)
     c = dyn(zeros, vel=list(qd), grav=False, ex=False)
-    C = 0.5 * cs.jacobian(c, qdv)
+    # dc/dx at x = qd / 2 is 2 Gamma(qd / 2, .) = C(q, qd): the 1/2 costs n products, not n^2
+    half = cs.vertcat(*[0.5 * x for x in qd])
+    C = cs.substitute(cs.jacobian(c, qdv), qdv, half)
     Cv = 0.5 * cs.jtimes(c, qdv, vv)
     th = _sx(theta)
     tau_reg = Mx + Cv + G + friction
