@@ -18,7 +18,7 @@ From it, by automatic differentiation on the graph:
   C(q, qd) = 1/2 dc/dqd,  c(qd) = tau(q, qd, 0; g = 0) without friction: the Christoffel form.
              c(qd) = Gamma(qd, qd) for the symmetric bilinear Gamma(x, y) = C(q, x) y of the
              Christoffel symbols, so dc/dqd = 2 C(q, qd) (Mdot = C + C^T); a third fewer
-             operations than 1/2 (Mdot + K - K^T) with K = d(M qd)/dq (5024 -> 3396 on the Panda)
+             operations than 1/2 (Mdot + K - K^T) with K = d(M qd)/dq (5024 -> 3354 on the Panda)
   C(q, qd) v = 1/2 (dc/dqd) v, one forward-mode derivative of the same pass (the Christoffel
              formula 1/2 (d(M v)/dq qd + d(M qd)/dq v - grad_q(qd^T M v)) gives the same numbers
              with 29-45 % more operations in the regressor kernels)
