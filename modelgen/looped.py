@@ -1,9 +1,9 @@
 """The looped per-link form of a serial robot's kernels (csrc/pa_chain.h).
 
 The straight-line kernels fold every number of the geometry into their expressions: the fewest
-operations, but the code grows with the robot (Panda's `products_dynamics` is about 70 KB of
-machine code), and past the instruction cache the time per call no longer follows the
-operation count. The looped form runs one loop body per link over a table of the chain's
+operations, but the code grows with the robot (the Panda's `products_dynamics` is about 52 KB
+of machine code at -O3), and past the instruction cache the time per call no longer follows
+the operation count. The looped form runs one loop body per link over a table of the chain's
 geometry (`<name>_chain`), with the link parameters from a small generated map
 (`<name>_chain_parameters`, theta -> the ten parameters of each link in its joint frame and the
 joint extras) and its transpose for Y^T w. More operations, a few KB of code.
@@ -38,6 +38,9 @@ def has_chain(deriv) -> bool:
 def choose(kernel: str, straight_ops: int, override=None) -> bool:
     """Whether `kernel` (of a serial robot) takes the looped form: `override` (kernel ->
     bool, for tests and benchmarks) or the measured threshold."""
+    unknown = set(override or ()) - set(LOOPED)
+    if unknown:
+        raise ValueError(f"no looped form for {sorted(unknown)} (there is one for {LOOPED})")
     if override is not None and kernel in override:
         return bool(override[kernel])
     return straight_ops > LOOPED_ABOVE_OPS[kernel]
@@ -114,7 +117,11 @@ def link_parameter_exprs(deriv):
                                      canonical_frames(spec.chain)):
         pi += _turned(joint_frame_pi(body, p), Q)
         ex += [e.get("ia", 0.0), e.get("fv", 0.0), e.get("fc", 0.0)]
-    return [cs.SX(x) for x in pi], [cs.SX(x) for x in ex]
+    pi, ex = [cs.SX(x) for x in pi], [cs.SX(x) for x in ex]
+    # the transpose map (Y^T w back to theta) is the gradient of a map linear in theta
+    jac = cs.jacobian(cs.vertcat(*pi, *ex), cs.vertcat(*deriv.theta))
+    assert not cs.depends_on(jac, cs.vertcat(*deriv.theta)), "theta -> link map not linear"
+    return pi, ex
 
 
 def coulomb_scale(deriv) -> float:

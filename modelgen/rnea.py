@@ -20,8 +20,8 @@ From it, by automatic differentiation on the graph:
              Christoffel symbols, so dc/dqd = 2 C(q, qd) (Mdot = C + C^T); a third fewer
              operations than 1/2 (Mdot + K - K^T) with K = d(M qd)/dq (5024 -> 3354 on the Panda)
   C(q, qd) v = 1/2 (dc/dqd) v, one forward-mode derivative of the same pass (the Christoffel
-             formula 1/2 (d(M v)/dq qd + d(M qd)/dq v - grad_q(qd^T M v)) gives the same numbers
-             with 29-45 % more operations in the regressor kernels)
+             formula 1/2 (d(M v)/dq qd + d(M qd)/dq v - grad_q(qd^T M v)) gives the same numbers;
+             this form has 24-45 % fewer operations in the regressor kernels)
   Y(q, qd, v, a) = d/dtheta [M a + C(q, qd) v + G + friction(qd)]     (Slotine-Li regressor)
   Y theta + Y0 and Y^T w = grad_theta(w^T Y theta) straight from that graph (the laws' products,
   without forming the N x P matrix), and RNEA(q, qd, a; theta) = M a + C qd + G + friction

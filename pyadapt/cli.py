@@ -108,6 +108,9 @@ def cmd_bench(args) -> int:
             raise ExperimentError("--march", None, str(exc)) from None
     if args.forms:
         from pyadapt.studies.bench import FORM_ROBOTS, format_forms_table, run_forms_bench
+        if args.march:
+            raise ExperimentError("--march", None, "not used with --forms (the forms are "
+                                  "compared in the default build)")
         if args.steps < 1000:
             raise ExperimentError("--steps", None, "need at least 1000 steps")
         result = run_forms_bench(robots=tuple(args.robot or FORM_ROBOTS),
@@ -225,8 +228,9 @@ def main(argv=None) -> int:
                         "instructions per call (callgrind) and time per call")
     b.add_argument("--forms", action="store_true",
                    help="the looped per-link form against the straight-line one: per serial "
-                        "robot (default: the bundled ones) and kernel, operation counts, the "
-                        "form the rule picks and the step times with each")
+                        "robot (default: the bundled ones and the checkout's 8- and 12-joint "
+                        "test arms) and kernel, operation counts, the form the rule picks and "
+                        "the step times with each")
     b.add_argument("--serial", action="store_true",
                    help="the serial robots instead: Panda build time, UR5/Panda step times "
                         "(experiment files), UR5 inverse dynamics vs Pinocchio rnea")

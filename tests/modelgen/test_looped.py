@@ -48,9 +48,14 @@ CASES = [  # (source spec, parameter mode): prismatic joints, friction, rotor in
     (FIXTURES / "scara_rrpr.toml", '"physical"'),
     (FIXTURES / "scara_rrpr.toml", '["q1_m", "q2_mx", "d3_m", "q4_izz", "q1_fv", "d3_fc", "q2_ia"]'),
     (FIXTURES / "lift1.toml", None),                      # one vertical prismatic joint
-    (FIXTURES / "pend1.toml", None),                      # one revolute joint, tilted axis
+    (FIXTURES / "pend1.toml", None),                      # one revolute joint, tilted (DH twist)
+    (FIXTURES / "prism_dh.toml", None),                   # P-R-P-R-P: prismatic first and last
+    (FIXTURES / "prism_dh.toml", '["d1_m", "q2_mx", "d3_m", "q4_izz", "d1_fv", "d3_fc", "q2_ia"]'),
+    (FIXTURES / "axes7.toml", None),                      # URDF: revolute and prismatic axes off
+    (FIXTURES / "axes7.toml", '"standard"'),              # the grid (turned frames), a fixed
+    (FIXTURES / "axes7.toml", '"physical"'),              # joint, tilted gravity
     (ROBOTS_DIR / "arm3.toml", None),
-    (ROBOTS_DIR / "so101.toml", None),                    # URDF: axes and frames not on a grid
+    (ROBOTS_DIR / "so101.toml", None),                    # URDF: frames not on a grid
 ]
 
 
@@ -61,10 +66,6 @@ def test_looped_products_dynamics_matches_the_python_model(tmp_path, source, mod
     kernels = ModelKernels("lp", generated=_looped_build(spec, tmp_path / "gen"))
     assert "pa_chain_pass" in (tmp_path / "gen" / "lp" / "lp_model.c").read_text()
     model = RobotModel(modelgen.derive(spec))
-    # so101's URDF rotations are snapped to 0 / +-1 where within 1e-11 of them, so its frames
-    # are orthogonal to ~1e-11 only; the straight-line form (the derivation's M and Christoffel
-    # C) and the looped one (composite inertias, a bilinear pass) then differ at that level
-    tol = 1e-10 if source.stem == "so101" else 1e-12
     rng = np.random.default_rng(7)
     for _ in range(30):
         q, qd, v, a, th, w, _ = _kernel_args(model, rng)["products_dynamics"]
@@ -72,7 +73,7 @@ def test_looped_products_dynamics_matches_the_python_model(tmp_path, source, mod
         ref = COMPOSED["products_dynamics"](model, q, qd, v, a, th, w, qm)
         out = np.concatenate([np.ravel(o) for o in kernels.products_dynamics(q, qd, v, a, th,
                                                                              w, qm)])
-        assert np.abs(out - ref).max() <= tol * max(1.0, np.abs(ref).max())
+        assert np.abs(out - ref).max() <= 1e-12 * max(1.0, np.abs(ref).max())
 
 
 @pytest.mark.parametrize("fixture", ["scara_rrpr", "lift1"])
@@ -127,3 +128,9 @@ def test_python_equals_c_with_the_looped_form(tmp_path, monkeypatch, integrator)
     py, c = _pair(model, "lee-khalil", integrator=integrator)
     assert not py.diverged
     _assert_same(py, c)
+
+
+def test_an_override_for_a_kernel_without_a_looped_form_is_an_error():
+    spec = modelgen.load_spec(FIXTURES / "lift1.toml")
+    with pytest.raises(ValueError, match="no looped form"):
+        render(spec, looped_forms={"model_torque": True})
