@@ -182,8 +182,7 @@ class ModelEmitter:
         self.ops = {}
         self.forms = {}   # kernel -> the form chosen by operation count (model.json "forms")
         self.looped_forms = looped_forms   # kernel -> bool: force the looped form (or not)
-        self.chain_ops = None   # ops of the chain parameter maps (serial robots)
-        self.chain_functions = []   # their C text with the chain's table
+        self.chain_maps = None    # (C text of the chain's table and maps, their ops), once made
         self.chain_used = False   # a kernel took the looped form: the chain goes into the file
 
     # --- helpers -------------------------------------------------------------------------
@@ -321,13 +320,11 @@ class ModelEmitter:
         override); model.json's "forms" records the looped form's count beside the others."""
         if kernel not in looped.LOOPED or not looped.has_chain(self.d):
             return False
-        if self.chain_ops is None:
-            self.chain_ops = {}
-            self.chain_functions = self._chain_parameter_functions()
+        if self.chain_maps is None:
+            self.chain_maps = self._chain_parameter_functions()
         entry = self.forms[kernel]
         straight = entry["ops"][entry["chosen"]]
-        entry["ops"]["looped"] = (looped.loop_ops(kernel, self.d.spec.chain)
-                                  + self.chain_ops["parameters"] + self.chain_ops["transpose"])
+        entry["ops"]["looped"] = looped.loop_ops(kernel, self.d.spec.chain) + self.chain_maps[1]
         if not looped.choose(kernel, straight, self.looped_forms):
             return False
         entry["chosen"] = "looped"
@@ -335,15 +332,15 @@ class ModelEmitter:
         return True
 
     def _chain_parameter_functions(self):
-        """<name>_chain_parameters (theta -> per link the ten joint-frame parameters and the
-        extras ia, fv, fc) and its transpose (d(gpi^T pi + gex^T ex)/d theta: the link
-        products of Y^T w mapped to theta), as C text; their op counts go to chain_ops."""
+        """(C text, ops): the chain's table, <name>_chain_parameters (theta -> per link the ten
+        joint-frame parameters and the extras ia, fv, fc) and its transpose (d(gpi^T pi +
+        gex^T ex)/d theta: the link products of Y^T w mapped to theta); ops of both maps."""
         d, r, nm = self.d, self.real, self.name
         pi, ex = looped.link_parameter_exprs(d)
         pr = self._printer({"theta": (d.theta, 0)})
         b = self._block(pr, [(f"pi[{k}]", e) for k, e in enumerate(pi)]
                         + [(f"ex[{k}]", e) for k, e in enumerate(ex)])
-        self.chain_ops["parameters"] = pr.ops
+        ops = pr.ops
         lines = [f"static void {nm}_chain_parameters(const {r} theta[], {r} pi[], {r} ex[])",
                  "{", *_unused(_used_arrays(b.early_lines, ["theta"]), ["theta"]),
                  *b.early_lines, "}", ""]
@@ -353,12 +350,12 @@ class ModelEmitter:
                           cs.vertcat(*d.theta))
         pr = self._printer({"gpi": (gpi, 0), "gex": (gex, 0)})
         b = self._block(pr, [(f"phi[{j}]", phi[j]) for j in range(d.p)])
-        self.chain_ops["transpose"] = pr.ops
+        ops += pr.ops
         args = ["gpi", "gex"]
         lines += [f"static void {nm}_chain_parameters_transpose(const {r} gpi[], const {r} gex[],"
                   f" {r} phi[])", "{", *_unused(_used_arrays(b.early_lines, args), args),
                   *b.early_lines, "}"]
-        return looped.chain_table(nm, self.NAME, d.spec.chain) + [""] + lines
+        return looped.chain_table(nm, self.NAME, d.spec.chain) + [""] + lines, ops
 
     def _coulomb(self, v):
         return f"pa_chain_coulomb({v}, {looped.literal(self.NAME, looped.coulomb_scale(self.d))})"
@@ -582,7 +579,7 @@ class ModelEmitter:
             "",
         ]
         if self.chain_used:
-            pre += self.chain_functions + [""]
+            pre += self.chain_maps[0] + [""]
         return "\n".join(pre) + "\n" + "\n\n".join(funcs) + "\n"
 
     def header(self):

@@ -271,25 +271,29 @@ def _c_config(ffi, name, controller, Ts, torque_limit):
     return kind, cfg
 
 
-def generated_for(model) -> Path:
+def generated_for(model, looped_forms: dict | None = None) -> Path:
     """The folder holding `generated/<name>/` for the model's spec: the checkout's when its
     model.json carries the same spec hash, else a build cached under the native cache keyed by
     the spec hash and the generator's sources (so the C backend runs any spec, wherever it
-    lives, and a changed generator never reuses stale code)."""
+    lives, and a changed generator never reuses stale code). looped_forms (kernel -> bool):
+    a build with those kernels' forms forced (modelgen.looped), keyed by them too."""
     import json
 
     import modelgen
-
+    from modelgen.emit import render
     from modelgen.version import source_digest
 
     bundled = GENERATED / model.name / "model.json"
-    if bundled.is_file() and json.loads(bundled.read_text()).get("spec_sha256") == model.spec_sha256:
+    if looped_forms is None and bundled.is_file() \
+            and json.loads(bundled.read_text()).get("spec_sha256") == model.spec_sha256:
         return GENERATED
-    digest = hashlib.sha256((model.spec_sha256 + source_digest()).encode())
-    out = cache_dir() / "specs" / digest.hexdigest()[:16]
+    key = model.spec_sha256 + source_digest()
+    if looped_forms is not None:
+        key += json.dumps(sorted(looped_forms.items()))
+    out = cache_dir() / "specs" / hashlib.sha256(key.encode()).hexdigest()[:16]
     if not (out / model.name / "model.json").is_file():
         out.mkdir(parents=True, exist_ok=True)
-        modelgen.build(model.spec, out)
+        modelgen.build(model.spec, out, files=render(model.spec, looped_forms=looped_forms))
     return out
 
 

@@ -437,29 +437,12 @@ FORM_ROBOTS = ("arm3", "scara4", "so101", "ur5", "panda",
 FORM_STEPS = {"products_dynamics": "lee-khalil"}   # the step that calls each looped kernel
 
 
-def form_build(model, looped_forms: dict):
-    """A cached build of the robot's generated code with the looped forms given (kernel ->
-    bool); returns the folder holding <name>/."""
-    import hashlib
-
-    import modelgen
-    from modelgen.emit import render
-    from modelgen.version import source_digest
-    from pyadapt.native.bindings import cache_dir
-
-    key = json.dumps(sorted(looped_forms.items())) + model.spec_sha256 + source_digest()
-    out = cache_dir() / "forms" / hashlib.sha256(key.encode()).hexdigest()[:16]
-    if not (out / model.name / "model.json").is_file():
-        out.mkdir(parents=True, exist_ok=True)
-        modelgen.build(model.spec, out, files=render(model.spec, looped_forms=looped_forms))
-    return out
-
-
 def run_forms_bench(robots=FORM_ROBOTS, steps=20_000, repeats=3, progress=True):
     """Per robot and looped kernel: both forms' operation counts, the form the rule picks, and
     the median step time of the controller that calls the kernel with each form (both
     integrators; the median of `repeats` alternating runs, each the median over `steps`)."""
     from modelgen import looped
+    from pyadapt.native.bindings import generated_for
 
     rows = []
     jobs = [(r, k) for r in robots for k in looped.LOOPED]
@@ -469,7 +452,7 @@ def run_forms_bench(robots=FORM_ROBOTS, steps=20_000, repeats=3, progress=True):
             rows.append({"robot": robot, "kernel": kernel,
                          "skipped": "not a serial chain: no looped form"})
             continue
-        folders = {form: form_build(model, {kernel: form == "looped"})
+        folders = {form: generated_for(model, {kernel: form == "looped"})
                    for form in ("straight", "looped")}
         meta = json.loads((folders["straight"] / model.name / "model.json").read_text())
         ops = meta["forms"][kernel]["ops"]
