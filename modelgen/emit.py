@@ -577,6 +577,12 @@ class ModelEmitter:
             "#endif",
             '#include "pa_model.h"   /* factorising, solving, assembly, NaN policy */',
             "",
+            "/* gcc's basic-block vectoriser pairs the kernels' scalar expressions at the cost of",
+            " * shuffles: 17 % more instructions in the Panda's Coriolis matrix, no less time */",
+            "#if defined(__GNUC__) && !defined(__clang__) && !defined(__INTEL_COMPILER)",
+            '#pragma GCC optimize("no-tree-slp-vectorize")',
+            "#endif",
+            "",
         ]
         if self.chain_used:
             pre += self.chain_maps[0] + [""]

@@ -16,6 +16,12 @@ typedef arm3_real pa_real;
 #endif
 #include "pa_model.h"   /* factorising, solving, assembly, NaN policy */
 
+/* gcc's basic-block vectoriser pairs the kernels' scalar expressions at the cost of
+ * shuffles: 17 % more instructions in the Panda's Coriolis matrix, no less time */
+#if defined(__GNUC__) && !defined(__clang__) && !defined(__INTEL_COMPILER)
+#pragma GCC optimize("no-tree-slp-vectorize")
+#endif
+
 void arm3_mass_matrix(const arm3_real q[], const arm3_real theta[], arm3_real M[])
 {
     {

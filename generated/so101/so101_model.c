@@ -16,6 +16,12 @@ typedef so101_real pa_real;
 #endif
 #include "pa_model.h"   /* factorising, solving, assembly, NaN policy */
 
+/* gcc's basic-block vectoriser pairs the kernels' scalar expressions at the cost of
+ * shuffles: 17 % more instructions in the Panda's Coriolis matrix, no less time */
+#if defined(__GNUC__) && !defined(__clang__) && !defined(__INTEL_COMPILER)
+#pragma GCC optimize("no-tree-slp-vectorize")
+#endif
+
 void so101_mass_matrix(const so101_real q[], const so101_real theta[], so101_real M[])
 {
     {

@@ -16,6 +16,12 @@ typedef ur5_real pa_real;
 #endif
 #include "pa_model.h"   /* factorising, solving, assembly, NaN policy */
 
+/* gcc's basic-block vectoriser pairs the kernels' scalar expressions at the cost of
+ * shuffles: 17 % more instructions in the Panda's Coriolis matrix, no less time */
+#if defined(__GNUC__) && !defined(__clang__) && !defined(__INTEL_COMPILER)
+#pragma GCC optimize("no-tree-slp-vectorize")
+#endif
+
 void ur5_mass_matrix(const ur5_real q[], const ur5_real theta[], ur5_real M[])
 {
     {

@@ -158,8 +158,10 @@ def export_model(model, path: Path):
 
 # --- building the two programs -----------------------------------------------------------------
 def _cached_build(tag: str, sources: list[Path], command) -> Path:
-    """Build once per content (sources, flags, compiler) into the native cache; race-free."""
+    """Build once per content (sources and the command with its flags) into the native cache;
+    race-free."""
     digest = hashlib.sha256(tag.encode())
+    digest.update("\0".join(command(Path("OUT"))).encode())    # the flags (PYADAPT_CFLAGS)
     for f in sources:
         digest.update(f.name.encode() + b"\0" + f.read_bytes())
     out = cache_dir() / "bench"
