@@ -439,6 +439,12 @@ class ModelEmitter:
         forms = {form: self._matrix_assignments("tau", exprs[0])
                  + self._matrix_assignments("phi", exprs[1]) + dynamics
                  for form, exprs in d.regressor_forms().items()}
+        rest = getattr(d, "regressor_rest", None)
+        if rest is not None:     # M a from the M the kernel returns anyway: no pass of its own
+            tau = cs.mtimes(d.M, cs.vertcat(*d.a)) + rest
+            forms.update({f"{form}, M a": self._matrix_assignments("tau", tau)
+                          + self._matrix_assignments("phi", exprs[1]) + dynamics
+                          for form, exprs in d.regressor_forms().items() if form != "dense"})
         pr, b = self._cheapest("products_dynamics", groups, forms)
         if self._takes_looped("products_dynamics"):
             return self._function("products_dynamics", self._looped_products_dynamics(),

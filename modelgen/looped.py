@@ -22,12 +22,12 @@ from .rnea import dot, joint_frame_pi
 
 # kernels that have a looped form (csrc/pa_chain.h) and the straight-line operation count above
 # which they take it, measured with `pyadapt bench --forms` (README "Looped per-link form"): the
-# Lee-Khalil step with so101's 3596 and the Panda's 4399 runs faster straight-line, with the
-# 8-joint test arm's 5683 (tests/fixtures/chain8.toml) faster looped; so101 at 5158 (before the
-# derivation's C v became one derivative of the RNEA) was straight-line at RK4 too.
+# Lee-Khalil step with so101's 3365 and the Panda's 4132 runs faster straight-line (the Panda's
+# 1.7x); the 8-joint test arm (tests/fixtures/chain8.toml) was 1.2x faster looped at 5683 and
+# ties at 5327 (Y^T w by virtual power, M a from M), where the smaller looped code is kept.
 # Craig's regressor_transpose_minv and the model torque were measured looped and lost on
 # every bundled robot (Panda's Craig step 36 % slower), so they have no looped form.
-LOOPED_ABOVE_OPS = {"products_dynamics": 5500}
+LOOPED_ABOVE_OPS = {"products_dynamics": 5000}
 LOOPED = tuple(LOOPED_ABOVE_OPS)
 
 

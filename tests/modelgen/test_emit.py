@@ -156,9 +156,9 @@ def test_combined_ekf_model_kernel_matches(name):
 
 
 @pytest.mark.parametrize("name", ["planar2", "arm3", "ur5"])
-def test_each_kernel_of_two_forms_keeps_the_cheaper_and_the_forms_agree(name):
-    """model.json records, for the kernels with two forms, each form's operation count and the
-    cheaper one as chosen (its count is the kernel's); both forms compute the same numbers.
+def test_each_kernel_of_several_forms_keeps_the_cheapest_and_the_forms_agree(name):
+    """model.json records, for the kernels with several forms, each form's operation count and
+    the cheapest one as chosen (its count is the kernel's); the forms compute the same numbers.
     (Serial robots also record the looped form's count of products_dynamics: test_looped.py.)"""
     import casadi as cs
     from modelgen.specs import load_spec
@@ -171,9 +171,12 @@ def test_each_kernel_of_two_forms_keeps_the_cheaper_and_the_forms_agree(name):
         straight = {k: v for k, v in rec["ops"].items() if k != "looped"}
         assert ("looped" in rec["ops"]) == (name != "planar2" and kernel == "products_dynamics")
         assert rec["ops"][rec["chosen"]] == min(straight.values()) == meta["ops"][kernel]
-        assert set(straight) == ({"dense"} if name == "planar2" else
-                                   {"rnea", "dense"} if kernel == "model_torque" else
-                                   {"graph", "dense"})
+        expected = ({"dense"} if name == "planar2" else
+                    {"rnea", "dense"} if kernel == "model_torque" else
+                    {"graph", "power", "dense"})
+        if kernel == "products_dynamics" and name != "planar2":
+            expected |= {"graph, M a", "power, M a"}   # tau's M a from the M it returns
+        assert set(straight) == expected
     if name == "planar2":
         return
     d = derive_serial(load_spec(ROBOTS_DIR / f"{name}.toml"))
@@ -183,9 +186,13 @@ def test_each_kernel_of_two_forms_keeps_the_cheaper_and_the_forms_agree(name):
         np.array([p.true for p in d.spec.parameters]), rng.normal(0, 1, d.n)]
     ev = lambda e: np.array(cs.Function("f", syms, [cs.densify(e)])(*vals)).ravel()  # noqa: E731
     forms = d.regressor_forms()
-    for k in (0, 1):
-        a, b = ev(forms["graph"][k]), ev(forms["dense"][k])
-        assert np.abs(a - b).max() <= 1e-12 * max(1.0, np.abs(b).max())
+    for form in ("graph", "power"):
+        for k in (0, 1):
+            a, b = ev(forms[form][k]), ev(forms["dense"][k])
+            assert np.abs(a - b).max() <= 1e-12 * max(1.0, np.abs(b).max()), (form, k)
+    ma = cs.mtimes(d.M, cs.vertcat(*d.a)) + d.regressor_rest      # products_dynamics' "M a"
+    a, b = ev(ma), ev(forms["dense"][0])
+    assert np.abs(a - b).max() <= 1e-12 * max(1.0, np.abs(b).max())
     mt = d.model_torque_forms()
     a, b = ev(mt["rnea"]), ev(mt["dense"])
     assert np.abs(a - b).max() <= 1e-12 * max(1.0, np.abs(b).max())
