@@ -82,3 +82,50 @@ def test_open_loop_rate_of_a_pendulum_link():
         expect = np.sqrt(max(0.0, 0.8 * 9.81 * 0.125 * np.sin(phi) / inertia))
         assert open_loop_rate(model, q, [2]) == pytest.approx(expect, rel=1e-6, abs=1e-9)
     assert open_loop_rate(load_robot("planar2"), np.array([0.3, 0.2])) == 0.0   # horizontal
+
+
+def _sanitizer_runtimes():
+    """gcc's ASan and UBSan runtimes (for LD_PRELOAD), or None."""
+    import shutil
+    import subprocess
+    from pathlib import Path
+    if shutil.which("gcc") is None:
+        return None
+    libs = [subprocess.run(["gcc", f"-print-file-name={lib}"], capture_output=True,
+                           text=True).stdout.strip() for lib in ("libasan.so", "libubsan.so")]
+    return libs if all(Path(p).is_absolute() and Path(p).is_file() for p in libs) else None
+
+
+@pytest.mark.slow   # sanitizer builds of four robots' C cores, then 192 episodes
+@pytest.mark.skipif(_sanitizer_runtimes() is None, reason="needs gcc with libasan and libubsan")
+def test_campaign_runs_clean_under_asan_and_ubsan(tmp_path):
+    """`pyadapt faults` on C cores built with -fsanitize=address,undefined (the runtimes
+    preloaded into Python, -fno-sanitize-recover: any finding aborts the run): every fault
+    kind, 10 and 1000 samples on every sensor, four robots, three controllers. The extensions
+    are instrumented (they call the sanitizers' report functions), the run exits 0 with no
+    finding, and every episode stays finite with theta in its bounds."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    cache = tmp_path / "cache"
+    env = dict(os.environ, PYADAPT_CACHE=str(cache), ASAN_OPTIONS="detect_leaks=0",
+               LD_PRELOAD=" ".join(_sanitizer_runtimes()),
+               PYADAPT_CFLAGS="-O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all "
+                              "-fno-omit-frame-pointer")
+    cli = Path(sys.executable).with_name("pyadapt")
+    args = [str(cli), "faults", "--json", "--no-progress", "--joints", "all",
+            "--samples", "10", "--samples", "1000"]
+    proc = subprocess.run(args, env=env, capture_output=True, text=True, timeout=1800)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    for finding in ("runtime error", "AddressSanitizer", "UndefinedBehaviorSanitizer"):
+        assert finding not in proc.stderr, proc.stderr[-4000:]
+    rows = json.loads(proc.stdout)
+    assert len(rows) == 4 * 3 * len(KINDS) * 2
+    assert all(r["finite"] and r["theta_in_bounds"] for r in rows)
+    extensions = sorted(cache.rglob("_pyadapt_*.so"))
+    assert {p.name.split("_")[2] for p in extensions} == {"planar2", "carleton", "arm3", "ur5"}
+    for so in extensions:
+        symbols = subprocess.run(["nm", "-D", str(so)], capture_output=True, text=True).stdout
+        assert "__asan_report" in symbols and "__ubsan_handle" in symbols, so.name
