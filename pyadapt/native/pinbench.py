@@ -374,6 +374,11 @@ def format_against(result) -> str:
               f"generated; {result['repeats']} timed runs of {result['calls']} calls each"
               + ("; instructions: callgrind, per call." if result["callgrind"]
                  else "; valgrind not found: no instruction counts.")]
+    if result["callgrind"] and result["rows"]:
+        low = min(result["rows"], key=lambda r: r["instruction_ratio"])
+        verdict = "every kernel" if low["instruction_ratio"] >= 2.0 else "NOT every kernel"
+        lines.append(f"Target >= 2x fewer instructions: {verdict} (lowest: {low['robot']} "
+                     f"{low['kernel']}, {low['instruction_ratio']:.2f}x).")
     return "\n".join(lines)
 
 

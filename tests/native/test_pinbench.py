@@ -39,3 +39,22 @@ def test_kernel_signatures_come_from_the_kernel_table():
 def test_a_spec_that_is_not_urdf_is_refused():
     with pytest.raises(pinbench.BenchUnavailable, match="urdf"):
         pinbench.pinocchio_model("arm3")
+
+
+def _row(robot, kernel, ours, theirs):
+    side = {"ns_median": 1.0, "ns_min": 1.0, "ns_max": 1.0}
+    return {"robot": robot, "kernel": kernel, "pinocchio": "x", "time_ratio": 1.0,
+            "instruction_ratio": theirs / ours, "generated": {**side, "instructions": ours},
+            "counterpart": {**side, "instructions": theirs}}
+
+
+def test_the_table_states_whether_every_kernel_is_two_times_ahead():
+    result = {"pinocchio_version": "4", "cflags": ["-O3"], "callgrind": True, "calls": 1,
+              "repeats": 1, "rows": [_row("ur5", "crba_like", 100, 300),
+                                     _row("panda", "coriolis_matrix", 100, 205)]}
+    text = pinbench.format_against(result)
+    assert "every kernel (lowest: panda coriolis_matrix, 2.05x)" in text
+    result["rows"].append(_row("panda", "ekf_model", 100, 199))
+    assert "NOT every kernel (lowest: panda ekf_model, 1.99x)" in pinbench.format_against(result)
+    result["callgrind"] = False
+    assert "Target" not in pinbench.format_against(result)
