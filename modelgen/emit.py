@@ -397,8 +397,9 @@ class ModelEmitter:
 
     def regressor_products(self):
         """tau = Y theta + tau0 and phi = Y^T weights in one block (Lee-Khalil's law and its
-        adaptation), in the cheaper of the derivation's forms: for serial robots straight from
-        the regressor's torque graph (modelgen.rnea), or from the dense Y."""
+        adaptation), in the cheapest of the derivation's forms: for serial robots from the
+        regressor's torque graph, with Y^T w by reverse mode or by virtual power (modelgen.rnea),
+        or from the dense Y."""
         d = self.d
         groups = {"q": (d.q, 0), "qd": (d.qd, 0), "v": (d.v, 0), "a": (d.a, 0),
                   "theta": (d.theta, 0), "weights": (d.w, 0)}
@@ -429,7 +430,8 @@ class ModelEmitter:
         """regressor_products' two products and the model Lee-Khalil's observer integrates,
         M(q) and h(q, qd_model), in one block: the law and the forward dynamics of every RK4
         stage are at the same q (pyadapt's csrc/pa_lee_khalil.h), so their sin/cos and link
-        kinematics are computed once. The regressor part takes the cheaper form."""
+        kinematics are computed once. The regressor part takes the cheapest form, its Y theta
+        optionally with M a from that M (the forms "<form>, M a")."""
         d = self.d
         qm = self._fresh("qd_model")
         groups = {"q": (d.q, 0), "qd": (d.qd, 0), "v": (d.v, 0), "a": (d.a, 0),
@@ -439,9 +441,8 @@ class ModelEmitter:
         forms = {form: self._matrix_assignments("tau", exprs[0])
                  + self._matrix_assignments("phi", exprs[1]) + dynamics
                  for form, exprs in d.regressor_forms().items()}
-        rest = getattr(d, "regressor_rest", None)
-        if rest is not None:     # M a from the M the kernel returns anyway: no pass of its own
-            tau = cs.mtimes(d.M, cs.vertcat(*d.a)) + rest
+        if hasattr(d, "products_torque"):   # serial robots: Y theta's M a from the M returned
+            tau = d.products_torque()
             forms.update({f"{form}, M a": self._matrix_assignments("tau", tau)
                           + self._matrix_assignments("phi", exprs[1]) + dynamics
                           for form, exprs in d.regressor_forms().items() if form != "dense"})
@@ -456,7 +457,7 @@ class ModelEmitter:
     def regressor_transpose_minv(self):
         """Craig's adaptation product Y(q, qd, qd, a)^T M^-1 weights: M(q) into L (early), the
         solve, then Y^T at the solved weights (late) in the same common-subexpression graph,
-        so the regressor reuses M's sin/cos and kinematics. The cheaper regressor form."""
+        so the regressor reuses M's sin/cos and kinematics. The cheapest regressor form."""
         d, r, N = self.d, self.real, self.NAME
         n = d.n
         groups = {"q": (d.q, 0), "qd": (d.qd, 0), "a": (d.a, 0), "theta": (d.theta, 0),
@@ -583,16 +584,17 @@ class ModelEmitter:
             "#endif",
             '#include "pa_model.h"   /* factorising, solving, assembly, NaN policy */',
             "",
-            "/* gcc's basic-block vectoriser pairs the kernels' scalar expressions at the cost of",
-            " * shuffles: 17 % more instructions in the Panda's Coriolis matrix, no less time */",
-            "#if defined(__GNUC__) && !defined(__clang__) && !defined(__INTEL_COMPILER)",
-            '#pragma GCC optimize("no-tree-slp-vectorize")',
-            "#endif",
-            "",
         ]
         if self.chain_used:
             pre += self.chain_maps[0] + [""]
-        return "\n".join(pre) + "\n" + "\n\n".join(funcs) + "\n"
+        # the kernels only (not pa_model.h, pa_chain.h or a unity build's next file)
+        gcc = "#if defined(__GNUC__) && !defined(__clang__) && !defined(__INTEL_COMPILER)"
+        pre += ["/* gcc's basic-block vectoriser pairs the kernels' scalar expressions at the cost",
+                " * of shuffles: 17 % more instructions in the Panda's Coriolis matrix, no less",
+                " * time */", gcc, "#pragma GCC push_options",
+                '#pragma GCC optimize("no-tree-slp-vectorize")', "#endif", ""]
+        post = ["", gcc, "#pragma GCC pop_options", "#endif"]
+        return "\n".join(pre) + "\n" + "\n\n".join(funcs) + "\n" + "\n".join(post) + "\n"
 
     def header(self):
         d, N, r, nm = self.d, self.NAME, self.real, self.name

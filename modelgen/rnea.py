@@ -28,7 +28,8 @@ From it, by automatic differentiation on the graph:
   Y^T w also by virtual power: w^T tau = sum_k (Omega_k . N_k + U_k . F_k) over the bodies' own
   wrenches and the velocities (Omega_k, U_k) the rates w give them (virtual_power), linear in
   each body's parameters, so reverse mode has no backward recursion to run through
-  (6-15 % fewer operations in the Y^T w kernels; the emitter keeps the cheaper form)
+  (6-16 % fewer operations for Y^T w alone, 3-11 % for Craig's Y^T M^-1 w on the bundled
+  arms; the emitter keeps the cheapest form)
   J = d r / d[q, qd, theta],  r = RNEA(q, qd, a) (the EKF residual of Eq. 19)
 """
 from __future__ import annotations
@@ -292,13 +293,19 @@ class SerialDerivation:
     def ekf_J(self):
         return cs.horzcat(self.dr_dq, self.dr_dqd, self.Y_ekf)
 
+    def products_torque(self):
+        """Y theta + Y0 with its M a as the product with M (products_dynamics returns that M
+        anyway, so no RNEA pass of its own)."""
+        return cs.mtimes(self.M, _sx(self.a)) + self.regressor_rest
+
     def model_torque_forms(self):
         """{form: M a + C qd + G + friction at theta}: one RNEA pass, or M a + h."""
         return {"rnea": self.model_torque, "dense": cs.mtimes(self.M, _sx(self.a)) + self.bias}
 
     def regressor_forms(self):
         """{form: (Y theta + Y0, Y^T w)}: from the regressor's torque graph (Y^T w by reverse
-        mode), or the products of the dense Y; the emitter keeps the cheaper."""
+        mode on it, "graph", or by virtual power, "power"), or the products of the dense Y
+        ("dense"); the emitter keeps the cheapest."""
         th, w = _sx(self.theta), _sx(self.w)
         return {"graph": (self.regressor_torque, self.regressor_transpose),
                 "power": (self.regressor_torque, self.regressor_transpose_power),

@@ -16,9 +16,11 @@ typedef arm3_real pa_real;
 #endif
 #include "pa_model.h"   /* factorising, solving, assembly, NaN policy */
 
-/* gcc's basic-block vectoriser pairs the kernels' scalar expressions at the cost of
- * shuffles: 17 % more instructions in the Panda's Coriolis matrix, no less time */
+/* gcc's basic-block vectoriser pairs the kernels' scalar expressions at the cost
+ * of shuffles: 17 % more instructions in the Panda's Coriolis matrix, no less
+ * time */
 #if defined(__GNUC__) && !defined(__clang__) && !defined(__INTEL_COMPILER)
+#pragma GCC push_options
 #pragma GCC optimize("no-tree-slp-vectorize")
 #endif
 
@@ -3178,3 +3180,7 @@ void arm3_ekf_model(const arm3_real x[], const arm3_real tau[], arm3_real qdd[],
     }
     pa_model_blocks(ARM3_N, ARM3_NX, L, acc, qdd, Fa, Minv);
 }
+
+#if defined(__GNUC__) && !defined(__clang__) && !defined(__INTEL_COMPILER)
+#pragma GCC pop_options
+#endif

@@ -16,9 +16,11 @@ typedef carleton_real pa_real;
 #endif
 #include "pa_model.h"   /* factorising, solving, assembly, NaN policy */
 
-/* gcc's basic-block vectoriser pairs the kernels' scalar expressions at the cost of
- * shuffles: 17 % more instructions in the Panda's Coriolis matrix, no less time */
+/* gcc's basic-block vectoriser pairs the kernels' scalar expressions at the cost
+ * of shuffles: 17 % more instructions in the Panda's Coriolis matrix, no less
+ * time */
 #if defined(__GNUC__) && !defined(__clang__) && !defined(__INTEL_COMPILER)
+#pragma GCC push_options
 #pragma GCC optimize("no-tree-slp-vectorize")
 #endif
 
@@ -281,3 +283,7 @@ void carleton_ekf_model(const carleton_real x[], const carleton_real tau[], carl
     Fa[13] = (-(acc[0]*t1) + (t4*t6));
     pa_model_blocks(CARLETON_N, CARLETON_NX, L, acc, qdd, Fa, Minv);
 }
+
+#if defined(__GNUC__) && !defined(__clang__) && !defined(__INTEL_COMPILER)
+#pragma GCC pop_options
+#endif

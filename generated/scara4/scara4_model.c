@@ -16,9 +16,11 @@ typedef scara4_real pa_real;
 #endif
 #include "pa_model.h"   /* factorising, solving, assembly, NaN policy */
 
-/* gcc's basic-block vectoriser pairs the kernels' scalar expressions at the cost of
- * shuffles: 17 % more instructions in the Panda's Coriolis matrix, no less time */
+/* gcc's basic-block vectoriser pairs the kernels' scalar expressions at the cost
+ * of shuffles: 17 % more instructions in the Panda's Coriolis matrix, no less
+ * time */
 #if defined(__GNUC__) && !defined(__clang__) && !defined(__INTEL_COMPILER)
+#pragma GCC push_options
 #pragma GCC optimize("no-tree-slp-vectorize")
 #endif
 
@@ -3574,3 +3576,7 @@ void scara4_ekf_model(const scara4_real x[], const scara4_real tau[], scara4_rea
     }
     pa_model_blocks(SCARA4_N, SCARA4_NX, L, acc, qdd, Fa, Minv);
 }
+
+#if defined(__GNUC__) && !defined(__clang__) && !defined(__INTEL_COMPILER)
+#pragma GCC pop_options
+#endif

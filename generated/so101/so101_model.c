@@ -16,9 +16,11 @@ typedef so101_real pa_real;
 #endif
 #include "pa_model.h"   /* factorising, solving, assembly, NaN policy */
 
-/* gcc's basic-block vectoriser pairs the kernels' scalar expressions at the cost of
- * shuffles: 17 % more instructions in the Panda's Coriolis matrix, no less time */
+/* gcc's basic-block vectoriser pairs the kernels' scalar expressions at the cost
+ * of shuffles: 17 % more instructions in the Panda's Coriolis matrix, no less
+ * time */
 #if defined(__GNUC__) && !defined(__clang__) && !defined(__INTEL_COMPILER)
+#pragma GCC push_options
 #pragma GCC optimize("no-tree-slp-vectorize")
 #endif
 
@@ -31406,3 +31408,7 @@ void so101_ekf_model(const so101_real x[], const so101_real tau[], so101_real qd
     }
     pa_model_blocks(SO101_N, SO101_NX, L, acc, qdd, Fa, Minv);
 }
+
+#if defined(__GNUC__) && !defined(__clang__) && !defined(__INTEL_COMPILER)
+#pragma GCC pop_options
+#endif

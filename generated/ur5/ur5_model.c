@@ -16,9 +16,11 @@ typedef ur5_real pa_real;
 #endif
 #include "pa_model.h"   /* factorising, solving, assembly, NaN policy */
 
-/* gcc's basic-block vectoriser pairs the kernels' scalar expressions at the cost of
- * shuffles: 17 % more instructions in the Panda's Coriolis matrix, no less time */
+/* gcc's basic-block vectoriser pairs the kernels' scalar expressions at the cost
+ * of shuffles: 17 % more instructions in the Panda's Coriolis matrix, no less
+ * time */
 #if defined(__GNUC__) && !defined(__clang__) && !defined(__INTEL_COMPILER)
+#pragma GCC push_options
 #pragma GCC optimize("no-tree-slp-vectorize")
 #endif
 
@@ -30198,3 +30200,7 @@ void ur5_ekf_model(const ur5_real x[], const ur5_real tau[], ur5_real qdd[], ur5
     }
     pa_model_blocks(UR5_N, UR5_NX, L, acc, qdd, Fa, Minv);
 }
+
+#if defined(__GNUC__) && !defined(__clang__) && !defined(__INTEL_COMPILER)
+#pragma GCC pop_options
+#endif

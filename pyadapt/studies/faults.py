@@ -223,7 +223,7 @@ def _job(item):
 
 def run_campaign(episodes, workers=None, progress=True):
     """Every episode against its clean twin; rows in the episodes' order."""
-    from multiprocessing import Pool
+    from pyadapt.studies.runner import pool_unordered
 
     longest = max(ep.samples for ep in episodes)
     groups: dict = {}
@@ -236,11 +236,10 @@ def run_campaign(episodes, workers=None, progress=True):
         from tqdm import tqdm
         bar = tqdm(total=len(episodes), desc="fault episodes", unit="ep")
     rows = []
-    with Pool(min(workers, len(items))) as pool:
-        for out in pool.imap_unordered(_job, items):
-            rows += out
-            if bar:
-                bar.update(len(out))
+    for out in pool_unordered(_job, items, workers):
+        rows += out
+        if bar:
+            bar.update(len(out))
     if bar:
         bar.close()
     order = {ep.id: i for i, ep in enumerate(episodes)}

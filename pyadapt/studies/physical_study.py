@@ -85,7 +85,7 @@ def run_one(item):
 
 def run_study(robots=ROBOTS, controllers=CONTROLLERS, sets=SETS, duration=300.0, workers=2,
               progress=True, payload=False):
-    from multiprocessing import Pool
+    from pyadapt.studies.runner import pool_unordered
 
     items = [(r, c, s, duration, payload) for r in robots for c in controllers for s in sets]
     rows = []
@@ -93,11 +93,10 @@ def run_study(robots=ROBOTS, controllers=CONTROLLERS, sets=SETS, duration=300.0,
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=len(items), desc="physical study", unit="run")
-    with Pool(max(1, min(workers, len(items)))) as pool:
-        for row in pool.imap_unordered(run_one, items):
-            rows.append(row)
-            if bar:
-                bar.update()
+    for row in pool_unordered(run_one, items, workers):
+        rows.append(row)
+        if bar:
+            bar.update()
     if bar:
         bar.close()
     order = {it[:3]: k for k, it in enumerate(items)}   # robot, controller, set

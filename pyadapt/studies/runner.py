@@ -23,7 +23,6 @@ import json
 import math
 import os
 import time
-from multiprocessing import Pool
 
 import numpy as np
 
@@ -240,6 +239,17 @@ class Runner:
         self.close()
 
 
+def pool_unordered(job, items, workers):
+    """job(item) for every item on up to `workers` processes, yielding the results as they
+    finish. A worker that dies (a crash in native code, a sanitizer's abort) raises
+    BrokenProcessPool here; multiprocessing.Pool would wait for it forever."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    with ProcessPoolExecutor(max_workers=max(1, min(workers, len(items)))) as pool:
+        for future in as_completed([pool.submit(job, item) for item in items]):
+            yield future.result()
+
+
 def run_parallel(job, items, workers=None, progress=True, desc="runs"):
     """job((case, backend)) for every (case, backend) item on a process pool (2 workers by
     default) with a progress bar. Each job returns a tuple whose first element is its case;
@@ -250,12 +260,11 @@ def run_parallel(job, items, workers=None, progress=True, desc="runs"):
         from tqdm import tqdm
         bar = tqdm(total=len(items), desc=desc, unit="run")
     out = []
-    with Pool(workers) as pool:
-        for result in pool.imap_unordered(job, items):
-            out.append(result)
-            if bar:
-                bar.update(1)
-                bar.set_postfix_str(result[0].id)
+    for result in pool_unordered(job, items, workers):
+        out.append(result)
+        if bar:
+            bar.update(1)
+            bar.set_postfix_str(result[0].id)
     if bar:
         bar.close()
     order = {case.id: i for i, (case, _) in enumerate(items)}

@@ -158,7 +158,8 @@ def test_combined_ekf_model_kernel_matches(name):
 @pytest.mark.parametrize("name", ["planar2", "arm3", "ur5"])
 def test_each_kernel_of_several_forms_keeps_the_cheapest_and_the_forms_agree(name):
     """model.json records, for the kernels with several forms, each form's operation count and
-    the cheapest one as chosen (its count is the kernel's); the forms compute the same numbers.
+    the cheapest one as chosen (its count is the kernel's); the model torque's two forms
+    compute the same numbers (the regressor forms': test_forms.py).
     (Serial robots also record the looped form's count of products_dynamics: test_looped.py.)"""
     import casadi as cs
     from modelgen.specs import load_spec
@@ -185,14 +186,7 @@ def test_each_kernel_of_several_forms_keeps_the_cheapest_and_the_forms_agree(nam
     vals = [rng.normal(0, 1, d.n) for _ in range(4)] + [
         np.array([p.true for p in d.spec.parameters]), rng.normal(0, 1, d.n)]
     ev = lambda e: np.array(cs.Function("f", syms, [cs.densify(e)])(*vals)).ravel()  # noqa: E731
-    forms = d.regressor_forms()
-    for form in ("graph", "power"):
-        for k in (0, 1):
-            a, b = ev(forms[form][k]), ev(forms["dense"][k])
-            assert np.abs(a - b).max() <= 1e-12 * max(1.0, np.abs(b).max()), (form, k)
-    ma = cs.mtimes(d.M, cs.vertcat(*d.a)) + d.regressor_rest      # products_dynamics' "M a"
-    a, b = ev(ma), ev(forms["dense"][0])
-    assert np.abs(a - b).max() <= 1e-12 * max(1.0, np.abs(b).max())
+    # the regressor forms' numbers: test_forms.py
     mt = d.model_torque_forms()
     a, b = ev(mt["rnea"]), ev(mt["dense"])
     assert np.abs(a - b).max() <= 1e-12 * max(1.0, np.abs(b).max())

@@ -22,7 +22,7 @@ def test_every_regressor_form_gives_the_same_products(tmp_path, source, mode):
     ytw = cs.mtimes(d.Y.T, cs.vertcat(*d.w))
     forms = d.regressor_forms()
     assert set(forms) == {"graph", "power", "dense"}
-    outputs = [torque, ytw, cs.mtimes(d.M, a) + d.regressor_rest]
+    outputs = [torque, ytw, d.products_torque()]
     for tau_form, phi_form in forms.values():
         outputs += [tau_form, phi_form]
     f = cs.Function("forms", syms, [cs.densify(e) for e in outputs])

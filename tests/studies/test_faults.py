@@ -97,27 +97,31 @@ def _sanitizer_runtimes():
 
 
 @pytest.mark.slow   # sanitizer builds of four robots' C cores, then 192 episodes
-@pytest.mark.skipif(_sanitizer_runtimes() is None, reason="needs gcc with libasan and libubsan")
 def test_campaign_runs_clean_under_asan_and_ubsan(tmp_path):
-    """`pyadapt faults` on C cores built with -fsanitize=address,undefined (the runtimes
-    preloaded into Python, -fno-sanitize-recover: any finding aborts the run): every fault
-    kind, 10 and 1000 samples on every sensor, four robots, three controllers. The extensions
-    are instrumented (they call the sanitizers' report functions), the run exits 0 with no
-    finding, and every episode stays finite with theta in its bounds."""
+    """`pyadapt faults` on C cores built by gcc with -fsanitize=address,undefined (gcc's
+    runtimes preloaded into Python, -fno-sanitize-recover: a finding aborts its worker, and a
+    dead worker fails the campaign): every fault kind, 10 and 1000 samples on every sensor,
+    four robots, three controllers. The extensions are instrumented (they call the sanitizers'
+    report functions), the run exits 0 with no finding, and every episode stays finite with
+    theta in its bounds."""
     import os
     import subprocess
     import sys
-    from pathlib import Path
 
+    runtimes = _sanitizer_runtimes()
+    if runtimes is None:
+        pytest.skip("needs gcc with libasan and libubsan")
     cache = tmp_path / "cache"
-    env = dict(os.environ, PYADAPT_CACHE=str(cache), ASAN_OPTIONS="detect_leaks=0",
-               LD_PRELOAD=" ".join(_sanitizer_runtimes()),
+    env = dict(os.environ, CC="gcc", PYADAPT_CACHE=str(cache), ASAN_OPTIONS="detect_leaks=0",
+               LD_PRELOAD=" ".join(runtimes),
                PYADAPT_CFLAGS="-O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all "
                               "-fno-omit-frame-pointer")
-    cli = Path(sys.executable).with_name("pyadapt")
-    args = [str(cli), "faults", "--json", "--no-progress", "--joints", "all",
-            "--samples", "10", "--samples", "1000"]
-    proc = subprocess.run(args, env=env, capture_output=True, text=True, timeout=1800)
+    args = [sys.executable, "-m", "pyadapt.cli", "faults", "--json", "--no-progress",
+            "--joints", "all", "--samples", "10", "--samples", "1000"]
+    try:
+        proc = subprocess.run(args, env=env, capture_output=True, text=True, timeout=1800)
+    except subprocess.TimeoutExpired as exc:
+        pytest.fail(f"no result in 30 min; stderr: {(exc.stderr or b'')[-4000:]!r}")
     assert proc.returncode == 0, proc.stderr[-4000:]
     for finding in ("runtime error", "AddressSanitizer", "UndefinedBehaviorSanitizer"):
         assert finding not in proc.stderr, proc.stderr[-4000:]

@@ -290,3 +290,19 @@ def test_runner_map_chunks_keep_order_and_count_every_item():
         assert runner.map(abs, items, progress=bar, chunks_per_worker=2) == list(range(11))
         assert bar.n == 11
         assert runner.map(abs, [], progress=bar) == []
+
+
+def _square_or_die(x):
+    import os
+    if x == 3:
+        os._exit(7)            # a worker that dies, as a native crash or a sanitizer abort would
+    return x * x
+
+
+def test_the_process_pool_returns_every_result_and_raises_when_a_worker_dies():
+    from concurrent.futures.process import BrokenProcessPool
+
+    from pyadapt.studies.runner import pool_unordered
+    assert sorted(pool_unordered(_square_or_die, [0, 1, 2, 4], 2)) == [0, 1, 4, 16]
+    with pytest.raises(BrokenProcessPool):
+        list(pool_unordered(_square_or_die, [0, 1, 2, 3, 4, 5], 2))
