@@ -438,14 +438,14 @@ class ModelEmitter:
                   "theta": (d.theta, 0), "weights": (d.w, 0), "qd_model": (qm, 0)}
         dynamics = (self._matrix_assignments("M", d.M, triangle="upper")
                     + self._matrix_assignments("h", self._substitute(d.bias, d.qd, qm)))
+        regressor = d.regressor_forms()
         forms = {form: self._matrix_assignments("tau", exprs[0])
                  + self._matrix_assignments("phi", exprs[1]) + dynamics
-                 for form, exprs in d.regressor_forms().items()}
+                 for form, exprs in regressor.items()}
         if hasattr(d, "products_torque"):   # serial robots: Y theta's M a from the M returned
-            tau = d.products_torque()
-            forms.update({f"{form}, M a": self._matrix_assignments("tau", tau)
-                          + self._matrix_assignments("phi", exprs[1]) + dynamics
-                          for form, exprs in d.regressor_forms().items() if form != "dense"})
+            tau = self._matrix_assignments("tau", d.products_torque())
+            forms.update({f"{form}, M a": tau + self._matrix_assignments("phi", exprs[1])
+                          + dynamics for form, exprs in regressor.items() if form != "dense"})
         pr, b = self._cheapest("products_dynamics", groups, forms)
         if self._takes_looped("products_dynamics"):
             return self._function("products_dynamics", self._looped_products_dynamics(),

@@ -204,6 +204,7 @@ def virtual_power(chain: Chain, q, qd, qdd, params, rates, gravity=True, extras=
     joints' extras. Linear in each body's parameters, so its gradient in theta (Y^T rates) has
     no recursion to run back through."""
     frames, forces = _forward(chain, q, qd, qdd, params, gravity)
+    extras = extras or [{}] * chain.n
     om, u, total = [0.0] * 3, [0.0] * 3, 0.0
     for i, body in enumerate(chain.bodies):
         (R, Rj, pp), (F, N) = frames[i], forces[i]
@@ -215,8 +216,7 @@ def virtual_power(chain: Chain, q, qd, qdd, params, rates, gravity=True, extras=
         else:
             u_i = vadd(u_i, scale(rates[i], a))
         total = add(total, add(dot(om_i, N), dot(u_i, F)))
-        ex = (extras or [{}] * chain.n)[i]
-        total = add(total, mul(rates[i], _joint_extras(chain, i, qd, qdd, ex)))
+        total = add(total, mul(rates[i], _joint_extras(chain, i, qd, qdd, extras[i])))
         om, u = om_i, u_i
     return total
 
