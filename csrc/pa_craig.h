@@ -157,7 +157,7 @@ int PA_FN(craig_init)(PA_FN(craig) *c, const PA_FN(craig_config) *cfg)
 {
     pa_common cm;
     if (c == 0 || cfg == 0) return PA_ERR_CONFIG;
-    cm = PA_COMMON(cfg);
+    cm = PA_COMMON_HELD(cfg);
     if (common_invalid(&cm, cfg->lower, cfg->upper)) return PA_ERR_CONFIG;
     if (!finite_positive(&cfg->delta, 1) || !finite_nonneg(cfg->gamma, PA_P)
         || !finite_nonneg(cfg->kp, PA_N) || !finite_nonneg(cfg->kv, PA_N)
@@ -192,7 +192,7 @@ int PA_FN(craig_reset)(PA_FN(craig) *c, const pa_real y0[])
 int PA_FN(craig_step)(PA_FN(craig) *c, const pa_real y[], const pa_real q_d[],
                       const pa_real qd_d[], const pa_real qdd_d[], pa_real tau[])
 {
-    const pa_common cm = PA_COMMON(&c->cfg);
+    const pa_common cm = PA_COMMON_HELD(&c->cfg);
     c->steps++;
     return guarded_step(c, &craig_ops, &cm, c->z, &c->guard, y, q_d, qd_d, qdd_d, tau,
                         &c->errors);

@@ -8,15 +8,15 @@
 #define LK_H(law) ((law) + PA_N + PA_P + PA_N * PA_N)
 
 /* Eq. (9) with the observer's estimates into law: T^s, the regressor product that Eq. (10)
- * uses and the model of Eq. (12) at q_hat. Both products of Y(q_hat, qdot_r, qd_d, qdd_d), M
+ * uses and the model of Eq. (12) at q_hat; returns 1 if T^s saturated. Both products of Y(q_hat, qdot_r, qd_d, qdd_d), M
  * and h come from one kernel (one evaluation of sin/cos and the kinematics at q_hat). */
-static void lk_law(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_real z[],
-                   pa_real law[])
+static int lk_law(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_real z[],
+                  pa_real law[])
 {
     const pa_real *e = z, *edot = z + PA_N, *theta = z + 2 * PA_N;
     pa_real q_hat[PA_N], qdot_r[PA_N], qdot_hat[PA_N], w[PA_N], norm2 = PA_R(0.0), lam;
     pa_real *T = law;
-    int i;
+    int i, saturated = 0;
     for (i = 0; i < PA_N; ++i) norm2 += e[i] * e[i];
     lam = cfg->lambda0 / (PA_R(1.0) + PA_SQRT(norm2));        /* lambda = lambda0/(1 + |e|) */
     for (i = 0; i < PA_N; ++i) {
@@ -30,9 +30,10 @@ static void lk_law(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_re
                          LK_M(law), LK_H(law));
     for (i = 0; i < PA_N; ++i) {
         T[i] -= cfg->kv[i] * edot[i] + cfg->kp[i] * e[i];
-        if (T[i] > cfg->saturation[i]) T[i] = cfg->saturation[i];          /* T^s */
-        if (T[i] < -cfg->saturation[i]) T[i] = -cfg->saturation[i];
+        if (T[i] > cfg->saturation[i]) { T[i] = cfg->saturation[i]; saturated = 1; } /* T^s */
+        if (T[i] < -cfg->saturation[i]) { T[i] = -cfg->saturation[i]; saturated = 1; }
     }
+    return saturated;
 }
 
 /* theta' of Eq. (10) (projected; zero when frozen) into dtheta, and the observer's input
@@ -46,7 +47,7 @@ static int lk_rates(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_r
     const pa_real *law = in->law_at == z ? in->law : own;   /* lk_torque's law at this state */
     const pa_real *Tsat = law, *ytw = LK_YTW(law), *h = LK_H(law);
     int i, j;
-    if (law == own) lk_law(cfg, in, z, own);
+    if (law == own) (void)lk_law(cfg, in, z, own);
     for (j = 0; j < PA_P; ++j) {                               /* Eq. (10) */
         const pa_real phi = -ytw[j];                           /* -Y^T (edot + lambda e) */
         pa_real rate = cfg->gamma[j] * phi;
@@ -100,10 +101,10 @@ static int lk_discrete(const void *vc, const pa_inputs *in, const pa_real T[],
 }
 
 /* Eq. (9); T^s and Y^T (edot + lambda e) are left in in->law for the step's first evaluation
- * at z. */
+ * at z; in->law_saturated says whether T^s saturated. */
 static void lk_torque(const void *vc, pa_inputs *in, const pa_real z[], pa_real T[])
 {
-    lk_law(&((const PA_FN(lk) *)vc)->cfg, in, z, in->law);
+    in->law_saturated = lk_law(&((const PA_FN(lk) *)vc)->cfg, in, z, in->law);
     memcpy(T, in->law, sizeof(pa_real) * PA_N);
     in->law_at = z;
 }
@@ -162,7 +163,7 @@ int PA_FN(lk_init)(PA_FN(lk) *c, const PA_FN(lk_config) *cfg)
     pa_common cm;
     int i;
     if (c == 0 || cfg == 0) return PA_ERR_CONFIG;
-    cm = PA_COMMON(cfg);
+    cm = PA_COMMON_HELD(cfg);
     if (common_invalid(&cm, cfg->lower, cfg->upper)) return PA_ERR_CONFIG;
     if (!finite_positive(&cfg->epsilon, 1) || !finite_positive(&cfg->delta, 1)
         || !finite_positive(&cfg->lambda0, 1) || !finite_nonneg(cfg->gamma, PA_P)
@@ -203,7 +204,7 @@ int PA_FN(lk_reset)(PA_FN(lk) *c, const pa_real y0[], const pa_real q_d0[])
 int PA_FN(lk_step)(PA_FN(lk) *c, const pa_real y[], const pa_real q_d[], const pa_real qd_d[],
                    const pa_real qdd_d[], pa_real tau[])
 {
-    const pa_common cm = PA_COMMON(&c->cfg);
+    const pa_common cm = PA_COMMON_HELD(&c->cfg);
     c->steps++;
     return guarded_step(c, &lk_ops, &cm, c->z, &c->guard, y, q_d, qd_d, qdd_d, tau, &c->errors);
 }

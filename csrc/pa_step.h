@@ -30,6 +30,11 @@
  *     If it is not finite, the gravity hold is returned instead. If the limits clip it, the
  *     adaptation of Lee-Khalil and Craig (laws that assume the law's torque is applied) is
  *     frozen for the sample; the EKF's model takes the applied torque and keeps estimating.
+ *     With saturation_hold > 0 (Lee-Khalil, Craig; 0 by default: the paper's laws) a sample on
+ *     which Lee-Khalil's law saturates T^s, Eq. (9), counts as clipped too, and the adaptation
+ *     stays frozen for the saturation_hold samples after a clipped one: the error the clipping
+ *     left decays over the loop's settling time, and a law that adapted on it would learn
+ *     the clipping, not the parameters.
  *  4. State. z_{k+1} = discrete_update(RK4 step of length Ts of dz/dt = derivative(z, y_k, r_k,
  *     T_k)), y_k, r_k and T_k held; with integrator = PA_INTEGRATOR_DISCRETE the controller's
  *     discrete step (one model evaluation) replaces the RK4 step. If a stage fails (estimated
@@ -104,6 +109,7 @@ typedef struct {
     const pa_real *y, *q_d, *qd_d, *qdd_d;
     const int *accept;     /* per joint: 1 the sample was accepted, 0 replaced by the prediction */
     int frozen;            /* 1: adaptation frozen for this sample (theta' = 0) */
+    int law_saturated;     /* set by the torque: the law saturated its own output (T^s) */
     const pa_real *law_at; /* the state the torque's law was evaluated at (0: none) */
     pa_real *law;          /* that law's results, PA_LAW_SIZE values */
 } pa_inputs;
@@ -114,13 +120,17 @@ typedef struct {
     pa_real Ts;
     long reinit_after;
     int integrator;
+    long saturation_hold;  /* Lee-Khalil and Craig set it from their configs; 0 otherwise */
 } pa_common;
 
-/* The shared fields of any controller config struct (each has them under these names). */
-#define PA_COMMON(cfg)                                                                 \
+/* The shared fields of any controller config struct (each has them under these names);
+ * PA_COMMON_HELD for the configs with a saturation_hold (Lee-Khalil, Craig). */
+#define PA_COMMON_WITH(cfg, hold)                                                      \
     ((pa_common){(cfg)->torque_limit, (cfg)->y_min, (cfg)->y_max, (cfg)->y_jump,    \
                  (cfg)->y_stuck, (cfg)->theta0, (cfg)->Ts, (cfg)->reinit_after,     \
-                 (cfg)->integrator})
+                 (cfg)->integrator, (hold)})
+#define PA_COMMON(cfg) PA_COMMON_WITH(cfg, 0)
+#define PA_COMMON_HELD(cfg) PA_COMMON_WITH(cfg, (cfg)->saturation_hold)
 
 /* ctx: the controller (its config and precomputed gains). */
 typedef int (*pa_deriv_fn)(const void *ctx, const pa_inputs *in, const pa_real T[],
@@ -359,13 +369,15 @@ static void guard_reset(PA_FN(guard) *g, const pa_real y0[], const pa_real theta
     }
     memcpy(g->theta_good, theta0, sizeof g->theta_good);
     g->fail_run = 0;
+    g->hold_run = 0;
 }
 
 /* Checks of the shared configuration fields (init): 0 when valid. */
 static int common_invalid(const pa_common *cm, const pa_real lower[], const pa_real upper[])
 {
     int i;
-    if (!(cm->Ts > 0) || !isfinite(cm->Ts) || cm->reinit_after < 1) return 1;
+    if (!(cm->Ts > 0) || !isfinite(cm->Ts) || cm->reinit_after < 1 || cm->saturation_hold < 0)
+        return 1;
     if (cm->integrator != PA_INTEGRATOR_RK4 && cm->integrator != PA_INTEGRATOR_DISCRETE) return 1;
     for (i = 0; i < PA_N; ++i)
         if (!isfinite(cm->torque_limit[i]) || !isfinite(cm->y_min[i]) || !isfinite(cm->y_max[i])
@@ -423,7 +435,7 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
     int i, rejected = 0, ok;
     in.y = yuse; in.q_d = q_d; in.qd_d = qd_d; in.qdd_d = qdd_d;
     in.accept = accept; in.frozen = 0;
-    in.law_at = 0; in.law = law;
+    in.law_at = 0; in.law = law; in.law_saturated = 0;
     if (!all_finite(q_d, PA_N) || !all_finite(qd_d, PA_N) || !all_finite(qdd_d, PA_N)) {
         hold_torque(cm, g, tau);
         (*errors)++;
@@ -508,7 +520,16 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
         in.frozen = 1;
     }
     ops->torque(ctx, &in, z, tau);                               /* 3. torque */
-    if (saturate(tau, cm->torque_limit) && ops->law_torque) in.frozen = 1;  /* not applied */
+    if (saturate(tau, cm->torque_limit) && ops->law_torque) {    /* not applied */
+        in.frozen = 1;
+        g->hold_run = (unsigned long)cm->saturation_hold;
+    } else if (cm->saturation_hold > 0 && in.law_saturated) {    /* T^s: the same, when held */
+        in.frozen = 1;
+        g->hold_run = (unsigned long)cm->saturation_hold;
+    } else if (g->hold_run > 0) {                                /* settling after a clip */
+        in.frozen = 1;
+        g->hold_run--;
+    }
     ok = all_finite(tau, PA_N);
     if (!ok) hold_torque(cm, g, tau);
     memcpy(theta_start, z + ops->theta_at, sizeof theta_start);

@@ -42,6 +42,11 @@ _REINIT = Field("reinit_after", "long", "samples", "", "500; 2.5 s / Ts in the f
 _INTEGRATOR = Field("integrator", "int", "-", "", "PA_INTEGRATOR_RK4 (0, the paper's laws)",
                     "PA_INTEGRATOR_RK4: one RK4 step per sample; PA_INTEGRATOR_DISCRETE: the "
                     "discrete-time form, one model evaluation per sample")
+_HOLD = Field("saturation_hold", "long", "samples", "",
+              "0 (the paper's laws); pyadapt gains and the fault campaign: 4 loop time "
+              "constants, 4 kv / (2 kp) of the slowest joint",
+              ">= 0: the adaptation stays frozen this many samples after a clipped torque; "
+              "> 0 also counts Lee-Khalil's T^s saturation as clipped")
 
 SCHEMAS = {
     "lk": (
@@ -68,6 +73,7 @@ SCHEMAS = {
         Field("Ts", "", "s", "> 0", "0.001 (planar2), 0.002 (Carleton)", "sample time"),
         _REINIT,
         _INTEGRATOR,
+        _HOLD,
     ),
     "craig": (
         Field("gamma", "P", "theta^2 s/rad^2", ">= 0", f"paper: 1 (planar2), 0.1 (Carleton); {DEFAULTS}",
@@ -91,6 +97,7 @@ SCHEMAS = {
         _INTEGRATOR,
         Field("position_measured", "int", "-", "", "0", "1: measured y instead of q_hat in M, "
               "C, G, Y"),
+        _HOLD,
     ),
     "ekf": (
         Field("kp", "N", "1/s^2", ">= 0", "paper: 4 (planar2), 36 (Carleton)", "Kp of Eq. (14)"),

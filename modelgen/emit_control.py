@@ -70,6 +70,7 @@ typedef struct {{
     unsigned long same_run[{n}];    /* consecutive samples with y_i unchanged */
     int stuck[{n}];             /* 1: froze while trusted, not live since */
     unsigned long fail_run;     /* consecutive steps whose state update failed */
+    unsigned long hold_run;     /* samples the adaptation stays frozen after a clip */
     unsigned long outliers;     /* samples with a rejected joint (PA_WARN_OUTLIER) */
     unsigned long recoveries;   /* re-initialisations from the measurement */
 }} {nm}_guard;

@@ -32,7 +32,9 @@ for a joint without one):
   adaptation mode runs at min_i w_i / ADAPT_RATIO: Lee-Khalil u' = -gamma (Y D)^T Kv^-1 (Y D) u,
   Craig u' = -gamma (Y D)^T M^-1 Psi Kp^-1 M^-1 (Y D) u (D = diag(sqrt(s)), averaged over the
   sampled states: q in the ranges, |qdot| <= V_REF, |qdd| <= A_REF, for Craig plus the noise
-  w_o^2 sigma of its observer's acceleration estimate).
+  w_o^2 sigma of its observer's acceleration estimate);
+* saturation_hold (Lee-Khalil, Craig) = 4 time constants 1 / w of the slowest joint's error
+  loop, w = 2 kp / kv, in samples (saturation_hold()).
 
 Gains are rounded to 4 significant digits, so the generated files stay byte-identical.
 """
@@ -207,13 +209,15 @@ class GainSet:
                     ("L1", g["L1"]), ("L2", g["L2"]), ("saturation", g["saturation"]),
                     *common, ("lower", self.lower), ("upper", self.upper),
                     ("lambda0", g["lambda0"]), ("epsilon", g["epsilon"]),
-                    ("delta", g["delta"]), ("Ts", self.Ts)]
+                    ("delta", g["delta"]), ("Ts", self.Ts),
+                    ("saturation_hold", g["saturation_hold"])]
         if kind == "craig":
             g = self.craig
             return [("gamma", g["gamma_per_parameter"]), ("kp", g["kp"]), ("kv", g["kv"]),
                     ("psi", g["psi"]), ("K1", g["K1"]), ("K2", g["K2"]), *common,
                     ("lower", self.lower), ("upper", self.upper), ("delta", g["delta"]),
-                    ("Ts", self.Ts), ("position_measured", 0)]
+                    ("Ts", self.Ts), ("position_measured", 0),
+                    ("saturation_hold", g["saturation_hold"])]
         if kind == "ekf":
             g = self.ekf
             return [("kp", g["kp"]), ("kv", g["kv"]), ("R", g["R"]), ("Q1", g["Q1"]),
@@ -221,6 +225,19 @@ class GainSet:
                     ("lower", self.lower), ("upper", self.upper),
                     ("gate_chi2", gate["gate_chi2"]), ("Ts", self.Ts)]
         raise ValueError(f"unknown controller kind {kind!r}")
+
+
+HOLD_TIME_CONSTANTS = 4.0  # saturation_hold: the clipped loop's settling, in time constants
+
+
+def saturation_hold(kp, kv, Ts) -> int:
+    """Samples Lee-Khalil's and Craig's adaptation stays frozen after a clipped torque
+    (saturation_hold, csrc/pa_step.h): HOLD_TIME_CONSTANTS time constants 1 / w of the slowest
+    joint's error loop, w = 2 kp / kv (kp = m w^2, kv = 2 m w: critically damped at w, as the
+    rules above set them); 0 when no joint has kp, kv > 0."""
+    kp, kv = np.broadcast_arrays(np.asarray(kp, float), np.asarray(kv, float))
+    w = [2.0 * a / b for a, b in zip(np.ravel(kp), np.ravel(kv)) if a > 0 and b > 0]
+    return int(math.ceil(HOLD_TIME_CONSTANTS / min(w) / Ts - 1e-9)) if w else 0
 
 
 JUMP_GATE = 0.5        # rad: largest accepted |y - prediction| (a quarter of a prismatic range)
@@ -377,9 +394,12 @@ def model_based_gains(spec, deriv, samples: int = SAMPLES, seed: int = SEED) -> 
                  gate=gate_rules(spec, Ts))
     gs.lk = {"gamma": gamma_lk, "kp": kp_lk, "kv": kv_lk, "lambda0": lambda0, "epsilon": eps,
              "L1": np.ones(n), "L2": np.ones(n), "saturation": sat, "delta": 0.05,
+             "saturation_hold": saturation_hold(kp_lk, kv_lk, Ts),
              "gamma_per_parameter": gamma_lk * s}
     gs.craig = {"gamma": gamma_c, "kp": kp_c, "kv": kv_c, "psi": psi, "K1": w_o,
-                "K2": _round(w_o ** 2), "delta": 0.1, "gamma_per_parameter": gamma_c * s}
+                "K2": _round(w_o ** 2), "delta": 0.1,
+                "saturation_hold": saturation_hold(kp_c, kv_c, Ts),
+                "gamma_per_parameter": gamma_c * s}
     gs.ekf = {"kp": kp_c, "kv": kv_c, "R": R, "Q1": Q1, "Q2": Q2, "P0": P0,
               "R_kind": "intensity", "Q2_per_parameter": Q2 * s, "P0_per_state": P0_state}
     return gs

@@ -42,6 +42,7 @@ void arm3_lk_default_config(arm3_lk_config *cfg)
     cfg->epsilon = ARM3_R(0.002);
     cfg->delta = ARM3_R(0.05);
     cfg->Ts = ARM3_R(0.002);
+    cfg->saturation_hold = 100;
 }
 
 void arm3_craig_default_config(arm3_craig_config *cfg)
@@ -79,6 +80,7 @@ void arm3_craig_default_config(arm3_craig_config *cfg)
     cfg->delta = ARM3_R(0.1);
     cfg->Ts = ARM3_R(0.002);
     cfg->position_measured = 0;
+    cfg->saturation_hold = 100;
 }
 
 void arm3_ekf_default_config(arm3_ekf_config *cfg)

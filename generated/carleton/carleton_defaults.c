@@ -42,6 +42,7 @@ void carleton_lk_default_config(carleton_lk_config *cfg)
     cfg->epsilon = CARLETON_R(0.01491);
     cfg->delta = CARLETON_R(0.05);
     cfg->Ts = CARLETON_R(0.002);
+    cfg->saturation_hold = 150;
 }
 
 void carleton_craig_default_config(carleton_craig_config *cfg)
@@ -79,6 +80,7 @@ void carleton_craig_default_config(carleton_craig_config *cfg)
     cfg->delta = CARLETON_R(0.1);
     cfg->Ts = CARLETON_R(0.002);
     cfg->position_measured = 0;
+    cfg->saturation_hold = 145;
 }
 
 void carleton_ekf_default_config(carleton_ekf_config *cfg)

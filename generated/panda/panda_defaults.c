@@ -42,6 +42,7 @@ void panda_lk_default_config(panda_lk_config *cfg)
     cfg->epsilon = PANDA_R(0.002);
     cfg->delta = PANDA_R(0.05);
     cfg->Ts = PANDA_R(0.002);
+    cfg->saturation_hold = 100;
 }
 
 void panda_craig_default_config(panda_craig_config *cfg)
@@ -79,6 +80,7 @@ void panda_craig_default_config(panda_craig_config *cfg)
     cfg->delta = PANDA_R(0.1);
     cfg->Ts = PANDA_R(0.002);
     cfg->position_measured = 0;
+    cfg->saturation_hold = 100;
 }
 
 void panda_ekf_default_config(panda_ekf_config *cfg)

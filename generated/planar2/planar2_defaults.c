@@ -42,6 +42,7 @@ void planar2_lk_default_config(planar2_lk_config *cfg)
     cfg->epsilon = PLANAR2_R(0.001);
     cfg->delta = PLANAR2_R(0.05);
     cfg->Ts = PLANAR2_R(0.001);
+    cfg->saturation_hold = 101;
 }
 
 void planar2_craig_default_config(planar2_craig_config *cfg)
@@ -79,6 +80,7 @@ void planar2_craig_default_config(planar2_craig_config *cfg)
     cfg->delta = PLANAR2_R(0.1);
     cfg->Ts = PLANAR2_R(0.001);
     cfg->position_measured = 0;
+    cfg->saturation_hold = 100;
 }
 
 void planar2_ekf_default_config(planar2_ekf_config *cfg)

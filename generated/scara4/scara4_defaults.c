@@ -42,6 +42,7 @@ void scara4_lk_default_config(scara4_lk_config *cfg)
     cfg->epsilon = SCARA4_R(0.002608);
     cfg->delta = SCARA4_R(0.05);
     cfg->Ts = SCARA4_R(0.002);
+    cfg->saturation_hold = 100;
 }
 
 void scara4_craig_default_config(scara4_craig_config *cfg)
@@ -79,6 +80,7 @@ void scara4_craig_default_config(scara4_craig_config *cfg)
     cfg->delta = SCARA4_R(0.1);
     cfg->Ts = SCARA4_R(0.002);
     cfg->position_measured = 0;
+    cfg->saturation_hold = 100;
 }
 
 void scara4_ekf_default_config(scara4_ekf_config *cfg)

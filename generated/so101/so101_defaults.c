@@ -42,6 +42,7 @@ void so101_lk_default_config(so101_lk_config *cfg)
     cfg->epsilon = SO101_R(0.002);
     cfg->delta = SO101_R(0.05);
     cfg->Ts = SO101_R(0.002);
+    cfg->saturation_hold = 100;
 }
 
 void so101_craig_default_config(so101_craig_config *cfg)
@@ -79,6 +80,7 @@ void so101_craig_default_config(so101_craig_config *cfg)
     cfg->delta = SO101_R(0.1);
     cfg->Ts = SO101_R(0.002);
     cfg->position_measured = 0;
+    cfg->saturation_hold = 100;
 }
 
 void so101_ekf_default_config(so101_ekf_config *cfg)

@@ -42,6 +42,7 @@ void ur5_lk_default_config(ur5_lk_config *cfg)
     cfg->epsilon = UR5_R(0.002);
     cfg->delta = UR5_R(0.05);
     cfg->Ts = UR5_R(0.002);
+    cfg->saturation_hold = 100;
 }
 
 void ur5_craig_default_config(ur5_craig_config *cfg)
@@ -79,6 +80,7 @@ void ur5_craig_default_config(ur5_craig_config *cfg)
     cfg->delta = UR5_R(0.1);
     cfg->Ts = UR5_R(0.002);
     cfg->position_measured = 0;
+    cfg->saturation_hold = 100;
 }
 
 void ur5_ekf_default_config(ur5_ekf_config *cfg)

@@ -43,7 +43,10 @@ Fault rules of the output-feedback controllers (``guarded_step``; status codes i
    rejections, so their observers never absorb a blind run's drift in one sample.
 3. T_k from the gated measurement; the gravity hold if it is not finite. If the actuator limit
    clips it, the adaptation of the laws that assume their torque is applied (``law_torque``:
-   Lee-Khalil, Craig) is frozen for the sample.
+   Lee-Khalil, Craig) is frozen for the sample. With ``saturation_hold`` > 0 (their configs; 0,
+   the paper's laws, by default) Lee-Khalil's T^s saturation counts as clipped too, and the
+   adaptation stays frozen for the saturation_hold samples after a clipped sample (the error
+   the clipping left decays over the loop's settling time; adapting on it learns the clipping).
 4. If the RK4 step fails (estimated M not positive definite, a non-finite value, or the new
    position estimate of an accepted joint more than 2 y_jump from its measurement: the step blew
    up) it is retried with the adaptation frozen; if that fails too the state is re-initialised: positions from the
@@ -213,6 +216,7 @@ class Controller:
     law_torque = True            # the adaptation assumes the law's torque is applied: frozen
                                  # on a sample whose torque saturates
     theta_at = 0                 # offset of theta in z (guarded controllers)
+    law_saturated = False        # set by torque(): the law saturated its own output (T^s)
 
     def __init__(self, model):
         self.model = model
@@ -230,6 +234,8 @@ class Controller:
         if self.guarded:
             (self.y_min, self.y_max, self.y_jump, self.y_stuck,
              self.reinit_after) = gate_fields(self.cfg, self.n)
+            self.saturation_hold = check_count(
+                "saturation_hold", getattr(self.cfg, "saturation_hold", 0), 0)
             self._guard_reset(None)
 
     def initial_state(self, y0=None, ref0: Reference | None = None) -> np.ndarray:
@@ -293,6 +299,7 @@ class Controller:
         self.y_raw = np.full(self.n, np.nan)       # the first sample counts as a change
         self.ref_at_change = np.zeros(self.n)
         self.fail_run = 0
+        self.hold_run = 0             # samples the adaptation stays frozen after a clip
 
     def _in_range(self, v):
         """Per joint: v inside [y_min, y_max] (always, where y_min == y_max: no range)."""
@@ -423,11 +430,19 @@ class Controller:
         if rejected:
             self.outliers += 1
         meas = Measurement(yuse, accept=accept, frozen=rejected)
+        self.law_saturated = False
         T_law = self.torque(z, meas, ref)
         T = saturate(T_law, self.torque_limit)
         if (self.law_torque and self.torque_limit is not None
                 and np.any(np.abs(T_law) > self.torque_limit)):
             meas.frozen = True            # the law's torque was not applied
+            self.hold_run = self.saturation_hold
+        elif self.saturation_hold > 0 and self.law_saturated:
+            meas.frozen = True            # T^s: the same, when held
+            self.hold_run = self.saturation_hold
+        elif self.hold_run > 0:
+            meas.frozen = True            # settling after a clip
+            self.hold_run -= 1
         ok = bool(np.all(np.isfinite(T)))
         if not ok:
             T = self.hold_torque()

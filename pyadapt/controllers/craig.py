@@ -52,6 +52,7 @@ class CraigConfig:
     y_stuck: float | list = 0.0      # stuck: y unchanged while q_d moved more than this
     reinit_after: int = 500          # rejections (or failed steps) in a row before re-init
     integrator: str = "rk4"          # "rk4" (the paper's laws) or "discrete" (controller.py)
+    saturation_hold: int = 0         # samples the adaptation stays frozen after a clipped torque
 
 
 def parameter_reset(theta, lower, upper, delta):

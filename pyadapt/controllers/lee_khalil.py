@@ -61,6 +61,7 @@ class LeeKhalilConfig:
     y_stuck: float | list = 0.0      # stuck: y unchanged while q_d moved more than this
     reinit_after: int = 500          # rejections (or failed steps) in a row before re-init
     integrator: str = "rk4"          # "rk4" (the paper's laws) or "discrete" (controller.py)
+    saturation_hold: int = 0         # samples the adaptation stays frozen after a clipped torque
 
 
 def projection(theta, phi, gamma, lower, upper, delta):
@@ -115,17 +116,19 @@ class LeeKhalil(Controller):
         Yr = self.model.regressor(q_hat, qdot_r, ref.qd, ref.qdd)
         known = self.model.regressor_offset(q_hat, qdot_r, ref.qd, ref.qdd)  # 0 unless listed
         T = Yr @ theta + known - self.kv * edot - self.kp * e
-        return saturate(T, self.sat), Yr, e, edot, lam, q_hat
+        return saturate(T, self.sat), Yr, e, edot, lam, q_hat, bool(np.any(np.abs(T) > self.sat))
 
     def torque(self, z, meas, ref):
-        return self._law(z, meas, ref)[0]
+        law = self._law(z, meas, ref)
+        self.law_saturated = law[-1]             # T^s saturated (the guard's saturation_hold)
+        return law[0]
 
     def _rates(self, z, meas, ref):
         """theta' of Eq. (10) (projected) and the observer's input u = qdd_hat - qdd_d of
         Eq. (12), where qdd_hat is the estimated forward dynamics under T^s of Eq. (9) at the
         observer's own state (not the held torque T: in sampled mode they differ)."""
         n = self.n
-        T_s, Yr, e, edot, lam, q_hat = self._law(z, meas, ref)
+        T_s, Yr, e, edot, lam, q_hat, _ = self._law(z, meas, ref)
         theta = z[2 * n:]
         s = edot + lam * e
         phi = -Yr.T @ s

@@ -250,12 +250,13 @@ def _c_config(ffi, name, controller, Ts, torque_limit):
         fields.update(gamma=controller.gamma, kp=controller.kp, kv=controller.kv,
                       L1=controller.L1, L2=controller.L2, saturation=controller.sat,
                       lambda0=controller.cfg.lambda0, epsilon=controller.cfg.epsilon,
-                      delta=controller.cfg.delta)
+                      delta=controller.cfg.delta, saturation_hold=controller.saturation_hold)
     elif kind == "craig":
         fields.update(gamma=controller.gamma, kp=controller.kp, kv=controller.kv,
                       psi=controller.psi, K1=controller.K1, K2=controller.K2,
                       delta=controller.cfg.delta,
-                      position_measured=int(controller.cfg.position == "measured"))
+                      position_measured=int(controller.cfg.position == "measured"),
+                      saturation_hold=controller.saturation_hold)
     else:
         q = np.diag(controller.Q)
         fields.update(kp=controller.kp, kv=controller.kv, R=controller.R, Q1=q[:n],

@@ -31,8 +31,9 @@ the experiment file's gains plus a position gate (range: the reference's span +-
 0.5 rad from the prediction; stuck: no change while the reference moved 4 encoder steps, or
 0.005 rad for a sensor without quantisation),
 re-initialisation after 2.5 s of consecutive rejections (longer
-than the longest fault, so that a jump is never mistaken for a move) and, for the EKF, an
-innovation gate of chi2 = 100.
+than the longest fault, so that a jump is never mistaken for a move), for Lee-Khalil and Craig
+the adaptation frozen for 4 loop time constants after a clipped torque (saturation_hold, the
+rule of `pyadapt gains`) and, for the EKF, an innovation gate of chi2 = 100.
 """
 from __future__ import annotations
 
@@ -42,6 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from modelgen.gains import saturation_hold
 from pyadapt.studies.experiment import load_experiment
 from pyadapt.status import PA_OK, PA_WARN_COVARIANCE, status_counts
 
@@ -102,12 +104,14 @@ def guard_params(exp, model):
     t = np.linspace(0.0, exp.duration, 2001)
     q_d = make_trajectory(exp.trajectory, model.n).evaluate(t)[0]
     sensor = exp.make_sensor()
+    ctrl = exp.make_controller(model)          # its kp, kv per joint (saturation_hold)
     stuck = STUCK_LSB * sensor.lsb if sensor.kind == "quantize" else STUCK_GATE
     return {"y_min": (q_d.min(axis=0) - RANGE_MARGIN).tolist(),
             "y_max": (q_d.max(axis=0) + RANGE_MARGIN).tolist(),
             "y_jump": JUMP_GATE, "y_stuck": stuck,
             "reinit_after": int(math.ceil(REINIT_SECONDS / exp.Ts)),
-            **({"gate_chi2": CHI2_GATE} if exp.controller == "ekf" else {})}
+            **({"gate_chi2": CHI2_GATE} if exp.controller == "ekf" else
+               {"saturation_hold": saturation_hold(ctrl.kp, ctrl.kv, exp.Ts)})}
 
 
 def episode_experiment(ep: Episode, longest: int):

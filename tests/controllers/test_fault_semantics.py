@@ -247,10 +247,11 @@ BAD_CONFIG = {
     "lee-khalil": [("Ts", INF), ("gamma", [INF]), ("L1", [INF]), ("L2", [INF]),
                    ("lambda0", INF), ("epsilon", INF), ("kp", [float("nan")]), ("delta", 0.0),
                    ("theta0", [100.0]), ("y_jump", [INF]), ("reinit_after", 0),
-                   ("y_min", [1.0]), ("saturation", [INF]), ("integrator", 2)],
+                   ("y_min", [1.0]), ("saturation", [INF]), ("integrator", 2),
+                   ("saturation_hold", -1)],
     "craig": [("Ts", INF), ("gamma", [INF]), ("K1", [INF]), ("psi", [-1.0]),
               ("theta0", [-100.0]), ("y_stuck", [float("nan")]), ("position_measured", 2),
-              ("integrator", -1)],
+              ("integrator", -1), ("saturation_hold", -1)],
     "ekf": [("Ts", INF), ("Q1", [INF]), ("Q2", [INF]), ("P0", [INF]), ("R", [0.0]),
             ("theta0", [100.0]), ("gate_chi2", INF), ("lower", [5.0]), ("integrator", 7)],
 }
@@ -518,6 +519,48 @@ def test_a_saturated_torque_freezes_the_adaptation(kind):
         np.testing.assert_allclose(native.z, ctrl.z, rtol=1e-9, atol=1e-12)
         moved[limit] = np.abs(ctrl.z[ctrl.theta_at:] - theta0).max()
     assert moved[1e-3] == 0.0 and moved[None] > 1e-9
+
+
+@pytest.mark.parametrize("kind", ["lee-khalil", "craig"])
+@pytest.mark.parametrize("hold", [0, 6])
+def test_saturation_hold_keeps_the_adaptation_frozen_after_a_clip(kind, hold):
+    """saturation_hold = h: the adaptation stays frozen on a clipped sample and the h samples
+    after it (Lee-Khalil: its T^s saturation counts as clipped when h > 0; with h = 0 it adapts
+    through T^s, the paper's law). A large error clips the first samples; theta_hat is then
+    constant exactly where the rule says, and moves elsewhere. Python and C alike."""
+    model = copy.copy(load_robot("planar2"))
+    if kind == "lee-khalil":               # the law's own saturation T^s clips, not the limit
+        model.torque_limit = None
+        ctrl = LeeKhalil(model, LeeKhalilConfig(gamma=0.05, kp=100.0, kv=20.0, lambda0=5.0,
+                                                epsilon=0.004, saturation=20.0,
+                                                scale_by_initial=True, saturation_hold=hold))
+    else:
+        model.torque_limit = np.full(2, 20.0)
+        ctrl = _controller(model, kind, saturation_hold=hold)
+    native = NativeController(model, ctrl, 2e-3)
+    for c in (ctrl, native):
+        c.reset(np.zeros(2), _sine_ref(0))
+    clipped, moved, steps = [], [], 100
+    for k in range(steps):
+        ref = _sine_ref(k)
+        y = ref.q + (0.03 if k < 3 else 1e-3)      # a large error for 3 samples, then small
+        before = ctrl.z[ctrl.theta_at:].copy()
+        tau = ctrl.step(Measurement(y), ref, 2e-3)
+        tau_c = native.step(Measurement(y), ref, 2e-3)
+        np.testing.assert_allclose(tau_c, tau, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(native.z, ctrl.z, rtol=1e-9, atol=1e-12)
+        clipped.append(bool(np.any(np.abs(tau) >= 20.0)))
+        moved.append(bool(np.any(ctrl.z[ctrl.theta_at:] != before)))
+    last = max(k for k in range(steps) if clipped[k])
+    assert last + hold + 10 < steps                # the clipping ends within the run
+    for k in range(steps):
+        counts = clipped[k] and (kind == "craig" or hold > 0)
+        held = hold > 0 and any(clipped[j] for j in range(max(0, k - hold), k))
+        assert moved[k] == (not (counts or held)), (k, clipped[:k + 1], moved[:k + 1])
+    if kind == "craig" or hold > 0:
+        assert not any(moved[last:last + hold + 1]) and all(moved[last + hold + 1:])
+    else:
+        assert all(moved)                          # the paper's Lee-Khalil adapts through T^s
 
 
 def test_the_ekf_keeps_estimating_under_a_clipped_torque():
