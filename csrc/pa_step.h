@@ -30,11 +30,13 @@
  *     If it is not finite, the gravity hold is returned instead. If the limits clip it, the
  *     adaptation of Lee-Khalil and Craig (laws that assume the law's torque is applied) is
  *     frozen for the sample; the EKF's model takes the applied torque and keeps estimating.
- *     With saturation_hold > 0 (Lee-Khalil, Craig; 0 by default: the paper's laws) a sample on
- *     which Lee-Khalil's law saturates T^s, Eq. (9), counts as clipped too, and the adaptation
- *     stays frozen for the saturation_hold samples after a clipped one: the error the clipping
- *     left decays over the loop's settling time, and a law that adapted on it would learn
- *     the clipping, not the parameters.
+ *     With saturation_hold > 0 (Lee-Khalil, Craig; 0, the paper's laws, in a zero-filled
+ *     config; the generated <name>_defaults.c set 4 loop time constants) a sample on which
+ *     Lee-Khalil's law saturates T^s, Eq. (9), counts as clipped too, and the adaptation stays
+ *     frozen for the saturation_hold samples after a clipped one (rejected samples count; a
+ *     re-initialisation does not end the hold, reset does): the error the clipping left
+ *     decays over the loop's settling time, and a law that adapted on it would learn the
+ *     clipping, not the parameters.
  *  4. State. z_{k+1} = discrete_update(RK4 step of length Ts of dz/dt = derivative(z, y_k, r_k,
  *     T_k)), y_k, r_k and T_k held; with integrator = PA_INTEGRATOR_DISCRETE the controller's
  *     discrete step (one model evaluation) replaces the RK4 step. If a stage fails (estimated

@@ -43,8 +43,8 @@ _INTEGRATOR = Field("integrator", "int", "-", "", "PA_INTEGRATOR_RK4 (0, the pap
                     "PA_INTEGRATOR_RK4: one RK4 step per sample; PA_INTEGRATOR_DISCRETE: the "
                     "discrete-time form, one model evaluation per sample")
 _HOLD = Field("saturation_hold", "long", "samples", "",
-              "0 (the paper's laws); pyadapt gains and the fault campaign: 4 loop time "
-              "constants, 4 kv / (2 kp) of the slowest joint",
+              "0 (the paper's laws); {name}_defaults.h, pyadapt gains and the fault campaign: "
+              "4 loop time constants, 4 kv / (2 kp) of the slowest joint",
               ">= 0: the adaptation stays frozen this many samples after a clipped torque; "
               "> 0 also counts Lee-Khalil's T^s saturation as clipped")
 

@@ -54,7 +54,7 @@ typedef struct {
     planar2_real Ts;            /* sample time; valid > 0; unit s; typical 0.001 (planar2), 0.002 (Carleton) */
     long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init; unit samples; typical 500; 2.5 s / Ts in the fault campaign */
     int integrator;             /* PA_INTEGRATOR_RK4: one RK4 step per sample; PA_INTEGRATOR_DISCRETE: the discrete-time form, one model evaluation per sample; typical PA_INTEGRATOR_RK4 (0, the paper's laws) */
-    long saturation_hold;       /* >= 0: the adaptation stays frozen this many samples after a clipped torque; > 0 also counts Lee-Khalil's T^s saturation as clipped; unit samples; typical 0 (the paper's laws); pyadapt gains and the fault campaign: 4 loop time constants, 4 kv / (2 kp) of the slowest joint */
+    long saturation_hold;       /* >= 0: the adaptation stays frozen this many samples after a clipped torque; > 0 also counts Lee-Khalil's T^s saturation as clipped; unit samples; typical 0 (the paper's laws); planar2_defaults.h, pyadapt gains and the fault campaign: 4 loop time constants, 4 kv / (2 kp) of the slowest joint */
 } planar2_lk_config;
 
 typedef struct {
@@ -89,7 +89,7 @@ typedef struct {
     long reinit_after;          /* >= 1: rejections in a row (or failed steps) before re-init; unit samples; typical 500; 2.5 s / Ts in the fault campaign */
     int integrator;             /* PA_INTEGRATOR_RK4: one RK4 step per sample; PA_INTEGRATOR_DISCRETE: the discrete-time form, one model evaluation per sample; typical PA_INTEGRATOR_RK4 (0, the paper's laws) */
     int position_measured;      /* 1: measured y instead of q_hat in M, C, G, Y; typical 0 */
-    long saturation_hold;       /* >= 0: the adaptation stays frozen this many samples after a clipped torque; > 0 also counts Lee-Khalil's T^s saturation as clipped; unit samples; typical 0 (the paper's laws); pyadapt gains and the fault campaign: 4 loop time constants, 4 kv / (2 kp) of the slowest joint */
+    long saturation_hold;       /* >= 0: the adaptation stays frozen this many samples after a clipped torque; > 0 also counts Lee-Khalil's T^s saturation as clipped; unit samples; typical 0 (the paper's laws); planar2_defaults.h, pyadapt gains and the fault campaign: 4 loop time constants, 4 kv / (2 kp) of the slowest joint */
 } planar2_craig_config;
 
 typedef struct {

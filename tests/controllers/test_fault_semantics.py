@@ -286,6 +286,10 @@ def test_python_config_checks_match_the_c_init():
         LeeKhalil(model, LeeKhalilConfig(), theta0=[100.0, 1.0])
     with pytest.raises(ValueError, match="reinit_after"):
         Craig(model, CraigConfig(reinit_after=0))
+    with pytest.raises(ValueError, match="saturation_hold"):
+        LeeKhalil(model, LeeKhalilConfig(saturation_hold=-1))
+    with pytest.raises(ValueError, match="saturation_hold"):
+        Craig(model, CraigConfig(saturation_hold=2.5))
     with pytest.raises(ValueError, match="y_min"):
         EKF(model, EKFConfig(y_min=1.0, y_max=0.0))
 
