@@ -15,7 +15,10 @@
  *     position := the frozen reading + the reference's motion since then, velocity := qd_d;
  *     when that reading moves again, finite, in range and within y_jump of the previous
  *     sample, the joint restarts from it, even beyond y_jump of the prediction: the arm drifted
- *     while it was blind; counted in recoveries);
+ *     while it was blind; counted in recoveries); likewise a joint back from a dropout (a
+ *     non-finite sample since its last accepted one) restarts from its second
+ *     plausible sample in a row within y_jump of the first when that lies beyond y_jump of the
+ *     prediction (counted in recoveries);
  *     the EKF adds a chi-square gate on the accepted rows. A rejected
  *     joint's measurement is replaced by the prediction (zero innovation: the observer runs on
  *     its model), and the adaptation is frozen for the sample: the estimate is not updated by
@@ -365,6 +368,7 @@ static void guard_reset(PA_FN(guard) *g, const pa_real y0[], const pa_real theta
         g->y_last[i] = y0 != 0 ? y0[i] : PA_R(0.0);
         g->reject_run[i] = 0;
         g->stuck[i] = 0;
+        g->lost[i] = 0;
         g->same_run[i] = 0;
         g->y_raw[i] = (pa_real)NAN;                             /* the first sample "changes" */
         g->ref_at_change[i] = PA_R(0.0);
@@ -486,6 +490,19 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
             g->stuck[i] = 0;
             g->recoveries++;
         }
+        if (g->lost[i] && isfinite(y[i]) && in_range(cm, i, y[i]) && isfinite(previous)
+            && in_range(cm, i, previous) && cm->y_jump[i] > 0
+            && magnitude(y[i] - previous) <= cm->y_jump[i]
+            && !(magnitude(y[i] - yhat[i]) <= cm->y_jump[i])) {
+            /* back from a dropout (non-finite samples: nothing known of the joint meanwhile;
+             * an offset reading wandering in and out of range is no dropout) beyond the jump
+             * gate: the arm drifted while the joint was blind. Two consistent plausible
+             * samples in a row restart it from the reading */
+            ops->reinit_joint(ctx, &in, z, i, y[i]);
+            yhat[i] = y[i];
+            g->recoveries++;
+        }
+        if (!isfinite(y[i])) g->lost[i] = 1;
         accept[i] = isfinite(y[i]) && in_range(cm, i, y[i]) && !stuck
             && !(cm->y_jump[i] > 0 && !(y[i] - yhat[i] <= cm->y_jump[i]
                                         && yhat[i] - y[i] <= cm->y_jump[i]));
@@ -511,6 +528,7 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
         if (accept[i]) {
             g->reject_run[i] = 0;
             if (!unchanged[i]) g->stuck[i] = 0;      /* a frozen reading taken stays suspect */
+            g->lost[i] = 0;
             g->y_last[i] = y[i];
             yuse[i] = y[i];
         } else {

@@ -96,6 +96,22 @@ def cmd_bench(args) -> int:
             raise ExperimentError("--against", None, str(exc)) from None
         print(dumps_against(result) if args.json else format_against(result))
         return 0
+    if args.baseline:
+        from pyadapt.paths import REPO_ROOT
+        from pyadapt.studies.baseline import BaselineUnavailable, ROBOTS, format_baseline, \
+            run_baseline
+        robots = tuple(args.robot or ROBOTS)
+        for robot in robots:
+            if not (REPO_ROOT / "generated" / robot / f"{robot}_control.h").is_file():
+                raise ExperimentError("--robot", None, f"{robot!r}: --baseline compares the "
+                                      f"checkout's generated robots (generated/<name>/)")
+        try:
+            result = run_baseline(args.baseline, robots=robots,
+                                  progress=not (args.no_progress or args.json))
+        except BaselineUnavailable as exc:
+            raise ExperimentError("--baseline", None, str(exc)) from None
+        print(dumps(result) if args.json else format_baseline(result))
+        return 0
     if args.robot:
         from pyadapt.studies.gains import resolve_robot
         for robot in args.robot:       # a bundled name or an existing spec file (exit 2)
@@ -142,15 +158,17 @@ def cmd_faults(args) -> int:
     from pyadapt.studies.faults import CONTROLLERS, DURATIONS, KINDS, ROBOTS, campaign_episodes, format_table, \
         run_campaign
 
-    choices = {"--robot": (args.robot, ROBOTS), "--controller": (args.controller, CONTROLLERS),
-               "--fault": (args.fault, tuple(KINDS))}
+    from pyadapt.studies.gains import resolve_robot
+
+    choices = {"--controller": (args.controller, CONTROLLERS), "--fault": (args.fault, tuple(KINDS))}
     for flag, (given, allowed) in choices.items():
         bad = [g for g in given or () if g not in allowed]
         if bad:
             raise ExperimentError(flag, None, f"unknown {bad[0]!r} (allowed: {', '.join(allowed)})")
     if args.samples and any(s < 1 for s in args.samples):
         raise ExperimentError("--samples", None, "fault durations must be at least 1 sample")
-    episodes = campaign_episodes(robots=tuple(args.robot or ROBOTS),
+    robots = tuple(resolve_robot(r, "--robot") for r in args.robot or ROBOTS)  # names or specs
+    episodes = campaign_episodes(robots=robots,
                                  controllers=tuple(args.controller or CONTROLLERS),
                                  kinds=tuple(args.fault or KINDS),
                                  durations=tuple(args.samples or DURATIONS),
@@ -234,14 +252,19 @@ def main(argv=None) -> int:
     b.add_argument("--serial", action="store_true",
                    help="the serial robots instead: Panda build time, UR5/Panda step times "
                         "(experiment files), UR5 inverse dynamics vs Pinocchio rnea")
+    b.add_argument("--baseline", metavar="REV",
+                   help="Lee-Khalil's and Craig's steps of this checkout against those of git "
+                        "commit REV, built alike and run alternately (--robot: generated robots, "
+                        "default ur5 and panda)")
     b.add_argument("--march", metavar="CPU", help="also time the steps built with -march=CPU "
                    "(e.g. x86-64-v3: AVX2 + FMA), side by side with the default build")
     b.add_argument("--no-progress", action="store_true", help="no progress bars")
     b.set_defaults(func=cmd_bench)
     f = sub.add_parser("faults", help="sensor-fault campaign: every controller against its clean "
                        "twin (recovery within 0.5 s, error back within 2 s)")
-    f.add_argument("--robot", action="append", help="robot(s) (default: planar2, carleton, "
-                   "arm3, ur5)")
+    f.add_argument("--robot", action="append", help="robot(s): a bundled name or a spec path "
+                   "(the bundled experiment file's gains where there is one, else the model-based "
+                   "ones) (default: planar2, carleton, arm3, ur5)")
     f.add_argument("--controller", action="append", help="controller(s) (default: all three)")
     f.add_argument("--fault", action="append", help="fault kind(s): nan, +inf, -inf, +1e300, "
                    "-1e300, stuck, jump+1000, jump+1 (default: all)")

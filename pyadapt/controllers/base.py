@@ -34,8 +34,10 @@ Fault rules of the output-feedback controllers (``guarded_step``; status codes i
    reinit_after unchanged samples; found stuck after accepted samples, the joint is re-anchored
    where the reference took it: ``follow_reference``; when that reading moves again, finite,
    in range and within y_jump of the previous sample, the joint restarts from it even beyond
-   y_jump of the prediction, a recovery); the EKF
-   adds a chi-square innovation gate. A
+   y_jump of the prediction, a recovery; likewise a joint back from a dropout, a
+   non-finite sample since its last accepted one, restarts from its second plausible
+   sample in a row within y_jump of the first when that lies beyond y_jump of the
+   prediction); the EKF adds a chi-square innovation gate. A
    rejected joint's y is replaced by the prediction and the adaptation is frozen for the sample
    (PA_WARN_OUTLIER). After more than ``reinit_after`` rejections in a row of a finite, in-range
    sample, that joint's position estimate is re-initialised from it (a recovery). Lee-Khalil
@@ -295,6 +297,7 @@ class Controller:
         self.theta_good = np.array(self.theta0, float)
         self.reject_run = np.zeros(self.n, dtype=int)
         self.stuck = np.zeros(self.n, dtype=bool)   # froze while trusted, not live since
+        self.lost = np.zeros(self.n, dtype=bool)    # no plausible sample since the last accepted
         self.same_run = np.zeros(self.n, dtype=int)  # consecutive samples with y_i unchanged
         self.y_raw = np.full(self.n, np.nan)       # the first sample counts as a change
         self.ref_at_change = np.zeros(self.n)
@@ -400,6 +403,19 @@ class Controller:
             yhat[i] = y[i]
             self.stuck[i] = False
             self.recoveries += 1
+        # back from a dropout (non-finite samples: nothing known of the joint meanwhile; an
+        # offset reading wandering in and out of range is no dropout) beyond the jump gate: the
+        # arm drifted while the joint was blind; two consistent plausible samples in a row
+        # restart it from the reading
+        plausible = finite & in_range
+        back = (self.lost & plausible & np.isfinite(previous) & self._in_range(previous)
+                & (self.y_jump > 0) & (np.abs(y - previous) <= self.y_jump)
+                & ~(np.abs(y - yhat) <= self.y_jump))
+        for i in np.nonzero(back)[0]:
+            self.reinit_joint(z, i, y[i], ref)
+            yhat[i] = y[i]
+            self.recoveries += 1
+        self.lost |= ~finite
         accept = finite & in_range & ~stuck & ~((self.y_jump > 0)
                                                 & ~(np.abs(y - yhat) <= self.y_jump))
         if not self.gate(z, y, yhat, accept, Ts):
@@ -423,6 +439,7 @@ class Controller:
                 self.reject_run[i] = 0
                 if not same[i]:
                     self.stuck[i] = False      # a frozen reading taken stays suspect
+                self.lost[i] = False
                 self.y_last[i] = y[i]
                 yuse[i] = y[i]
             else:

@@ -9,7 +9,6 @@ The machines are noisy: compare ratios measured in one run.
 """
 from __future__ import annotations
 
-import functools
 import json
 import time
 
@@ -136,24 +135,11 @@ def any_setup(robot: str, controller: str):
         return paper_setup(robot, controller)
     if (REPO_ROOT / "experiments" / f"{robot}_{controller.replace('-', '_')}.toml").is_file():
         return experiment_setup(robot, controller)
-    from pyadapt.studies.experiment import Experiment, validate
-    from pyadapt.studies.gains import experiment_dict
+    from pyadapt.studies.gains import gains_experiment
 
-    ref, model, gs = _robot_gains(robot)
-    data = experiment_dict(model, gs, controller, ref)
-    exp = validate(Experiment(robot=ref, source=f"pyadapt gains {robot}",
-                              **{k: v for k, v in data.items() if k != "robot"}))
+    exp = gains_experiment(robot, controller)
+    model = exp.model()
     return model, exp.make_controller(model), make_trajectory(exp.trajectory, model.n), exp.Ts
-
-
-@functools.lru_cache(maxsize=None)
-def _robot_gains(robot: str):
-    """(spec reference, model, GainSet) of a robot's model-based gains, once per process: a
-    bench run sets each of its controllers up several times."""
-    from pyadapt.studies.gains import resolve_robot, robot_gains
-
-    ref = resolve_robot(robot, "--robot")
-    return (ref, *robot_gains(ref))
 
 
 def run_bench(steps=1_000_000, python_seconds=100.0, robots=ROBOTS, reals=("double", "float"),

@@ -27,11 +27,13 @@ out, since an uncorrected deviation (quantisation, a parameter error of 0.1 %) g
 arm's workspace; the table counts the episodes within and beyond that horizon apart.
 
 The runs use the C core (`simulate(backend="c")`) with the gate settings of `guard_params`:
-the experiment file's gains plus a position gate (range: the reference's span +- 1 rad; jump:
-0.5 rad from the prediction; stuck: no change while the reference moved 4 encoder steps, or
-0.005 rad for a sensor without quantisation),
-re-initialisation after 2.5 s of consecutive rejections (longer
-than the longest fault, so that a jump is never mistaken for a move), for Lee-Khalil and Craig
+the experiment's gains (the bundled experiment file; for any other robot or spec path the
+model-based starting gains of `pyadapt gains`) plus a position gate (range: the reference's
+span +- 1 rad; jump: 0.5 rad from the prediction; stuck: no change while the reference moved
+4 encoder steps, or 0.005 rad for a sensor without quantisation, unless the experiment sets
+its own y_stuck, as the model-based gains do), re-initialisation after 2.5 s of consecutive
+rejections (longer than the longest fault, so that a jump is never mistaken for a move), for
+Lee-Khalil and Craig
 the adaptation frozen for 4 loop time constants after a clipped torque (saturation_hold, the
 rule of `pyadapt gains`) and, for the EKF, an innovation gate of chi2 = 100.
 """
@@ -106,6 +108,7 @@ def guard_params(exp, model):
     sensor = exp.make_sensor()
     ctrl = exp.make_controller(model)          # its kp, kv per joint (saturation_hold)
     stuck = STUCK_LSB * sensor.lsb if sensor.kind == "quantize" else STUCK_GATE
+    stuck = exp.params.get("y_stuck", stuck)   # the experiment's own (model-based gains: y_jump/10)
     return {"y_min": (q_d.min(axis=0) - RANGE_MARGIN).tolist(),
             "y_max": (q_d.max(axis=0) + RANGE_MARGIN).tolist(),
             "y_jump": JUMP_GATE, "y_stuck": stuck,
@@ -114,10 +117,21 @@ def guard_params(exp, model):
                {"saturation_hold": saturation_hold(ctrl.kp, ctrl.kv, exp.Ts)})}
 
 
+def campaign_experiment(robot: str, controller: str):
+    """The experiment a campaign runs for a robot: the bundled experiments/<robot>_<ctrl>.toml
+    where there is one, else (any other bundled robot or spec path) its model-based starting
+    gains on the default trajectory (`pyadapt gains`)."""
+    path = EXPERIMENTS / f"{robot}_{controller.replace('-', '_')}.toml"
+    if path.is_file():
+        return load_experiment(path)
+    from pyadapt.studies.gains import gains_experiment
+    return gains_experiment(robot, controller)
+
+
 def episode_experiment(ep: Episode, longest: int):
-    """The experiment of an episode: the robot's experiment file, the campaign's gates, a run
-    long enough for the longest fault plus the settle window."""
-    exp = load_experiment(EXPERIMENTS / f"{ep.robot}_{ep.controller.replace('-', '_')}.toml")
+    """The experiment of an episode: the robot's campaign experiment, the campaign's gates, a
+    run long enough for the longest fault plus the settle window."""
+    exp = campaign_experiment(ep.robot, ep.controller)
     model = exp.model()
     params = {**exp.params, **guard_params(exp, model)}
     duration = START + longest * exp.Ts + SETTLE + WINDOW + 0.01

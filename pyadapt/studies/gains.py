@@ -7,6 +7,7 @@ into the `[params]` table of an experiment file that `pyadapt simulate` runs as 
 """
 from __future__ import annotations
 
+import functools
 import math
 import os
 from pathlib import Path
@@ -36,8 +37,10 @@ def resolve_robot(spec_or_robot: str, arg: str = "SPEC_OR_ROBOT") -> str:
     return spec_or_robot
 
 
+@functools.lru_cache(maxsize=None)
 def robot_gains(spec_or_robot: str):
-    """(RobotModel, GainSet) of a bundled robot name or spec path."""
+    """(RobotModel, GainSet) of a bundled robot name or spec path; once per process (bench and
+    the fault campaign set each controller up several times)."""
     model = load_robot(resolve_robot(spec_or_robot))
     return model, model_based_gains(model.spec, model.deriv)
 
@@ -70,6 +73,18 @@ def experiment_dict(model, gs: GainSet, controller: str, robot_ref: str,
         "noise": {"kind": "quantize", "bits": gs.encoder_bits},
         "params": gs.experiment_params(controller),
     }
+
+
+def gains_experiment(robot: str, controller: str):
+    """The validated Experiment running a robot's model-based starting gains (a bundled name or
+    a spec path; ExperimentError naming --robot if it is neither)."""
+    from pyadapt.studies.experiment import Experiment, validate
+
+    ref = resolve_robot(robot, "--robot")
+    model, gs = robot_gains(ref)
+    data = experiment_dict(model, gs, controller, ref)
+    return validate(Experiment(robot=ref, source=f"pyadapt gains {robot}",
+                               **{k: v for k, v in data.items() if k != "robot"}))
 
 
 def _toml_value(v) -> str:

@@ -406,6 +406,43 @@ def _freeze_joint0(ctrl, native, samples=150):
 
 
 @pytest.mark.parametrize("kind", ["lee-khalil", "craig", "ekf"])
+def test_a_joint_back_from_a_dropout_beyond_the_jump_gate_restarts_from_its_reading(kind):
+    """Joint 0's sensor drops out (NaN) and comes back 0.8 rad from the blind estimate (beyond
+    the 0.5 rad jump gate: the arm drifted while it was blind). The first live sample is an
+    outlier; the second, within y_jump of the first, restarts the joint from it (one recovery)
+    and the step is PA_OK. After a jump (a finite offset, never a dropout) the same readings
+    stay outliers. Python and C alike."""
+    model = load_robot("planar2")
+    extra = dict(GATE, **({"gate_chi2": 100.0} if kind == "ekf" else {}))
+    for dropout in (True, False):
+        ctrl, native = _both(model, kind, **extra)
+        for k in range(150):
+            ref = _sine_ref(k)
+            y = ref.q.copy()
+            if k >= 120:                       # 30 samples: fewer than reinit_after
+                y[0] = np.nan if dropout else y[0] + 3.0
+            for c in (ctrl, native):
+                c.step(Measurement(y), ref, 2e-3)
+                assert k < 120 or c.last_status == st.PA_WARN_OUTLIER
+        assert ctrl.lost[0] == dropout and native.c.guard.lost[0] == int(dropout)
+        before = [_counters(c)["recoveries"] for c in (ctrl, native)]
+        offset = ctrl.predict(ctrl.z.copy(), _sine_ref(150))[0] + 0.8 - _sine_ref(150).q[0]
+        for k, status in ((150, st.PA_WARN_OUTLIER), (151, st.PA_OK if dropout else
+                                                      st.PA_WARN_OUTLIER)):
+            ref = _sine_ref(k)
+            y = np.array([ref.q[0] + offset, ref.q[1]])
+            for c in (ctrl, native):
+                c.step(Measurement(y), ref, 2e-3)
+                assert c.last_status == status
+        after = [_counters(c)["recoveries"] for c in (ctrl, native)]
+        assert after == [b + int(dropout) for b in before]
+        np.testing.assert_allclose(native.z, ctrl.z, rtol=1e-9, atol=1e-12)
+        if dropout:
+            assert not ctrl.lost[0] and native.c.guard.lost[0] == 0
+            assert abs(ctrl.predict(ctrl.z.copy(), _sine_ref(152))[0] - y[0]) < 0.02
+
+
+@pytest.mark.parametrize("kind", ["lee-khalil", "craig", "ekf"])
 def test_a_stuck_reading_that_moves_again_restarts_the_joint_from_it(kind):
     """Joint 0's sensor freezes, is found stuck, and comes back 0.8 rad from the blind estimate
     (beyond the 0.5 rad jump gate: the arm drifted while it was blind). The first live sample

@@ -1,5 +1,6 @@
 """The fault campaign (pyadapt.studies.faults, `pyadapt faults`): a fast subset in the default suite."""
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -52,7 +53,24 @@ def test_cli_json_rows(capsys):
         assert r["robot"] == "carleton" and r["samples"] == 10 and r["recovered"]
 
 
-@pytest.mark.parametrize("args", [["--robot", "nosuch"], ["--fault", "smoke"],
+def test_cli_runs_a_spec_outside_the_checkout_on_its_model_based_gains(tmp_path, capsys):
+    """--robot takes a spec path: the robot's model-based starting gains (pyadapt gains), with
+    their own stuck gate, on the default trajectory. A short dropout of every sensor and a
+    long one of the only sensor of a one-joint arm come back."""
+    spec = tmp_path / "pend1.toml"
+    spec.write_text((Path(__file__).parents[1] / "fixtures" / "pend1.toml").read_text())
+    assert main(["faults", "--robot", str(spec), "--controller", "craig", "--controller",
+                 "lee-khalil", "--fault", "nan", "--samples", "10", "--samples", "100",
+                 "--joints", "all", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert len(rows) == 4 and {r["robot"] for r in rows} == {str(spec)}
+    for r in rows:
+        assert r["recovered"], r
+        assert r["finite"] and r["theta_in_bounds"] and r["recovery_time"] <= 0.5
+
+
+@pytest.mark.parametrize("args", [["--robot", "nosuch"], ["--robot", "missing.toml"],
+                                  ["--fault", "smoke"],
                                   ["--samples", "0"], ["--controller", "pid"]])
 def test_cli_bad_arguments_exit_2(args, capsys):
     assert main(["faults", *args, "--no-progress"]) == 2

@@ -232,6 +232,28 @@ def test_bench_runs_a_spec_outside_the_checkout(tmp_path):
     assert proc.returncode == 2 and "--robot" in proc.stderr and proc.stdout == ""
 
 
+def test_bench_baseline_times_a_commit_s_steps_beside_the_checkout_s():
+    """`pyadapt bench --baseline REV`: the commit's csrc/ and generated/<robot>/ built beside the
+    checkout's, the same driver, alternating runs; HEAD against the checkout (planar2): every
+    step returns PA_OK in both, and the ratio of the medians is a ratio of positive times. A
+    revision that is not a commit or a robot without generated code: exit 2 naming the flag."""
+    from pyadapt.studies.baseline import run_baseline
+
+    result = run_baseline("HEAD", robots=("planar2",), repeats=2, progress=False)
+    assert result["baseline"] == "HEAD"
+    assert [(r["robot"], r["controller"]) for r in result["rows"]] == [
+        ("planar2", "lee-khalil"), ("planar2", "craig")]
+    for r in result["rows"]:
+        assert r["statuses"] == {"baseline": 0, "now": 0}
+        assert 0 < r["baseline_us_spread"][0] <= r["baseline_us_median"] <= r["baseline_us_spread"][1]
+        assert r["ratio"] == pytest.approx(r["now_us_median"] / r["baseline_us_median"])
+        assert isinstance(r["same_torques"], bool)
+    proc = run("bench", "--baseline", "no-such-revision", "--robot", "planar2")
+    assert proc.returncode == 2 and "--baseline" in proc.stderr and proc.stdout == ""
+    proc = run("bench", "--baseline", "HEAD", "--robot", "no_such_robot")
+    assert proc.returncode == 2 and "--robot" in proc.stderr and proc.stdout == ""
+
+
 def test_every_option_has_help_and_shows_its_default():
     """Every option of every pyadapt and modelgen command says what it does in --help, and a
     default is shown where there is one."""
