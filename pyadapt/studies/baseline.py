@@ -7,10 +7,14 @@ are built the same way (the generated Makefile, -O3) and linked with the same dr
 csrc/bench/step_bench.c from this checkout (the step API has not changed since the issue was
 filed). The two programs then run alternately, `repeats` times each: per robot and controller
 the median and the spread (min-max) of the time per step, the ratio of the medians, and
-whether the two computed the same torques.
+whether the two computed the same torques; with valgrind present also the instructions per
+step (callgrind, `--toggle-collect=<name>_<ctrl>_step`, CALLGRIND_STEPS steps), which do not
+drift with the machine.
 """
 from __future__ import annotations
 
+import re
+import shutil
 import statistics
 import subprocess
 import tempfile
@@ -22,6 +26,7 @@ ROBOTS = ("ur5", "panda")
 CONTROLLERS = ("lee-khalil", "craig")
 KINDS = {"lee-khalil": "lk", "craig": "craig", "ekf": "ekf"}
 STEPS = {"lee-khalil": 20_000, "craig": 20_000, "ekf": 2_000}
+CALLGRIND_STEPS = {"lee-khalil": 2_000, "craig": 2_000, "ekf": 200}
 DRIVER = REPO_ROOT / "csrc" / "bench" / "step_bench.c"
 
 
@@ -78,6 +83,20 @@ def _time(exe: Path, steps: int):
     return float(us), int(status), checksum
 
 
+def instructions(exe: Path, robot: str, controller: str, out: Path):
+    """Instructions per step by callgrind (None without valgrind)."""
+    if shutil.which("valgrind") is None:
+        return None
+    steps = CALLGRIND_STEPS[controller]
+    done = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}",
+                           f"--toggle-collect={robot}_{KINDS[controller]}_step", str(exe),
+                           str(steps)], capture_output=True, text=True)
+    found = re.search(r"Collected\s*:\s*(\d+)", done.stderr)
+    if done.returncode != 0 or not found:
+        raise BaselineUnavailable(f"callgrind of {exe.name}: {done.stderr.strip()[-300:]}")
+    return int(found.group(1)) / steps
+
+
 def run_baseline(rev: str, robots=ROBOTS, controllers=CONTROLLERS, repeats: int = 7,
                  progress: bool = True) -> dict:
     with tempfile.TemporaryDirectory(prefix="pyadapt_baseline_") as tmp:
@@ -99,12 +118,16 @@ def run_baseline(rev: str, robots=ROBOTS, controllers=CONTROLLERS, repeats: int 
                     times[key].append(us)
                     runs[key] = (status, checksum)
             med = {k: statistics.median(v) for k, v in times.items()}
+            ins = {k: instructions(exe, robot, ctrl, tmp / f"{k}.cg") for k, exe in exes.items()}
             rows.append({"robot": robot, "controller": ctrl, "steps": STEPS[ctrl],
                          "repeats": repeats,
                          **{f"{k}_us_median": med[k] for k in exes},
                          **{f"{k}_us_spread": [min(v), max(v)] for k, v in times.items()},
                          "ratio": med["now"] / med["baseline"],
                          "same_torques": runs["now"][1] == runs["baseline"][1],
+                         **{f"{k}_instructions": ins[k] for k in exes},
+                         "instruction_ratio": (ins["now"] / ins["baseline"]
+                                               if ins["now"] is not None else None),
                          "statuses": {k: runs[k][0] for k in exes}})
     return {"baseline": rev, "rows": rows}
 
@@ -113,10 +136,13 @@ def format_baseline(result: dict) -> str:
     lines = [f"controller steps, this checkout against {result['baseline']} (alternating runs; "
              f"us per step, median [min-max])",
              f"{'robot':7} {'controller':11} {'baseline':>22} {'now':>22} {'now/baseline':>12} "
-             f"{'same torques':>12}"]
+             f"{'same torques':>12} {'instructions baseline':>21} {'now':>8} {'ratio':>6}"]
     for r in result["rows"]:
         cell = {k: f"{r[f'{k}_us_median']:.3f} [{r[f'{k}_us_spread'][0]:.2f}-"
                    f"{r[f'{k}_us_spread'][1]:.2f}]" for k in ("baseline", "now")}
+        ins = (f" {r['baseline_instructions']:21.0f} {r['now_instructions']:8.0f} "
+               f"{r['instruction_ratio']:6.3f}" if r["instruction_ratio"] is not None
+               else "  (no valgrind)")
         lines.append(f"{r['robot']:7} {r['controller']:11} {cell['baseline']:>22} "
-                     f"{cell['now']:>22} {r['ratio']:12.3f} {str(r['same_torques']):>12}")
+                     f"{cell['now']:>22} {r['ratio']:12.3f} {str(r['same_torques']):>12}{ins}")
     return "\n".join(lines)

@@ -2,6 +2,7 @@
 import dataclasses
 import json
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -248,6 +249,10 @@ def test_bench_baseline_times_a_commit_s_steps_beside_the_checkout_s():
         assert 0 < r["baseline_us_spread"][0] <= r["baseline_us_median"] <= r["baseline_us_spread"][1]
         assert r["ratio"] == pytest.approx(r["now_us_median"] / r["baseline_us_median"])
         assert isinstance(r["same_torques"], bool)
+        if shutil.which("valgrind"):                   # instructions per step, by callgrind
+            assert r["baseline_instructions"] > 100 and r["now_instructions"] > 100
+            assert r["instruction_ratio"] == pytest.approx(
+                r["now_instructions"] / r["baseline_instructions"])
     proc = run("bench", "--baseline", "no-such-revision", "--robot", "planar2")
     assert proc.returncode == 2 and "--baseline" in proc.stderr and proc.stdout == ""
     proc = run("bench", "--baseline", "HEAD", "--robot", "no_such_robot")
