@@ -480,27 +480,25 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
             ops->follow_reference(ctx, &in, z, i, yhat[i]);
             g->stuck[i] = 1;
         }
-        if (!same && g->stuck[i] && isfinite(y[i]) && in_range(cm, i, y[i])
-            && !(cm->y_jump[i] > 0 && !(magnitude(y[i] - previous) <= cm->y_jump[i]))) {
-            /* a stuck reading that moves again, consistently (within y_jump of the previous
-             * sample: one garbage word is not enough), is live: the joint restarts from it, even
-             * beyond the jump gate (the arm may have drifted that far while it was blind) */
-            ops->reinit_joint(ctx, &in, z, i, y[i]);
-            yhat[i] = y[i];
-            g->stuck[i] = 0;
-            g->recoveries++;
-        }
-        if (g->lost[i] && isfinite(y[i]) && in_range(cm, i, y[i]) && isfinite(previous)
-            && in_range(cm, i, previous) && cm->y_jump[i] > 0
-            && magnitude(y[i] - previous) <= cm->y_jump[i]
-            && !(magnitude(y[i] - yhat[i]) <= cm->y_jump[i])) {
-            /* back from a dropout (non-finite samples: nothing known of the joint meanwhile;
+        {
+            /* a reading live again restarts the joint from it, even beyond the jump gate (the
+             * arm may have drifted that far while the joint was blind), once it is consistent:
+             * finite, in range, within y_jump of the previous sample (one garbage word is not
+             * enough). Live again: a stuck reading that moves, or a joint back from a dropout
+             * (a non-finite sample since its last accepted one: nothing known of it meanwhile;
              * an offset reading wandering in and out of range is no dropout) beyond the jump
-             * gate: the arm drifted while the joint was blind. Two consistent plausible
-             * samples in a row restart it from the reading */
-            ops->reinit_joint(ctx, &in, z, i, y[i]);
-            yhat[i] = y[i];
-            g->recoveries++;
+             * gate, after a plausible sample */
+            const int consistent = isfinite(y[i]) && in_range(cm, i, y[i])
+                && !(cm->y_jump[i] > 0 && !(magnitude(y[i] - previous) <= cm->y_jump[i]));
+            const int moved = !same && g->stuck[i];
+            const int back = g->lost[i] && cm->y_jump[i] > 0 && in_range(cm, i, previous)
+                && !(magnitude(y[i] - yhat[i]) <= cm->y_jump[i]);
+            if (consistent && (moved || back)) {
+                ops->reinit_joint(ctx, &in, z, i, y[i]);
+                yhat[i] = y[i];
+                if (moved) g->stuck[i] = 0;
+                g->recoveries++;
+            }
         }
         if (!isfinite(y[i])) g->lost[i] = 1;
         accept[i] = isfinite(y[i]) && in_range(cm, i, y[i]) && !stuck
@@ -540,10 +538,9 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
         in.frozen = 1;
     }
     ops->torque(ctx, &in, z, tau);                               /* 3. torque */
-    if (saturate(tau, cm->torque_limit) && ops->law_torque) {    /* not applied */
-        in.frozen = 1;
-        g->hold_run = (unsigned long)cm->saturation_hold;
-    } else if (cm->saturation_hold > 0 && in.law_saturated) {    /* T^s: the same, when held */
+    /* the law's torque not applied (or, when held, Lee-Khalil's T^s saturated) */
+    if ((saturate(tau, cm->torque_limit) && ops->law_torque)
+        || (cm->saturation_hold > 0 && in.law_saturated)) {
         in.frozen = 1;
         g->hold_run = (unsigned long)cm->saturation_hold;
     } else if (g->hold_run > 0) {                                /* settling after a clip */

@@ -27,7 +27,7 @@ typedef struct {
     unsigned long reject_run[6];  /* consecutive rejected samples per joint */
     unsigned long same_run[6];    /* consecutive samples with y_i unchanged */
     int stuck[6];             /* 1: froze while trusted, not live since */
-    int lost[6];              /* 1: no plausible sample since the last accepted one */
+    int lost[6];              /* 1: a non-finite sample since the last accepted one */
     unsigned long fail_run;     /* consecutive steps whose state update failed */
     unsigned long hold_run;     /* samples the adaptation stays frozen after a clip */
     unsigned long outliers;     /* samples with a rejected joint (PA_WARN_OUTLIER) */

@@ -297,7 +297,7 @@ class Controller:
         self.theta_good = np.array(self.theta0, float)
         self.reject_run = np.zeros(self.n, dtype=int)
         self.stuck = np.zeros(self.n, dtype=bool)   # froze while trusted, not live since
-        self.lost = np.zeros(self.n, dtype=bool)    # no plausible sample since the last accepted
+        self.lost = np.zeros(self.n, dtype=bool)    # a non-finite sample since the last accepted
         self.same_run = np.zeros(self.n, dtype=int)  # consecutive samples with y_i unchanged
         self.y_raw = np.full(self.n, np.nan)       # the first sample counts as a change
         self.ref_at_change = np.zeros(self.n)
@@ -394,26 +394,23 @@ class Controller:
             yhat[i] = y[i] + (ref.q[i] - self.ref_at_change[i])
             self.follow_reference(z, i, yhat[i], ref)
         self.stuck |= froze
-        # a stuck reading that moves again, consistently (within y_jump of the previous sample:
-        # one garbage word is not enough), is live: the joint restarts from it, even beyond the
-        # jump gate (the arm may have drifted that far while it was blind)
-        consistent = ~((self.y_jump > 0) & ~(np.abs(y - previous) <= self.y_jump))
-        for i in np.nonzero(~same & self.stuck & finite & in_range & consistent)[0]:
-            self.reinit_joint(z, i, y[i], ref)
-            yhat[i] = y[i]
-            self.stuck[i] = False
-            self.recoveries += 1
-        # back from a dropout (non-finite samples: nothing known of the joint meanwhile; an
-        # offset reading wandering in and out of range is no dropout) beyond the jump gate: the
-        # arm drifted while the joint was blind; two consistent plausible samples in a row
-        # restart it from the reading
-        plausible = finite & in_range
-        back = (self.lost & plausible & np.isfinite(previous) & self._in_range(previous)
-                & (self.y_jump > 0) & (np.abs(y - previous) <= self.y_jump)
+        # a reading live again restarts the joint from it, even beyond the jump gate (the arm
+        # may have drifted that far while the joint was blind), once it is consistent: finite,
+        # in range, within y_jump of the previous sample (one garbage word is not enough). Live
+        # again: a stuck reading that moves, or a joint back from a dropout (a non-finite
+        # sample since its last accepted one: nothing known of it meanwhile; an offset reading
+        # wandering in and out of range is no dropout) beyond the jump gate, after a plausible
+        # sample
+        consistent = finite & in_range & ~((self.y_jump > 0)
+                                           & ~(np.abs(y - previous) <= self.y_jump))
+        moved = ~same & self.stuck
+        back = (self.lost & (self.y_jump > 0) & self._in_range(previous)
                 & ~(np.abs(y - yhat) <= self.y_jump))
-        for i in np.nonzero(back)[0]:
+        for i in np.nonzero(consistent & (moved | back))[0]:
             self.reinit_joint(z, i, y[i], ref)
             yhat[i] = y[i]
+            if moved[i]:
+                self.stuck[i] = False
             self.recoveries += 1
         self.lost |= ~finite
         accept = finite & in_range & ~stuck & ~((self.y_jump > 0)
@@ -450,12 +447,11 @@ class Controller:
         self.law_saturated = False
         T_law = self.torque(z, meas, ref)
         T = saturate(T_law, self.torque_limit)
+        # the law's torque not applied (or, when held, Lee-Khalil's T^s saturated)
         if (self.law_torque and self.torque_limit is not None
-                and np.any(np.abs(T_law) > self.torque_limit)):
-            meas.frozen = True            # the law's torque was not applied
-            self.hold_run = self.saturation_hold
-        elif self.saturation_hold > 0 and self.law_saturated:
-            meas.frozen = True            # T^s: the same, when held
+                and np.any(np.abs(T_law) > self.torque_limit)) or (
+                self.saturation_hold > 0 and self.law_saturated):
+            meas.frozen = True
             self.hold_run = self.saturation_hold
         elif self.hold_run > 0:
             meas.frozen = True            # settling after a clip

@@ -106,7 +106,6 @@ def guard_params(exp, model):
     t = np.linspace(0.0, exp.duration, 2001)
     q_d = make_trajectory(exp.trajectory, model.n).evaluate(t)[0]
     sensor = exp.make_sensor()
-    ctrl = exp.make_controller(model)          # its kp, kv per joint (saturation_hold)
     stuck = STUCK_LSB * sensor.lsb if sensor.kind == "quantize" else STUCK_GATE
     stuck = exp.params.get("y_stuck", stuck)   # the experiment's own (model-based gains: y_jump/10)
     return {"y_min": (q_d.min(axis=0) - RANGE_MARGIN).tolist(),
@@ -114,7 +113,13 @@ def guard_params(exp, model):
             "y_jump": JUMP_GATE, "y_stuck": stuck,
             "reinit_after": int(math.ceil(REINIT_SECONDS / exp.Ts)),
             **({"gate_chi2": CHI2_GATE} if exp.controller == "ekf" else
-               {"saturation_hold": saturation_hold(ctrl.kp, ctrl.kv, exp.Ts)})}
+               {"saturation_hold": _hold(exp, model)})}
+
+
+def _hold(exp, model) -> int:
+    """saturation_hold of Lee-Khalil or Craig from the controller's own kp, kv per joint."""
+    ctrl = exp.make_controller(model)
+    return saturation_hold(ctrl.kp, ctrl.kv, exp.Ts)
 
 
 def campaign_experiment(robot: str, controller: str):
