@@ -480,7 +480,7 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
             ops->follow_reference(ctx, &in, z, i, yhat[i]);
             g->stuck[i] = 1;
         }
-        {
+        if (g->stuck[i] || g->lost[i]) {      /* the usual joint has neither: one test */
             /* a reading live again restarts the joint from it, even beyond the jump gate (the
              * arm may have drifted that far while the joint was blind), once it is consistent:
              * finite, in range, within y_jump of the previous sample (one garbage word is not
