@@ -2,7 +2,7 @@
  * Eqs. (13)-(17) (included by pa_control_impl.h after pa_step.h). z = [q_hat, qd_hat, theta_hat]. */
 
 /* (q, qdot) of the laws: q_hat, or the (gated) measurement with position_measured */
-static const pa_real *craig_position(const PA_FN(craig_config) *cfg, const pa_inputs *in,
+static PA_HOT const pa_real *craig_position(const PA_FN(craig_config) *cfg, const pa_inputs *in,
                                      const pa_real z[])
 {
     return cfg->position_measured ? in->y : z;
@@ -17,7 +17,7 @@ static void servo_acceleration(const pa_real kp[], const pa_real kv[], const pa_
         v[i] = in->qdd_d[i] + kv[i] * (in->qd_d[i] - qd[i]) + kp[i] * (in->q_d[i] - q[i]);
 }
 
-static void craig_torque(const void *vc, pa_inputs *in, const pa_real z[], pa_real T[])
+static PA_HOT void craig_torque(const void *vc, pa_inputs *in, const pa_real z[], pa_real T[])
 {
     const PA_FN(craig_config) *cfg = &((const PA_FN(craig) *)vc)->cfg;
     const pa_real *q = craig_position(cfg, in, z), *qd = z + PA_N, *theta = z + 2 * PA_N;
@@ -29,7 +29,7 @@ static void craig_torque(const void *vc, pa_inputs *in, const pa_real z[], pa_re
 /* The observer's input u of Eq. (17): v = qdd* of Eq. (14), or for a rejected joint the
  * model's acceleration under the applied torque T (instead of assuming v is achieved: they
  * differ under saturation). */
-static int craig_input(const PA_FN(craig_config) *cfg, const pa_inputs *in, const pa_real T[],
+static PA_HOT int craig_input(const PA_FN(craig_config) *cfg, const pa_inputs *in, const pa_real T[],
                        const pa_real z[], pa_real u[])
 {
     const pa_real *q = craig_position(cfg, in, z), *qd = z + PA_N, *theta = z + 2 * PA_N;
@@ -46,7 +46,7 @@ static int craig_input(const PA_FN(craig_config) *cfg, const pa_inputs *in, cons
 
 /* theta' of Eq. (15) at the observer's estimates with the acceleration estimate qdd (zero when
  * frozen). */
-static int craig_adaptation(const PA_FN(craig_config) *cfg, const pa_inputs *in,
+static PA_HOT int craig_adaptation(const PA_FN(craig_config) *cfg, const pa_inputs *in,
                             const pa_real z[], const pa_real qdd[], pa_real dtheta[])
 {
     const pa_real *q = craig_position(cfg, in, z), *qd = z + PA_N, *theta = z + 2 * PA_N;
@@ -64,7 +64,7 @@ static int craig_adaptation(const PA_FN(craig_config) *cfg, const pa_inputs *in,
 
 /* Eq. (17): q_hat' = qd_hat + K1 (y - q_hat), qd_hat' = u + K2 (y - q_hat) (a rejected joint:
  * u alone); Eq. (15) with qdd = qd_hat', "a copy of the qdot_hat' term". */
-static int craig_deriv(const void *vc, const pa_inputs *in, const pa_real T[],
+static PA_HOT int craig_deriv(const void *vc, const pa_inputs *in, const pa_real T[],
                        const pa_real z[], pa_real dz[])
 {
     const PA_FN(craig_config) *cfg = &((const PA_FN(craig) *)vc)->cfg;
@@ -86,7 +86,7 @@ static int craig_deriv(const void *vc, const pa_inputs *in, const pa_real T[],
  * the K2 innovation of a new sample at full size, where the observer absorbs most of it within
  * the period (with 12-bit noise on a SCARA, that made the estimates drift until M lost
  * definiteness). */
-static int craig_discrete(const void *vc, const pa_inputs *in, const pa_real T[],
+static PA_HOT int craig_discrete(const void *vc, const pa_inputs *in, const pa_real T[],
                           const pa_real z[], pa_real out[])
 {
     const PA_FN(craig) *c = (const PA_FN(craig) *)vc;
@@ -105,7 +105,7 @@ static int craig_discrete(const void *vc, const pa_inputs *in, const pa_real T[]
     return 0;
 }
 
-static void craig_predict(const void *vc, const pa_inputs *in, const pa_real z[], pa_real yhat[])
+static PA_HOT void craig_predict(const void *vc, const pa_inputs *in, const pa_real z[], pa_real yhat[])
 {
     (void)vc; (void)in;
     memcpy(yhat, z, sizeof(pa_real) * PA_N);                   /* q_hat */
@@ -136,7 +136,7 @@ static void craig_restart(const void *vc, const pa_inputs *in, pa_real z[], cons
     memcpy(z + 2 * PA_N, theta, sizeof(pa_real) * PA_P);
 }
 
-static void craig_update(const void *vc, pa_real z[])
+static PA_HOT void craig_update(const void *vc, pa_real z[])
 {
     const PA_FN(craig_config) *cfg = &((const PA_FN(craig) *)vc)->cfg;
     int j;
@@ -189,8 +189,8 @@ int PA_FN(craig_reset)(PA_FN(craig) *c, const pa_real y0[])
     return PA_OK;
 }
 
-int PA_FN(craig_step)(PA_FN(craig) *c, const pa_real y[], const pa_real q_d[],
-                      const pa_real qd_d[], const pa_real qdd_d[], pa_real tau[])
+PA_STEP_FN int PA_FN(craig_step)(PA_FN(craig) *c, const pa_real y[], const pa_real q_d[],
+                                 const pa_real qd_d[], const pa_real qdd_d[], pa_real tau[])
 {
     const pa_common cm = PA_COMMON_HELD(&c->cfg);
     c->steps++;

@@ -2,7 +2,7 @@
  * (included by pa_control_impl.h after pa_step.h and pa_craig.h).
  * z = [x_hat = (q, qd, theta), P (row-major NX x NX)]. */
 
-static void ekf_torque(const void *vc, pa_inputs *in, const pa_real z[], pa_real T[])
+static PA_HOT void ekf_torque(const void *vc, pa_inputs *in, const pa_real z[], pa_real T[])
 {
     const PA_FN(ekf_config) *cfg = &((const PA_FN(ekf) *)vc)->cfg;
     const pa_real *q = z, *qd = z + PA_N, *theta = z + 2 * PA_N;
@@ -37,7 +37,7 @@ static void mirror_upper(pa_real P[])
  * upper triangle of dP = F P + (F P)^T - P H^T R^-1 H P + Gw Q Gw^T is computed in O(N NX^2)
  * instead of O(NX^3) and mirrored. A rejected measurement row carries no information:
  * R^-1 = 0 there. */
-static int ekf_deriv(const void *vc, const pa_inputs *in, const pa_real T[], const pa_real z[],
+static PA_HOT int ekf_deriv(const void *vc, const pa_inputs *in, const pa_real T[], const pa_real z[],
                      pa_real dz[])
 {
     const PA_FN(ekf_config) *cfg = &((const PA_FN(ekf) *)vc)->cfg;
@@ -102,7 +102,7 @@ static int ekf_deriv(const void *vc, const pa_inputs *in, const pa_real T[], con
  * N dense rows Fa P+ and zero rows for theta, and F P+ F^T is zero outside the (q, qd) blocks,
  * so one product Fa P+ (N NX^2) and Fa P+ Fa^T (N^2 NX) carry all of it. Only the upper
  * triangle is formed (every read below the row being written is of P+), then mirrored. */
-static int ekf_discrete(const void *vc, const pa_inputs *in, const pa_real T[],
+static PA_HOT int ekf_discrete(const void *vc, const pa_inputs *in, const pa_real T[],
                         const pa_real z[], pa_real out[])
 {
     const PA_FN(ekf_config) *cfg = &((const PA_FN(ekf) *)vc)->cfg;
@@ -180,7 +180,7 @@ static int ekf_discrete(const void *vc, const pa_inputs *in, const pa_real T[],
 
 /* Innovation gate on the accepted rows: nu^T S^-1 nu <= gate_chi2 with nu = y - q_hat and
  * S = P_qq + R / Ts (R is an intensity; R / Ts the per-sample variance). 1: accept. */
-static int ekf_gate(const void *vc, const pa_real z[], const pa_real y[], const pa_real yhat[],
+static PA_HOT int ekf_gate(const void *vc, const pa_real z[], const pa_real y[], const pa_real yhat[],
                     const int accept[])
 {
     const PA_FN(ekf_config) *cfg = &((const PA_FN(ekf) *)vc)->cfg;
@@ -243,7 +243,7 @@ static void ekf_restart(const void *vc, const pa_inputs *in, pa_real z[], const 
 
 /* P <- (P + P^T) / 2; theta_hat clipped to [lower, upper] (a projection of the estimate onto
  * the bounds, as Lee-Khalil's and Craig's laws keep theirs inside). */
-static void ekf_update(const void *vc, pa_real z[])
+static PA_HOT void ekf_update(const void *vc, pa_real z[])
 {
     const PA_FN(ekf_config) *cfg = &((const PA_FN(ekf) *)vc)->cfg;
     pa_real *P = z + PA_NX;
@@ -311,8 +311,8 @@ int PA_FN(ekf_reset)(PA_FN(ekf) *c, const pa_real y0[])
     return PA_OK;
 }
 
-int PA_FN(ekf_step)(PA_FN(ekf) *c, const pa_real y[], const pa_real q_d[], const pa_real qd_d[],
-                    const pa_real qdd_d[], pa_real tau[])
+PA_STEP_FN int PA_FN(ekf_step)(PA_FN(ekf) *c, const pa_real y[], const pa_real q_d[],
+                               const pa_real qd_d[], const pa_real qdd_d[], pa_real tau[])
 {
     const pa_common cm = PA_COMMON(&c->cfg);
     pa_real L[PA_NX * PA_NX];

@@ -10,7 +10,7 @@
 /* Eq. (9) with the observer's estimates into law: T^s, the regressor product that Eq. (10)
  * uses and the model of Eq. (12) at q_hat; returns 1 if T^s saturated. Both products of Y(q_hat, qdot_r, qd_d, qdd_d), M
  * and h come from one kernel (one evaluation of sin/cos and the kinematics at q_hat). */
-static int lk_law(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_real z[],
+static PA_HOT int lk_law(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_real z[],
                   pa_real law[])
 {
     const pa_real *e = z, *edot = z + PA_N, *theta = z + 2 * PA_N;
@@ -39,7 +39,7 @@ static int lk_law(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_rea
 /* theta' of Eq. (10) (projected; zero when frozen) into dtheta, and the observer's input
  * u = qdd_hat - qdd_d of Eq. (12): the estimated forward dynamics M^-1 (T^s - h) under T^s of
  * Eq. (9) at the observer's own state (not the held torque: in sampled mode they differ). */
-static int lk_rates(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_real z[],
+static PA_HOT int lk_rates(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_real z[],
                     pa_real dtheta[], pa_real u[])
 {
     const pa_real *theta = z + 2 * PA_N;
@@ -67,7 +67,7 @@ static int lk_rates(const PA_FN(lk_config) *cfg, const pa_inputs *in, const pa_r
 }
 
 /* Eqs. (10)-(12): x1_hat' = x2_hat + g1 (x1 - x1_hat), x2_hat' = g2 (x1 - x1_hat) + u. */
-static int lk_deriv(const void *vc, const pa_inputs *in, const pa_real T[], const pa_real z[],
+static PA_HOT int lk_deriv(const void *vc, const pa_inputs *in, const pa_real T[], const pa_real z[],
                     pa_real dz[])
 {
     const PA_FN(lk) *c = (const PA_FN(lk) *)vc;
@@ -86,7 +86,7 @@ static int lk_deriv(const void *vc, const pa_inputs *in, const pa_real T[], cons
 /* PA_INTEGRATOR_DISCRETE: the observer of Eqs. (11)-(12) advanced exactly with x1 and u held (a
  * rejected joint's x1 is its prediction: it keeps following the reference with its error),
  * theta by one Euler step of Eq. (10). */
-static int lk_discrete(const void *vc, const pa_inputs *in, const pa_real T[],
+static PA_HOT int lk_discrete(const void *vc, const pa_inputs *in, const pa_real T[],
                        const pa_real z[], pa_real out[])
 {
     const PA_FN(lk) *c = (const PA_FN(lk) *)vc;
@@ -102,14 +102,14 @@ static int lk_discrete(const void *vc, const pa_inputs *in, const pa_real T[],
 
 /* Eq. (9); T^s and Y^T (edot + lambda e) are left in in->law for the step's first evaluation
  * at z; in->law_saturated says whether T^s saturated. */
-static void lk_torque(const void *vc, pa_inputs *in, const pa_real z[], pa_real T[])
+static PA_HOT void lk_torque(const void *vc, pa_inputs *in, const pa_real z[], pa_real T[])
 {
     in->law_saturated = lk_law(&((const PA_FN(lk) *)vc)->cfg, in, z, in->law);
     memcpy(T, in->law, sizeof(pa_real) * PA_N);
     in->law_at = z;
 }
 
-static void lk_predict(const void *vc, const pa_inputs *in, const pa_real z[], pa_real yhat[])
+static PA_HOT void lk_predict(const void *vc, const pa_inputs *in, const pa_real z[], pa_real yhat[])
 {
     int i;
     (void)vc;
@@ -144,7 +144,7 @@ static void lk_restart(const void *vc, const pa_inputs *in, pa_real z[], const p
 
 /* Eq. (10) keeps theta_hat in [a - delta, b + delta] in continuous time; the clip keeps the
  * sampled-data step inside it too. */
-static void lk_update(const void *vc, pa_real z[])
+static PA_HOT void lk_update(const void *vc, pa_real z[])
 {
     const PA_FN(lk_config) *cfg = &((const PA_FN(lk) *)vc)->cfg;
     int j;
@@ -201,8 +201,8 @@ int PA_FN(lk_reset)(PA_FN(lk) *c, const pa_real y0[], const pa_real q_d0[])
     return PA_OK;
 }
 
-int PA_FN(lk_step)(PA_FN(lk) *c, const pa_real y[], const pa_real q_d[], const pa_real qd_d[],
-                   const pa_real qdd_d[], pa_real tau[])
+PA_STEP_FN int PA_FN(lk_step)(PA_FN(lk) *c, const pa_real y[], const pa_real q_d[],
+                              const pa_real qd_d[], const pa_real qdd_d[], pa_real tau[])
 {
     const pa_common cm = PA_COMMON_HELD(&c->cfg);
     c->steps++;

@@ -60,6 +60,22 @@
  * heap, no recursion, no VLAs; every loop is bounded by PA_N, PA_P or PA_NX.
  */
 
+/* One function per controller step. The machinery calls a controller through its pa_ops table;
+ * with GCC or Clang, PA_STEP_FN (on the *_step functions) inlines everything a step calls in
+ * this translation unit (guarded_step, advance, rk4) and PA_HOT (on the callbacks of the normal
+ * path and their helpers) lets the table's constant function pointers be inlined as well, so
+ * the small loops unroll in place. rk4 and guarded_step have one call site of each callback, so
+ * each is inlined once. Measured by callgrind: 21-25 % fewer instructions in the Lee-Khalil and
+ * Craig steps of planar2 and Carleton, 4-10 % in their EKF, 1-7 % on the UR5 and the Panda.
+ * The model kernels are in <name>_model.c and stay calls; semantics unchanged. */
+#if defined(__GNUC__)
+#define PA_STEP_FN __attribute__((flatten))
+#define PA_HOT inline __attribute__((always_inline))
+#else
+#define PA_STEP_FN
+#define PA_HOT inline
+#endif
+
 #define PA_LK_NZ (2 * PA_N + PA_P)
 #define PA_CR_NZ (2 * PA_N + PA_P)
 #define PA_EKF_NZ (PA_NX + PA_NX * PA_NX)
@@ -208,7 +224,8 @@ static int positive_definite(const pa_real A[], pa_real work[])
     return 1;
 }
 
-/* Classical RK4 step of length h for a state of size n <= PA_EKF_NZ; -1 if a stage fails. */
+/* Classical RK4 step of length h for a state of size n <= PA_EKF_NZ; -1 if a stage fails.
+ * One call site of f for the four stages (so that an inlined f is inlined once). */
 static int rk4(pa_deriv_fn f, const void *ctx, const pa_inputs *in, const pa_real T[],
                const pa_real z[], int n, int theta_at, pa_real h, pa_real out[])
 {
@@ -216,18 +233,15 @@ static int rk4(pa_deriv_fn f, const void *ctx, const pa_inputs *in, const pa_rea
     int i, s;
     const pa_real half = PA_R(0.5) * h;
     (void)theta_at;
-    if (f(ctx, in, T, z, k) != 0) return -1;                           /* k1 */
-    for (i = 0; i < n; ++i) { acc[i] = k[i]; tmp[i] = z[i] + half * k[i]; }
-    for (s = 0; s < 2; ++s) {                                         /* k2, k3 */
-        PA_PROJECT_PHYSICAL(tmp + theta_at);   /* the stages' model is a physical robot too */
-        if (f(ctx, in, T, tmp, k) != 0) return -1;
+    for (s = 0; s < 4; ++s) {                                         /* k1 .. k4 */
+        if (s > 0) PA_PROJECT_PHYSICAL(tmp + theta_at);   /* the stages' model is physical too */
+        if (f(ctx, in, T, s == 0 ? z : tmp, k) != 0) return -1;
+        if (s == 3) break;
         for (i = 0; i < n; ++i) {
-            acc[i] += PA_R(2.0) * k[i];
-            tmp[i] = z[i] + (s == 0 ? half : h) * k[i];
+            acc[i] = s == 0 ? k[i] : acc[i] + PA_R(2.0) * k[i];
+            tmp[i] = z[i] + (s < 2 ? half : h) * k[i];              /* the next stage's state */
         }
     }
-    PA_PROJECT_PHYSICAL(tmp + theta_at);
-    if (f(ctx, in, T, tmp, k) != 0) return -1;                         /* k4 */
     for (i = 0; i < n; ++i) out[i] = z[i] + (h / PA_R(6.0)) * (acc[i] + k[i]);
     return all_finite(out, n) ? 0 : -1;
 }
@@ -438,7 +452,7 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
     pa_inputs in;
     pa_real yuse[PA_N], yhat[PA_N], znew[PA_EKF_NZ], theta_start[PA_P], law[PA_LAW_SIZE];
     int accept[PA_N], unchanged[PA_N];
-    int i, rejected = 0, ok;
+    int i, rejected = 0, ok, attempt;
     in.y = yuse; in.q_d = q_d; in.qd_d = qd_d; in.qdd_d = qdd_d;
     in.accept = accept; in.frozen = 0;
     in.law_at = 0; in.law = law; in.law_saturated = 0;
@@ -550,22 +564,21 @@ static int guarded_step(const void *ctx, const pa_ops *ops, const pa_common *cm,
     ok = all_finite(tau, PA_N);
     if (!ok) hold_torque(cm, g, tau);
     memcpy(theta_start, z + ops->theta_at, sizeof theta_start);
-    if (ok && advance(ops, ctx, cm, &in, tau, z, znew) == 0
-        && consistent(ctx, ops, cm, &in, znew, y)) {
-        ops->update(ctx, znew);                                  /* 4. normal step */
-        memcpy(z, znew, sizeof(pa_real) * (size_t)ops->nz);
-        if (!rejected) memcpy(g->theta_good, theta_start, sizeof theta_start);
-        g->fail_run = 0;
-        return rejected ? PA_WARN_OUTLIER : PA_OK;
-    }
-    (*errors)++;
-    g->fail_run++;
-    in.frozen = 1;                                               /* retry, adaptation frozen */
-    if (ok && advance(ops, ctx, cm, &in, tau, z, znew) == 0
-        && consistent(ctx, ops, cm, &in, znew, y)) {
-        ops->update(ctx, znew);
-        memcpy(z, znew, sizeof(pa_real) * (size_t)ops->nz);
-        return PA_ERR_STATE;
+    for (attempt = 0; attempt < 2; ++attempt) {   /* 4. the step; once more, adaptation frozen */
+        if (ok && advance(ops, ctx, cm, &in, tau, z, znew) == 0
+            && consistent(ctx, ops, cm, &in, znew, y)) {
+            ops->update(ctx, znew);
+            memcpy(z, znew, sizeof(pa_real) * (size_t)ops->nz);
+            if (attempt > 0) return PA_ERR_STATE;
+            if (!rejected) memcpy(g->theta_good, theta_start, sizeof theta_start);
+            g->fail_run = 0;
+            return rejected ? PA_WARN_OUTLIER : PA_OK;                 /* a normal step */
+        }
+        if (attempt == 0) {
+            (*errors)++;
+            g->fail_run++;
+            in.frozen = 1;
+        }
     }
     if (g->fail_run > (unsigned long)cm->reinit_after) memcpy(g->theta_good, cm->theta0,
                                                               sizeof g->theta_good);

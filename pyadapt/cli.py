@@ -96,10 +96,15 @@ def cmd_bench(args) -> int:
             raise ExperimentError("--against", None, str(exc)) from None
         print(dumps_against(result) if args.json else format_against(result))
         return 0
+    if not args.baseline:
+        for flag, given in (("--controller", args.controller),
+                            ("--integrator", args.integrator != INTEGRATORS[0])):
+            if given:
+                raise ExperimentError(flag, None, "used only with --baseline")
     if args.baseline:
         from pyadapt.paths import REPO_ROOT
-        from pyadapt.studies.baseline import BaselineUnavailable, ROBOTS, format_baseline, \
-            run_baseline
+        from pyadapt.studies.baseline import BaselineUnavailable, CONTROLLERS, ROBOTS, \
+            format_baseline, run_baseline
         robots = tuple(args.robot or ROBOTS)
         for robot in robots:
             if not (REPO_ROOT / "generated" / robot / f"{robot}_control.h").is_file():
@@ -107,6 +112,8 @@ def cmd_bench(args) -> int:
                                       f"checkout's generated robots (generated/<name>/)")
         try:
             result = run_baseline(args.baseline, robots=robots,
+                                  controllers=tuple(args.controller or CONTROLLERS),
+                                  integrator=args.integrator,
                                   progress=not (args.no_progress or args.json))
         except BaselineUnavailable as exc:
             raise ExperimentError("--baseline", None, str(exc)) from None
@@ -256,6 +263,10 @@ def main(argv=None) -> int:
                    help="Lee-Khalil's and Craig's steps of this checkout against those of git "
                         "commit REV, built alike and run alternately (--robot: generated robots, "
                         "default ur5 and panda)")
+    b.add_argument("--controller", action="append", choices=["lee-khalil", "craig", "ekf"],
+                   help="with --baseline: the controller(s) (default: lee-khalil and craig)")
+    b.add_argument("--integrator", choices=INTEGRATORS, default=INTEGRATORS[0],
+                   help="with --baseline: the controllers' integrator (default: rk4)")
     b.add_argument("--march", metavar="CPU", help="also time the steps built with -march=CPU "
                    "(e.g. x86-64-v3: AVX2 + FMA), side by side with the default build")
     b.add_argument("--no-progress", action="store_true", help="no progress bars")

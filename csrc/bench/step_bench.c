@@ -5,6 +5,7 @@
  * Built per robot and controller with
  *   -DCONTROL_HEADER='"<name>_control.h"' -DDEFAULTS_HEADER='"<name>_defaults.h"'
  *   -DROBOT_PREFIX=<name> -DSTEP_PREFIX=<name>_<lk|craig|ekf> [-DRESET_WITH_REFERENCE (lk)]
+ *   [-DSTEP_INTEGRATOR=PA_INTEGRATOR_DISCRETE (the config's integrator; default its own)]
  * and linked with lib<name>_pyadapt.a. Usage: step_bench STEPS. The controller starts from
  * <name>_<ctrl>_default_config() at the default reference's centre; the reference is a sine
  * per joint about that centre (a fifth of the default amplitude, 0.5 + 0.1 i rad/s), the
@@ -45,6 +46,9 @@ int main(int argc, char **argv)
     n = (int)(sizeof cfg.kp / sizeof cfg.kp[0]);
     if (n > MAXJ) return 2;
     STEP(_default_config)(&cfg);
+#ifdef STEP_INTEGRATOR
+    cfg.integrator = STEP_INTEGRATOR;
+#endif
     CAT(ROBOT_PREFIX, _default_reference)(centre, amplitude);
     ref = malloc(sizeof(double) * 4 * (size_t)n * (size_t)steps);  /* q_d, qd_d, qdd_d, y */
     if (ref == 0 || STEP(_init)(&c, &cfg) != 0) return 1;

@@ -62,17 +62,20 @@ def export_tree(rev: str, robots, dest: Path) -> Path:
     return dest
 
 
-def build_step(root: Path, robot: str, controller: str, out: Path) -> Path:
-    """The step_bench program of one robot and controller against the tree at root."""
+def build_step(root: Path, robot: str, controller: str, out: Path,
+               integrator: str = "rk4") -> Path:
+    """The step_bench program of one robot, controller and integrator against the tree at
+    root."""
     lib = out / f"lib_{robot}"
     if not (lib / f"lib{robot}_pyadapt.a").is_file():
         _run(["make", "-s", "-C", str(root / "generated" / robot), "CFLAGS=-O3",
               f"CSRC={root / 'csrc'}", f"BUILD={lib}"])
     kind = KINDS[controller]
-    exe = out / f"step_{robot}_{kind}"
+    exe = out / f"step_{robot}_{kind}_{integrator}"
     _run(["gcc", "-std=c99", "-O3", f"-I{root / 'generated' / robot}", f"-I{root / 'csrc'}",
           f"-DCONTROL_HEADER=\"{robot}_control.h\"", f"-DDEFAULTS_HEADER=\"{robot}_defaults.h\"",
           f"-DROBOT_PREFIX={robot}", f"-DSTEP_PREFIX={robot}_{kind}",
+          f"-DSTEP_INTEGRATOR=PA_INTEGRATOR_{integrator.upper()}",
           *(["-DRESET_WITH_REFERENCE"] if kind == "lk" else []), str(DRIVER),
           str(lib / f"lib{robot}_pyadapt.a"), "-lm", "-o", str(exe)])
     return exe
@@ -97,8 +100,8 @@ def instructions(exe: Path, robot: str, controller: str, out: Path):
     return int(found.group(1)) / steps
 
 
-def run_baseline(rev: str, robots=ROBOTS, controllers=CONTROLLERS, repeats: int = 7,
-                 progress: bool = True) -> dict:
+def run_baseline(rev: str, robots=ROBOTS, controllers=CONTROLLERS, integrator: str = "rk4",
+                 repeats: int = 7, progress: bool = True) -> dict:
     with tempfile.TemporaryDirectory(prefix="pyadapt_baseline_") as tmp:
         tmp = Path(tmp)
         old_root = export_tree(rev, robots, tmp / "baseline")
@@ -108,8 +111,9 @@ def run_baseline(rev: str, robots=ROBOTS, controllers=CONTROLLERS, repeats: int 
             jobs = tqdm(jobs, desc=f"steps vs {rev}", unit="step")
         rows = []
         for robot, ctrl in jobs:
-            exes = {"baseline": build_step(old_root, robot, ctrl, tmp / "baseline_build"),
-                    "now": build_step(REPO_ROOT, robot, ctrl, tmp / "now_build")}
+            exes = {"baseline": build_step(old_root, robot, ctrl, tmp / "baseline_build",
+                                           integrator),
+                    "now": build_step(REPO_ROOT, robot, ctrl, tmp / "now_build", integrator)}
             times = {k: [] for k in exes}
             runs = {}
             for _ in range(repeats):                  # alternate: drift hits both alike
@@ -119,7 +123,8 @@ def run_baseline(rev: str, robots=ROBOTS, controllers=CONTROLLERS, repeats: int 
                     runs[key] = (status, checksum)
             med = {k: statistics.median(v) for k, v in times.items()}
             ins = {k: instructions(exe, robot, ctrl, tmp / f"{k}.cg") for k, exe in exes.items()}
-            rows.append({"robot": robot, "controller": ctrl, "steps": STEPS[ctrl],
+            rows.append({"robot": robot, "controller": ctrl, "integrator": integrator,
+                         "steps": STEPS[ctrl],
                          "repeats": repeats,
                          **{f"{k}_us_median": med[k] for k in exes},
                          **{f"{k}_us_spread": [min(v), max(v)] for k, v in times.items()},
@@ -133,9 +138,11 @@ def run_baseline(rev: str, robots=ROBOTS, controllers=CONTROLLERS, repeats: int 
 
 
 def format_baseline(result: dict) -> str:
+    w = max([7] + [len(r["robot"]) for r in result["rows"]])
     lines = [f"controller steps, this checkout against {result['baseline']} (alternating runs; "
              f"us per step, median [min-max])",
-             f"{'robot':7} {'controller':11} {'baseline':>22} {'now':>22} {'now/baseline':>12} "
+             f"{'robot':{w}} {'controller':11} {'integrator':10} {'baseline':>22} {'now':>22} "
+             f"{'now/baseline':>12} "
              f"{'same torques':>12} {'instructions baseline':>21} {'now':>8} {'ratio':>6}"]
     for r in result["rows"]:
         cell = {k: f"{r[f'{k}_us_median']:.3f} [{r[f'{k}_us_spread'][0]:.2f}-"
@@ -143,6 +150,7 @@ def format_baseline(result: dict) -> str:
         ins = (f" {r['baseline_instructions']:21.0f} {r['now_instructions']:8.0f} "
                f"{r['instruction_ratio']:6.3f}" if r["instruction_ratio"] is not None
                else "  (no valgrind)")
-        lines.append(f"{r['robot']:7} {r['controller']:11} {cell['baseline']:>22} "
+        lines.append(f"{r['robot']:{w}} {r['controller']:11} {r['integrator']:10} "
+                     f"{cell['baseline']:>22} "
                      f"{cell['now']:>22} {r['ratio']:12.3f} {str(r['same_torques']):>12}{ins}")
     return "\n".join(lines)

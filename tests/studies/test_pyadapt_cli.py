@@ -236,8 +236,9 @@ def test_bench_runs_a_spec_outside_the_checkout(tmp_path):
 def test_bench_baseline_times_a_commit_s_steps_beside_the_checkout_s():
     """`pyadapt bench --baseline REV`: the commit's csrc/ and generated/<robot>/ built beside the
     checkout's, the same driver, alternating runs; HEAD against the checkout (planar2): every
-    step returns PA_OK in both, and the ratio of the medians is a ratio of positive times. A
-    revision that is not a commit or a robot without generated code: exit 2 naming the flag."""
+    step returns PA_OK in both, and the ratio of the medians is a ratio of positive times; with
+    --controller and --integrator any step. A revision that is not a commit, a robot without
+    generated code, or --controller/--integrator without --baseline: exit 2 naming the flag."""
     from pyadapt.studies.baseline import run_baseline
 
     result = run_baseline("HEAD", robots=("planar2",), repeats=2, progress=False)
@@ -253,6 +254,14 @@ def test_bench_baseline_times_a_commit_s_steps_beside_the_checkout_s():
             assert r["baseline_instructions"] > 100 and r["now_instructions"] > 100
             assert r["instruction_ratio"] == pytest.approx(
                 r["now_instructions"] / r["baseline_instructions"])
+    # any controller and integrator: the discrete EKF, the same torques as HEAD's
+    (row,) = run_baseline("HEAD", robots=("planar2",), controllers=("ekf",),
+                          integrator="discrete", repeats=1, progress=False)["rows"]
+    assert (row["controller"], row["integrator"], row["statuses"]) == (
+        "ekf", "discrete", {"baseline": 0, "now": 0})
+    for flag in (("--integrator", "discrete"), ("--controller", "ekf")):
+        proc = run("bench", *flag, "--steps", "1000")
+        assert proc.returncode == 2 and flag[0] in proc.stderr and proc.stdout == ""
     proc = run("bench", "--baseline", "no-such-revision", "--robot", "planar2")
     assert proc.returncode == 2 and "--baseline" in proc.stderr and proc.stdout == ""
     proc = run("bench", "--baseline", "HEAD", "--robot", "no_such_robot")
