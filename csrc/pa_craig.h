@@ -56,7 +56,7 @@ static PA_HOT int craig_adaptation(const PA_FN(craig_config) *cfg, const pa_inpu
         E1[i] = (in->qd_d[i] - qd[i]) + cfg->psi[i] * (in->q_d[i] - q[i]);
     /* Y(q, qd, qdd)^T M^-1 E1 in one kernel; NaN when M is not positive definite */
     PA_REGRESSOR_TRANSPOSE_MINV(q, qd, qdd, theta, E1, ytw);
-    if (!all_finite(ytw, PA_P)) return -1;
+    if (!computed_finite(ytw, PA_P)) return -1;
     for (j = 0; j < PA_P; ++j)                                 /* Eq. (15) */
         dtheta[j] = in->frozen ? PA_R(0.0) : cfg->gamma[j] * ytw[j];
     return 0;

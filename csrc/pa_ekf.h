@@ -272,7 +272,7 @@ static const pa_ops ekf_ops = {PA_EKF_NZ, 2 * PA_N, ekf_torque, ekf_deriv, ekf_d
 static int plausible_covariance(const pa_real P[])
 {
     int a;
-    if (!all_finite(P, PA_NX * PA_NX)) return 0;
+    if (!computed_finite(P, PA_NX * PA_NX)) return 0;
     for (a = 0; a < PA_NX; ++a)
         if (!(P[a * PA_NX + a] > 0)) return 0;
     return 1;

@@ -91,6 +91,27 @@ static int all_finite(const pa_real v[], int n)
     return 1;
 }
 
+/* all_finite for values a step computed itself (its new state, long products), without a
+ * branch per element: x - x is +0 for a finite x and NaN for an infinite or NaN one, and sums of
+ * zeros stay zero, so the sums are NaN exactly when some v[i] is not finite; the four partial
+ * sums vectorise. Not for the caller's inputs: inf - inf raises FE_INVALID (an infinite value
+ * computed here has already raised FE_OVERFLOW or FE_DIVBYZERO). Short vectors (n is a constant
+ * where this is inlined) keep the test per element, which is cheaper there. */
+static int computed_finite(const pa_real v[], int n)
+{
+    pa_real s0 = PA_R(0.0), s1 = PA_R(0.0), s2 = PA_R(0.0), s3 = PA_R(0.0);
+    int i = 0;
+    if (n < 8) return all_finite(v, n);
+    for (; i + 3 < n; i += 4) {
+        s0 += v[i] - v[i];
+        s1 += v[i + 1] - v[i + 1];
+        s2 += v[i + 2] - v[i + 2];
+        s3 += v[i + 3] - v[i + 3];
+    }
+    for (; i < n; ++i) s0 += v[i] - v[i];
+    return isfinite((s0 + s1) + (s2 + s3));
+}
+
 /* Component-wise saturation at +-limit; a limit <= 0 means none. Returns 1 if it clipped. */
 static int saturate(pa_real T[], const pa_real limit[])
 {
@@ -243,7 +264,7 @@ static int rk4(pa_deriv_fn f, const void *ctx, const pa_inputs *in, const pa_rea
         }
     }
     for (i = 0; i < n; ++i) out[i] = z[i] + (h / PA_R(6.0)) * (acc[i] + k[i]);
-    return all_finite(out, n) ? 0 : -1;
+    return computed_finite(out, n) ? 0 : -1;
 }
 
 /* One sample of the state: RK4 of the derivative, or the controller's discrete step. */
@@ -251,7 +272,7 @@ static int advance(const pa_ops *ops, const void *ctx, const pa_common *cm, cons
                    const pa_real T[], const pa_real z[], pa_real out[])
 {
     if (cm->integrator == PA_INTEGRATOR_DISCRETE)
-        return ops->discrete(ctx, in, T, z, out) == 0 && all_finite(out, ops->nz) ? 0 : -1;
+        return ops->discrete(ctx, in, T, z, out) == 0 && computed_finite(out, ops->nz) ? 0 : -1;
     return rk4(ops->derivative, ctx, in, T, z, ops->nz, ops->theta_at, cm->Ts, out);
 }
 

@@ -5,7 +5,7 @@
  * Built per robot and controller with
  *   -DCONTROL_HEADER='"<name>_control.h"' -DDEFAULTS_HEADER='"<name>_defaults.h"'
  *   -DROBOT_PREFIX=<name> -DSTEP_PREFIX=<name>_<lk|craig|ekf> [-DRESET_WITH_REFERENCE (lk)]
- *   [-DSTEP_INTEGRATOR=PA_INTEGRATOR_DISCRETE (the config's integrator; default its own)]
+ *   [-DSTEP_INTEGRATOR=PA_INTEGRATOR_DISCRETE (the config's integrator; default its own, RK4)]
  * and linked with lib<name>_pyadapt.a. Usage: step_bench STEPS. The controller starts from
  * <name>_<ctrl>_default_config() at the default reference's centre; the reference is a sine
  * per joint about that centre (a fifth of the default amplitude, 0.5 + 0.1 i rad/s), the

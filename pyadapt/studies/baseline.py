@@ -75,7 +75,9 @@ def build_step(root: Path, robot: str, controller: str, out: Path,
     _run(["gcc", "-std=c99", "-O3", f"-I{root / 'generated' / robot}", f"-I{root / 'csrc'}",
           f"-DCONTROL_HEADER=\"{robot}_control.h\"", f"-DDEFAULTS_HEADER=\"{robot}_defaults.h\"",
           f"-DROBOT_PREFIX={robot}", f"-DSTEP_PREFIX={robot}_{kind}",
-          f"-DSTEP_INTEGRATOR=PA_INTEGRATOR_{integrator.upper()}",
+          # the configs' own integrator is RK4 (commits before the field have no other)
+          *([f"-DSTEP_INTEGRATOR=PA_INTEGRATOR_{integrator.upper()}"]
+            if integrator != "rk4" else []),
           *(["-DRESET_WITH_REFERENCE"] if kind == "lk" else []), str(DRIVER),
           str(lib / f"lib{robot}_pyadapt.a"), "-lm", "-o", str(exe)])
     return exe
@@ -105,6 +107,9 @@ def run_baseline(rev: str, robots=ROBOTS, controllers=CONTROLLERS, integrator: s
     with tempfile.TemporaryDirectory(prefix="pyadapt_baseline_") as tmp:
         tmp = Path(tmp)
         old_root = export_tree(rev, robots, tmp / "baseline")
+        if integrator != "rk4" and not (old_root / "csrc" / "pa_integrator.h").is_file():
+            raise BaselineUnavailable(f"commit {rev} has no integrator field (no "
+                                      f"csrc/pa_integrator.h): its steps are RK4 only")
         jobs = [(r, c) for r in robots for c in controllers]
         if progress:
             from tqdm import tqdm
