@@ -61,18 +61,29 @@
  */
 
 /* One function per controller step. The machinery calls a controller through its pa_ops table;
- * with GCC or Clang, PA_STEP_FN (on the *_step functions) inlines everything a step calls in
- * this translation unit (guarded_step, advance, rk4) and PA_HOT (on the callbacks of the normal
- * path and their helpers) lets the table's constant function pointers be inlined as well, so
- * the small loops unroll in place. rk4 and guarded_step have one call site of each callback, so
- * each is inlined once. Measured by callgrind: 21-25 % fewer instructions in the Lee-Khalil and
- * Craig steps of planar2 and Carleton, 4-10 % in their EKF, 1-7 % on the UR5 and the Panda.
- * The model kernels are in <name>_model.c and stay calls; semantics unchanged. */
-#if defined(__GNUC__)
+ * where the compiler has the attributes (GCC, Clang), PA_STEP_FN (on the *_step functions)
+ * inlines everything a step calls in this translation unit (guarded_step, advance, rk4) and
+ * PA_HOT (on the callbacks of the normal path and their helpers) lets the table's constant
+ * function pointers be inlined as well, so the small loops unroll in place. rk4 and
+ * guarded_step have one call site of each callback, so each is inlined once. Measured by
+ * callgrind: 21-25 % fewer instructions in the Lee-Khalil and Craig steps of planar2 and
+ * Carleton, 4-10 % in their EKF, 1-4 % on the UR5 and the Panda. The model kernels are in
+ * <name>_model.c and stay calls; semantics unchanged. Either macro may be defined beforehand
+ * (e.g. empty, -DPA_STEP_FN=) to override it. */
+#if !defined(PA_STEP_FN) && defined(__has_attribute)
+#if __has_attribute(flatten)
 #define PA_STEP_FN __attribute__((flatten))
+#endif
+#endif
+#if !defined(PA_HOT) && defined(__has_attribute)
+#if __has_attribute(always_inline)
 #define PA_HOT inline __attribute__((always_inline))
-#else
+#endif
+#endif
+#ifndef PA_STEP_FN
 #define PA_STEP_FN
+#endif
+#ifndef PA_HOT
 #define PA_HOT inline
 #endif
 
@@ -92,11 +103,12 @@ static int all_finite(const pa_real v[], int n)
 }
 
 /* all_finite for values a step computed itself (its new state, long products), without a
- * branch per element: x - x is +0 for a finite x and NaN for an infinite or NaN one, and sums of
- * zeros stay zero, so the sums are NaN exactly when some v[i] is not finite; the four partial
- * sums vectorise. Not for the caller's inputs: inf - inf raises FE_INVALID (an infinite value
- * computed here has already raised FE_OVERFLOW or FE_DIVBYZERO). Short vectors (n is a constant
- * where this is inlined) keep the test per element, which is cheaper there. */
+ * branch per element: x - x is a zero for a finite x (-0 when rounding down) and NaN for an
+ * infinite or NaN one, and sums of zeros stay zero, so the sums are NaN exactly when some v[i]
+ * is not finite; the four partial sums vectorise. Not for the caller's inputs: inf - inf raises
+ * FE_INVALID, which the test per element does not (an infinite value computed here has already
+ * raised FE_OVERFLOW or FE_DIVBYZERO). Short vectors (n is a constant where this is inlined)
+ * keep the test per element, which is cheaper there. */
 static int computed_finite(const pa_real v[], int n)
 {
     pa_real s0 = PA_R(0.0), s1 = PA_R(0.0), s2 = PA_R(0.0), s3 = PA_R(0.0);

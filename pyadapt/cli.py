@@ -86,6 +86,11 @@ def cmd_bench(args) -> int:
         raise ExperimentError("--steps", None, f"at most {MAX_BENCH_STEPS} steps, got {args.steps}")
     if not args.python_seconds <= 1e5:
         raise ExperimentError("--python-seconds", None, f"at most 1e5 s, got {args.python_seconds}")
+    if not args.baseline:
+        for flag, given in (("--controller", args.controller),
+                            ("--integrator", args.integrator)):
+            if given is not None:
+                raise ExperimentError(flag, None, "used only with --baseline")
     if args.against:
         from pyadapt.native.pinbench import BenchUnavailable, against_pinocchio, format_against
         from pyadapt.native.pinbench import dumps as dumps_against
@@ -96,11 +101,6 @@ def cmd_bench(args) -> int:
             raise ExperimentError("--against", None, str(exc)) from None
         print(dumps_against(result) if args.json else format_against(result))
         return 0
-    if not args.baseline:
-        for flag, given in (("--controller", args.controller),
-                            ("--integrator", args.integrator != INTEGRATORS[0])):
-            if given:
-                raise ExperimentError(flag, None, "used only with --baseline")
     if args.baseline:
         from pyadapt.paths import REPO_ROOT
         from pyadapt.studies.baseline import BaselineUnavailable, CONTROLLERS, ROBOTS, \
@@ -112,8 +112,9 @@ def cmd_bench(args) -> int:
                                       f"checkout's generated robots (generated/<name>/)")
         try:
             result = run_baseline(args.baseline, robots=robots,
-                                  controllers=tuple(args.controller or CONTROLLERS),
-                                  integrator=args.integrator,
+                                  controllers=tuple(dict.fromkeys(args.controller
+                                                                  or CONTROLLERS)),
+                                  integrator=args.integrator or INTEGRATORS[0],
                                   progress=not (args.no_progress or args.json))
         except BaselineUnavailable as exc:
             raise ExperimentError("--baseline", None, str(exc)) from None
@@ -260,12 +261,13 @@ def main(argv=None) -> int:
                    help="the serial robots instead: Panda build time, UR5/Panda step times "
                         "(experiment files), UR5 inverse dynamics vs Pinocchio rnea")
     b.add_argument("--baseline", metavar="REV",
-                   help="Lee-Khalil's and Craig's steps of this checkout against those of git "
-                        "commit REV, built alike and run alternately (--robot: generated robots, "
-                        "default ur5 and panda)")
+                   help="controller steps of this checkout against those of git commit REV, "
+                        "built alike and run alternately (--robot: generated robots, default "
+                        "ur5 and panda; --controller, default lee-khalil and craig; "
+                        "--integrator)")
     b.add_argument("--controller", action="append", choices=["lee-khalil", "craig", "ekf"],
                    help="with --baseline: the controller(s) (default: lee-khalil and craig)")
-    b.add_argument("--integrator", choices=INTEGRATORS, default=INTEGRATORS[0],
+    b.add_argument("--integrator", choices=INTEGRATORS,
                    help="with --baseline: the controllers' integrator (default: rk4)")
     b.add_argument("--march", metavar="CPU", help="also time the steps built with -march=CPU "
                    "(e.g. x86-64-v3: AVX2 + FMA), side by side with the default build")

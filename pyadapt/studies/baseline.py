@@ -107,9 +107,13 @@ def run_baseline(rev: str, robots=ROBOTS, controllers=CONTROLLERS, integrator: s
     with tempfile.TemporaryDirectory(prefix="pyadapt_baseline_") as tmp:
         tmp = Path(tmp)
         old_root = export_tree(rev, robots, tmp / "baseline")
-        if integrator != "rk4" and not (old_root / "csrc" / "pa_integrator.h").is_file():
-            raise BaselineUnavailable(f"commit {rev} has no integrator field (no "
-                                      f"csrc/pa_integrator.h): its steps are RK4 only")
+        if integrator != "rk4":
+            for robot in robots:      # the config field, in the commit's generated header
+                header = old_root / "generated" / robot / f"{robot}_control.h"
+                if "int integrator;" not in header.read_text():
+                    raise BaselineUnavailable(
+                        f"--integrator {integrator}: commit {rev}'s {robot} controllers have "
+                        f"no integrator field (RK4 only)")
         jobs = [(r, c) for r in robots for c in controllers]
         if progress:
             from tqdm import tqdm

@@ -259,8 +259,10 @@ def test_bench_baseline_times_a_commit_s_steps_beside_the_checkout_s():
                           integrator="discrete", repeats=1, progress=False)["rows"]
     assert (row["controller"], row["integrator"], row["statuses"]) == (
         "ekf", "discrete", {"baseline": 0, "now": 0})
-    for flag in (("--integrator", "discrete"), ("--controller", "ekf")):
+    for flag in (("--integrator", "discrete"), ("--integrator", "rk4"), ("--controller", "ekf")):
         proc = run("bench", *flag, "--steps", "1000")
+        assert proc.returncode == 2 and flag[0] in proc.stderr and proc.stdout == ""
+        proc = run("bench", "--against", "pinocchio", *flag)
         assert proc.returncode == 2 and flag[0] in proc.stderr and proc.stdout == ""
     proc = run("bench", "--baseline", "no-such-revision", "--robot", "planar2")
     assert proc.returncode == 2 and "--baseline" in proc.stderr and proc.stdout == ""
