@@ -257,12 +257,13 @@ static int positive_definite(const pa_real A[], pa_real work[])
     return 1;
 }
 
-/* Classical RK4 step of length h for a state of size n <= PA_EKF_NZ; -1 if a stage fails.
- * One call site of f for the four stages (so that an inlined f is inlined once). */
+/* Classical RK4 step of length h for a state of size n <= PA_EKF_NZ; -1 if a stage fails (out
+ * is then undefined). One call site of f for the four stages (so that an inlined f is inlined
+ * once); out holds the sum k1 + 2 k2 + 2 k3 until the last stage. */
 static int rk4(pa_deriv_fn f, const void *ctx, const pa_inputs *in, const pa_real T[],
                const pa_real z[], int n, int theta_at, pa_real h, pa_real out[])
 {
-    pa_real k[PA_EKF_NZ], acc[PA_EKF_NZ], tmp[PA_EKF_NZ];
+    pa_real k[PA_EKF_NZ], tmp[PA_EKF_NZ];
     int i, s;
     const pa_real half = PA_R(0.5) * h;
     (void)theta_at;
@@ -271,11 +272,11 @@ static int rk4(pa_deriv_fn f, const void *ctx, const pa_inputs *in, const pa_rea
         if (f(ctx, in, T, s == 0 ? z : tmp, k) != 0) return -1;
         if (s == 3) break;
         for (i = 0; i < n; ++i) {
-            acc[i] = s == 0 ? k[i] : acc[i] + PA_R(2.0) * k[i];
+            out[i] = s == 0 ? k[i] : out[i] + PA_R(2.0) * k[i];
             tmp[i] = z[i] + (s < 2 ? half : h) * k[i];              /* the next stage's state */
         }
     }
-    for (i = 0; i < n; ++i) out[i] = z[i] + (h / PA_R(6.0)) * (acc[i] + k[i]);
+    for (i = 0; i < n; ++i) out[i] = z[i] + (h / PA_R(6.0)) * (out[i] + k[i]);
     return computed_finite(out, n) ? 0 : -1;
 }
 
