@@ -122,8 +122,8 @@ static PA_HOT int ekf_discrete(const void *vc, const pa_inputs *in, const pa_rea
             nu[a] = in->y[idx[a]] - x[idx[a]];
             memcpy(W + a * PA_NX, Pz + idx[a] * PA_NX, sizeof(pa_real) * PA_NX);
         }
-        if (pa_cholesky(m, S) != 0) return -1;
-        pa_cholesky_solve(m, S, PA_NX, W);                      /* W = S^-1 P_A: */
+        if (pa_ldlt(m, S) != 0) return -1;
+        pa_ldlt_solve(m, S, PA_NX, W);                          /* W = S^-1 P_A: */
         for (b = 0; b < PA_NX; ++b) {
             pa_real s = PA_R(0.0);
             if (in->frozen && b >= 2 * PA_N) break;             /* adaptation frozen */
@@ -196,8 +196,8 @@ static PA_HOT int ekf_gate(const void *vc, const pa_real z[], const pa_real y[],
         S[a * m + a] += cfg->R[idx[a]] / cfg->Ts;
         nu[a] = w[a] = y[idx[a]] - yhat[idx[a]];
     }
-    if (pa_cholesky(m, S) != 0) return 1;                       /* no usable S: no gate */
-    pa_cholesky_solve(m, S, 1, w);
+    if (pa_ldlt(m, S) != 0) return 1;                           /* no usable S: no gate */
+    pa_ldlt_solve(m, S, 1, w);
     for (a = 0; a < m; ++a) d2 += nu[a] * w[a];
     return d2 <= cfg->gate_chi2;
 }

@@ -59,8 +59,8 @@ static PA_HOT int lk_rates(const PA_FN(lk_config) *cfg, const pa_inputs *in, con
     }
     memcpy(L, LK_M(law), sizeof L);
     for (i = 0; i < PA_N; ++i) qdd_hat[i] = Tsat[i] - h[i];
-    if (pa_cholesky(PA_N, L) != 0) return -1;                  /* M(q_hat) not positive definite */
-    pa_cholesky_solve(PA_N, L, 1, qdd_hat);
+    if (pa_ldlt(PA_N, L) != 0) return -1;                      /* M(q_hat) not positive definite */
+    pa_ldlt_solve(PA_N, L, 1, qdd_hat);
     if (!all_finite(qdd_hat, PA_N)) return -1;
     for (i = 0; i < PA_N; ++i) u[i] = qdd_hat[i] - in->qdd_d[i];
     return 0;

@@ -2,70 +2,85 @@
  *
  * Hand-written, robot-agnostic. Include it from a translation unit after defining
  *   typedef ... pa_real;        (double or float)
- *   #define PA_SQRT(x) ...      (sqrt or sqrtf)
+ *   #define PA_REAL_HUGE ...    (DBL_MAX or FLT_MAX)
  * All functions are static (one private copy per translation unit, so robots with different
  * real types link into one firmware), allocation-free, non-recursive, with loops bounded by n.
  * Matrices are row-major. The op counts reported by modelgen follow these loops exactly:
- *   pa_cholesky:        sum_j [2j + 2 + (n-1-j)(2j+1)]
- *   pa_cholesky_solve:  2 n^2 per right-hand-side column
+ *   pa_ldlt:        sum_j [2j + 1 + (n-1-j)(2j+1)]
+ *   pa_ldlt_solve:  2 n^2 - n per right-hand-side column
  */
 #ifndef PA_LINALG_H
 #define PA_LINALG_H
 
-/* In-place Cholesky factorisation A = L L^T of a symmetric positive definite n x n matrix.
- * Only the lower triangle of A is read; L overwrites it, except that the diagonal holds the
- * reciprocals 1/L_jj (the solves then multiply instead of divide). Returns 0, or -1 when a
- * pivot is not positive (or not finite): A is then not (numerically) positive definite. */
-static int pa_cholesky(int n, pa_real A[])
+/* The sizes are compile-time constants at the steps' calls (n = N of M, up to 8 unrolled in
+ * full): GCC does not unroll the triangular loops by itself, and their loop overhead was half
+ * of the factorisation's instructions (ur5: 454 -> 237 per call). Other compilers: plain
+ * loops. -DPA_UNROLL= turns it off. */
+#if !defined(PA_UNROLL) && defined(__GNUC__) && !defined(__clang__) && __GNUC__ >= 8
+#define PA_UNROLL _Pragma("GCC unroll 8")
+#endif
+#ifndef PA_UNROLL
+#define PA_UNROLL
+#endif
+
+/* In-place LDL^T factorisation (square-root-free Cholesky) A = L D L^T of a symmetric positive
+ * definite n x n matrix, L unit lower triangular: the pivots D_j are the squares of Cholesky's
+ * diagonal, so the test is the same, without a square root on the chain from one column to the
+ * next (planar2's Lee-Khalil step: -18 % time against Cholesky). Only the lower triangle of A is
+ * read. L overwrites it below the diagonal, the diagonal holds 1/D_j (the solves multiply) and
+ * the upper triangle L_ij D_j (row j, column i: the products the later columns use). Returns 0,
+ * or -1 when a pivot is not positive (or not finite): A is then not (numerically) positive
+ * definite. */
+static int pa_ldlt(int n, pa_real A[])
 {
     int i, j, k;
-    for (j = 0; j < n; ++j) {
+    PA_UNROLL for (j = 0; j < n; ++j) {
         pa_real s = A[j * n + j];
-        pa_real d, inv;
-        for (k = 0; k < j; ++k) {
-            s -= A[j * n + k] * A[j * n + k];
+        pa_real inv;
+        PA_UNROLL for (k = 0; k < j; ++k) {
+            s -= A[j * n + k] * A[k * n + j];      /* L_jk (L_jk D_k) */
         }
         if (!(s > 0) || !(s < PA_REAL_HUGE)) {
             return -1;
         }
-        d = PA_SQRT(s);
-        inv = 1 / d;
+        inv = 1 / s;                               /* 1/D_j */
         A[j * n + j] = inv;
-        for (i = j + 1; i < n; ++i) {
+        PA_UNROLL for (i = j + 1; i < n; ++i) {
             pa_real t = A[i * n + j];
-            for (k = 0; k < j; ++k) {
-                t -= A[i * n + k] * A[j * n + k];
+            PA_UNROLL for (k = 0; k < j; ++k) {
+                t -= A[i * n + k] * A[k * n + j];
             }
-            A[i * n + j] = t * inv;
+            A[j * n + i] = t;                      /* L_ij D_j, upper triangle */
+            A[i * n + j] = t * inv;                /* L_ij */
         }
     }
     return 0;
 }
 
-/* Solve L L^T X = B in place for the n x m right-hand side B (row-major), with L from
- * pa_cholesky (reciprocal diagonal). */
-static void pa_cholesky_solve(int n, const pa_real L[], int m, pa_real B[])
+/* Solve L D L^T X = B in place for the n x m right-hand side B (row-major), with the factor of
+ * pa_ldlt. L and B are distinct arrays (restrict: B's rows stay in
+ * registers instead of being stored after every update). */
+static void pa_ldlt_solve(int n, const pa_real *restrict L, int m, pa_real *restrict B)
 {
     /* row operations, columns innermost (contiguous); each element sees the same operations
      * in the same order as a column-by-column solve */
     int i, k, c;
-    for (i = 0; i < n; ++i) {                /* forward: L y = b */
+    PA_UNROLL for (i = 0; i < n; ++i) {      /* forward: L y = b (unit L) */
         pa_real *bi = B + i * m;
-        for (k = 0; k < i; ++k) {
+        PA_UNROLL for (k = 0; k < i; ++k) {
             const pa_real l = L[i * n + k];
             const pa_real *bk = B + k * m;
             for (c = 0; c < m; ++c) bi[c] -= l * bk[c];
         }
-        for (c = 0; c < m; ++c) bi[c] *= L[i * n + i];
     }
-    for (i = n - 1; i >= 0; --i) {           /* backward: L^T x = y */
+    PA_UNROLL for (i = n - 1; i >= 0; --i) { /* backward: L^T x = D^-1 y */
         pa_real *bi = B + i * m;
-        for (k = i + 1; k < n; ++k) {
+        for (c = 0; c < m; ++c) bi[c] *= L[i * n + i];
+        PA_UNROLL for (k = i + 1; k < n; ++k) {
             const pa_real l = L[k * n + i];
             const pa_real *bk = B + k * m;
             for (c = 0; c < m; ++c) bi[c] -= l * bk[c];
         }
-        for (c = 0; c < m; ++c) bi[c] *= L[i * n + i];
     }
 }
 

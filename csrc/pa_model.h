@@ -20,8 +20,8 @@
  * is not positive definite. */
 static int pa_model_solve(int n, pa_real L[], pa_real acc[])
 {
-    if (pa_cholesky(n, L) != 0) return -1;
-    pa_cholesky_solve(n, L, 1, acc);
+    if (pa_ldlt(n, L) != 0) return -1;
+    pa_ldlt_solve(n, L, 1, acc);
     return 0;
 }
 
@@ -46,7 +46,7 @@ static void pa_model_f(int n, int nx, const pa_real x[], const pa_real qdd[], pa
 static void pa_model_jacobian(int n, int nx, const pa_real L[], pa_real J[], pa_real F[])
 {
     int i, j;
-    pa_cholesky_solve(n, L, nx, J);
+    pa_ldlt_solve(n, L, nx, J);
     for (i = 0; i < nx * nx; ++i) F[i] = 0;
     for (i = 0; i < n; ++i) {
         F[i * nx + n + i] = 1;               /* d qdot / d qd = I */
@@ -54,13 +54,13 @@ static void pa_model_jacobian(int n, int nx, const pa_real L[], pa_real J[], pa_
     }
 }
 
-/* Minv = M^-1 from the factor L of pa_cholesky (n x n). */
+/* Minv = M^-1 from the factor L of pa_ldlt (n x n). */
 static void pa_model_inverse(int n, const pa_real L[], pa_real Minv[])
 {
     int i;
     for (i = 0; i < n * n; ++i) Minv[i] = 0;
     for (i = 0; i < n; ++i) Minv[i * n + i] = 1;
-    pa_cholesky_solve(n, L, n, Minv);
+    pa_ldlt_solve(n, L, n, Minv);
 }
 
 /* The non-constant blocks of the EKF step: Fa <- M^-1 Fa (the n dense rows of F), qdd = acc,
@@ -69,7 +69,7 @@ static void pa_model_blocks(int n, int nx, const pa_real L[], const pa_real acc[
                             pa_real Fa[], pa_real Minv[])
 {
     int i;
-    pa_cholesky_solve(n, L, nx, Fa);         /* Fa = d qdd / dx */
+    pa_ldlt_solve(n, L, nx, Fa);             /* Fa = d qdd / dx */
     for (i = 0; i < n; ++i) qdd[i] = acc[i];
     pa_model_inverse(n, L, Minv);
 }

@@ -38,7 +38,7 @@ static void phys_standard(const pa_real J[16], pa_real pi[])
     pi[9] = tr - J[10];
 }
 
-/* inside the hysteresis band: J - eps/2 1 positive definite (Cholesky) and m >= mass_min */
+/* inside the hysteresis band: J - eps/2 1 positive definite (LDL^T pivots) and m >= mass_min */
 static int phys_body_ok(const pa_real pi[], pa_real eps, pa_real mass_min)
 {
     pa_real J[16];
@@ -46,7 +46,7 @@ static int phys_body_ok(const pa_real pi[], pa_real eps, pa_real mass_min)
     if (!(pi[0] >= mass_min)) return 0;
     phys_pseudo(pi, J);
     for (a = 0; a < 4; ++a) J[5 * a] -= PA_R(0.5) * eps;
-    return pa_cholesky(4, J) == 0;
+    return pa_ldlt(4, J) == 0;
 }
 
 /* A = V diag(lam) V^T by cyclic Jacobi rotations (A is overwritten; V row-major) */

@@ -150,7 +150,8 @@ static pa_real magnitude(pa_real x)
 
 static pa_real clamp(pa_real x, pa_real lo, pa_real hi)
 {
-    return x < lo ? lo : (x > hi ? hi : x);
+    const pa_real y = x < lo ? lo : x;       /* two selects (NaN stays NaN): they vectorise */
+    return y > hi ? hi : y;
 }
 
 /* What the control law leaves for the state update at the same state (Lee-Khalil: T^s, the
@@ -237,7 +238,7 @@ static pa_real dot(int n, const pa_real x[], const pa_real y[])
 }
 
 /* Is the symmetric NX x NX matrix A positive definite? Cholesky of A's lower triangle into work
- * (A is read, not copied), with dot. Not pa_cholesky: its loops are the ones the generated
+ * (A is read, not copied), with dot. Not pa_ldlt: its loops are the ones the generated
  * kernels' op counts are stated for, and for NX up to ~60 the four partial sums here halve the
  * time of the EKF's check of P. */
 static int positive_definite(const pa_real A[], pa_real work[])

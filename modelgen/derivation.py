@@ -12,7 +12,7 @@ For a spec with joints q (n) and parameters theta (p):
   qdd = M^-1 (tau - C qd - G)                                       (Eq. 19)
   d qdd/dq = -M^-1 dr/dq,  d qdd/dqd = -M^-1 dr/dqd,  d qdd/dtheta = -M^-1 Y(q, qd, qd, qdd).
   The noise input matrix is Gw = [[0, 0], [M^-1, 0], [0, I]]        (Eq. 21)
-  M is factorised numerically (Cholesky) in both the C kernels and the Python model.
+  M is factorised numerically in both the C kernels (LDL^T) and the Python model (Cholesky).
 """
 from __future__ import annotations
 

@@ -29,14 +29,14 @@ from .specs import Spec
 from .untrusted import comment_text, file_label
 
 
-def cholesky_ops(n: int) -> int:
-    """Flops of pa_cholesky (csrc/pa_linalg.h) for an n x n matrix."""
-    return sum(2 * j + 2 + (n - 1 - j) * (2 * j + 1) for j in range(n))
+def ldlt_ops(n: int) -> int:
+    """Flops of pa_ldlt (csrc/pa_linalg.h) for an n x n matrix."""
+    return sum(2 * j + 1 + (n - 1 - j) * (2 * j + 1) for j in range(n))
 
 
-def cholesky_solve_ops(n: int, m: int) -> int:
-    """Flops of pa_cholesky_solve for m right-hand sides."""
-    return 2 * n * n * m
+def ldlt_solve_ops(n: int, m: int) -> int:
+    """Flops of pa_ldlt_solve for m right-hand sides."""
+    return (2 * n * n - n) * m
 
 
 @dataclass(frozen=True)
@@ -95,7 +95,7 @@ KERNELS = (
            ("/* Inverse dynamics at the spec's true parameters (numbers folded into the code) */",)),
     Kernel("ekf_f", ("x", "tau"), ("f",),
            ("/* EKF model on x = [q, qd, theta] (Eqs. 18-21): f, F = df/dx (NX x NX) and the noise",
-            " * input matrix Gw (NX x NW). M is factorised by Cholesky; if it is not positive",
+            " * input matrix Gw (NX x NW). M is factorised (LDL^T); if it is not positive",
             " * definite at x, every output element is NaN. */")),
     Kernel("ekf_jacobian", ("x", "tau"), ("F",)),
     Kernel("ekf_noise_input", ("x",), ("Gw",)),
@@ -124,7 +124,7 @@ def kernels_json(n: int, p: int) -> list:
 class Block:
     """A CSE'd group of scalar assignments `target = expr`, split into an early part and a late
     part: temporaries that depend on `late_symbols` (values computed in between, such as the
-    accelerations from a Cholesky solve) are emitted after them."""
+    accelerations from the LDL^T solve) are emitted after them."""
 
     def __init__(self, printer: CPrinter, real: str, early: list, late: list = (),
                  late_symbols=()):
@@ -221,7 +221,7 @@ class ModelEmitter:
 
     def _matrix_assignments(self, array, mat, triangle=None):
         """Assignments array[i*cols+j] = mat[i, j]; `triangle` = "upper" or "lower" keeps one
-        triangle of a symmetric matrix (pa_cholesky reads the lower one)."""
+        triangle of a symmetric matrix (pa_ldlt reads the lower one)."""
         rows, cols = mat.shape
         out = []
         for i in range(rows):
@@ -289,7 +289,7 @@ class ModelEmitter:
             f"    pa_model_f({N}_N, {N}_NX, x, qdd, f);",
         ]
         return self._function("ekf_f", body,
-                              ops=pr.ops, extra_ops=cholesky_ops(n) + cholesky_solve_ops(n, 1))
+                              ops=pr.ops, extra_ops=ldlt_ops(n) + ldlt_solve_ops(n, 1))
 
     def regressor_offset(self):
         """tau0 with Y theta + tau0 = M a + C v + G (+ friction): the torque of the link
@@ -463,7 +463,7 @@ class ModelEmitter:
         groups = {"q": (d.q, 0), "qd": (d.qd, 0), "a": (d.a, 0), "theta": (d.theta, 0),
                   "wm": (d.w, 0)}
         early = self._matrix_assignments("L", d.M, triangle="lower")
-        extra = cholesky_ops(n) + cholesky_solve_ops(n, 1)
+        extra = ldlt_ops(n) + ldlt_solve_ops(n, 1)
         forms = d.regressor_forms()
         late = {form: self._matrix_assignments("phi", self._substitute(exprs[1], d.v, d.qd))
                 for form, exprs in forms.items()}
@@ -523,7 +523,7 @@ class ModelEmitter:
                  "    /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */"]
         body += b.late_lines
         body += [f"    pa_model_jacobian({N}_N, {N}_NX, L, J, F);"]
-        extra = cholesky_ops(n) + cholesky_solve_ops(n, 1 + nx)
+        extra = ldlt_ops(n) + ldlt_solve_ops(n, 1 + nx)
         return self._function("ekf_jacobian", body, ops=pr.ops, extra_ops=extra)
 
     def ekf_model(self):
@@ -544,7 +544,7 @@ class ModelEmitter:
                  "    /* -[dr/dq, dr/dqd, Y(q, qd, qd, qdd)] with r = M qdd + C qd + G */"]
         body += b.late_lines
         body += [f"    pa_model_blocks({N}_N, {N}_NX, L, acc, qdd, Fa, Minv);"]
-        extra = cholesky_ops(n) + cholesky_solve_ops(n, 1 + nx) + cholesky_solve_ops(n, n)
+        extra = ldlt_ops(n) + ldlt_solve_ops(n, 1 + nx) + ldlt_solve_ops(n, n)
         return self._function("ekf_model", body, ops=pr.ops, extra_ops=extra)
 
     def ekf_noise_input(self):
@@ -555,7 +555,7 @@ class ModelEmitter:
         body = [f"    {r} L[{N}_N * {N}_N];", f"    {r} Minv[{N}_N * {N}_N];"]
         body += b.early_lines
         body += [
-            f"    if (pa_cholesky({N}_N, L) != 0) {{",
+            f"    if (pa_ldlt({N}_N, L) != 0) {{",
             f"        pa_model_nan(Gw, {N}_NX * {N}_NW);",
             "        return;",
             "    }",
@@ -564,7 +564,7 @@ class ModelEmitter:
         ]
         return self._function("ekf_noise_input", body,
                               ops=pr.ops,
-                              extra_ops=cholesky_ops(n) + cholesky_solve_ops(n, n))
+                              extra_ops=ldlt_ops(n) + ldlt_solve_ops(n, n))
 
     # --- files ---------------------------------------------------------------------------
     def source(self):
