@@ -23,14 +23,24 @@
 #define PA_UNROLL
 #endif
 
+/* C99's restrict; MSVC's C compiler spells it __restrict before /std:c11. */
+#ifndef PA_RESTRICT
+#if defined(_MSC_VER)
+#define PA_RESTRICT __restrict
+#else
+#define PA_RESTRICT restrict
+#endif
+#endif
+
 /* In-place LDL^T factorisation (square-root-free Cholesky) A = L D L^T of a symmetric positive
- * definite n x n matrix, L unit lower triangular: the pivots D_j are the squares of Cholesky's
- * diagonal, so the test is the same, without a square root on the chain from one column to the
- * next (planar2's Lee-Khalil step: -18 % time against Cholesky). Only the lower triangle of A is
- * read. L overwrites it below the diagonal, the diagonal holds 1/D_j (the solves multiply) and
- * the upper triangle L_ij D_j (row j, column i: the products the later columns use). Returns 0,
- * or -1 when a pivot is not positive (or not finite): A is then not (numerically) positive
- * definite. */
+ * definite n x n matrix, L unit lower triangular. The pivots D_j are the squares of Cholesky's
+ * diagonal, so the test is the same in exact arithmetic (rounding can move a nearly singular
+ * matrix either way; a subnormal pivot, whose reciprocal overflows, fails), and no square root
+ * lies on the chain from one column to the next (planar2's Lee-Khalil step: -18 % time against
+ * Cholesky). Only the lower triangle of A is read. L overwrites it below the diagonal, the
+ * diagonal holds 1/D_j (the solves multiply) and the upper triangle L_ij D_j (row j, column i:
+ * the products the later columns use). Returns 0, or -1 when a pivot is not positive (or not
+ * finite): A is then not (numerically) positive definite. */
 static int pa_ldlt(int n, pa_real A[])
 {
     int i, j, k;
@@ -40,10 +50,10 @@ static int pa_ldlt(int n, pa_real A[])
         PA_UNROLL for (k = 0; k < j; ++k) {
             s -= A[j * n + k] * A[k * n + j];      /* L_jk (L_jk D_k) */
         }
-        if (!(s > 0) || !(s < PA_REAL_HUGE)) {
+        inv = 1 / s;                               /* 1/D_j */
+        if (!(inv > 0) || !(inv < PA_REAL_HUGE)) { /* D_j <= 0, NaN, infinite or subnormal */
             return -1;
         }
-        inv = 1 / s;                               /* 1/D_j */
         A[j * n + j] = inv;
         PA_UNROLL for (i = j + 1; i < n; ++i) {
             pa_real t = A[i * n + j];
@@ -60,7 +70,7 @@ static int pa_ldlt(int n, pa_real A[])
 /* Solve L D L^T X = B in place for the n x m right-hand side B (row-major), with the factor of
  * pa_ldlt. L and B are distinct arrays (restrict: B's rows stay in
  * registers instead of being stored after every update). */
-static void pa_ldlt_solve(int n, const pa_real *restrict L, int m, pa_real *restrict B)
+static void pa_ldlt_solve(int n, const pa_real *PA_RESTRICT L, int m, pa_real *PA_RESTRICT B)
 {
     /* row operations, columns innermost (contiguous); each element sees the same operations
      * in the same order as a column-by-column solve */
