@@ -68,8 +68,8 @@ static int pa_ldlt(int n, pa_real A[])
 }
 
 /* Solve L D L^T X = B in place for the n x m right-hand side B (row-major), with the factor of
- * pa_ldlt. L and B are distinct arrays (restrict: B's rows stay in
- * registers instead of being stored after every update). */
+ * pa_ldlt. L and B are distinct arrays (restrict: B's rows stay in registers instead of being
+ * stored after every update). */
 static void pa_ldlt_solve(int n, const pa_real *PA_RESTRICT L, int m, pa_real *PA_RESTRICT B)
 {
     /* row operations, columns innermost (contiguous); each element sees the same operations
